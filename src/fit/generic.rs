@@ -1,0 +1,1 @@
+//! The generic head model (being written).

@@ -1,0 +1,110 @@
+//! The facesynth command line: one binary, one subcommand per job.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+
+use facesynth::population::{self, realism, PopulationOptions};
+use facesynth::{assets, mesh::Mesh, render};
+
+#[derive(Parser)]
+#[command(name = "facesynth", version, about = "Statistical local-feature face synthesis (Zhang & Badler)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Build the simulated scan database (paper §4).
+    Population {
+        #[arg(long, default_value_t = 186)]
+        count: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        /// Replace a non-empty output folder.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Measure the population's true surfaces against published norms (Markdown).
+    PopulationReport {
+        dir: PathBuf,
+        /// Also write the report to this file.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Render a mesh (PLY) front and profile to a PNG, shaded or textured.
+    Render {
+        mesh: PathBuf,
+        #[arg(long)]
+        texture: Option<PathBuf>,
+        #[arg(long)]
+        out: PathBuf,
+        /// Height of each view in pixels.
+        #[arg(long, default_value_t = 512)]
+        size: u32,
+    },
+    /// Fetch and verify the MakeHuman assets now (other commands do it when needed).
+    Assets,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli.command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(command: Command) -> Result<()> {
+    match command {
+        Command::Population { count, seed, out, force } => {
+            let started = Instant::now();
+            let entries = population::build_population(&PopulationOptions { count, seed, out: out.clone(), force })?;
+            let points: usize = entries.iter().map(|e| e.scan_points).sum();
+            eprintln!(
+                "wrote {} subjects to {} in {:.1} s (mean {:.0} scan points)",
+                entries.len(),
+                out.display(),
+                started.elapsed().as_secs_f64(),
+                points as f64 / entries.len() as f64
+            );
+            Ok(())
+        }
+        Command::PopulationReport { dir, out } => {
+            let mut assets = assets::Assets::open_default()?;
+            let generator = population::Generator::new(&mut assets)?;
+            let (eyes, skin) = generator.vertex_sets();
+            let heads = realism::load_true_heads(&dir, &eyes, &skin)?;
+            let text = realism::markdown(&realism::rows(&heads)?, &dir.display().to_string());
+            print!("{text}");
+            if let Some(out) = out {
+                std::fs::write(&out, text).with_context(|| format!("writing {}", out.display()))?;
+            }
+            Ok(())
+        }
+        Command::Render { mesh, texture, out, size } => {
+            let mesh = Mesh::read_ply(&mesh)?;
+            let texture = texture
+                .map(|t| image::open(&t).map(|i| i.to_rgb8()).with_context(|| format!("reading texture {}", t.display())))
+                .transpose()?;
+            let opts = render::RenderOptions { height: size, textured: texture.is_some(), ..Default::default() };
+            let img = render::render_front_and_profile(&mesh, texture.as_ref(), &opts);
+            img.save(&out).with_context(|| format!("writing {}", out.display()))?;
+            Ok(())
+        }
+        Command::Assets => {
+            let path = assets::locate_wheel()?;
+            println!("{} (SHA-256 verified)", path.display());
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,453 @@
+//! Triangle meshes: the one geometric type every stage of the pipeline shares, plus its
+//! file formats (binary PLY for scans and fitted meshes, OBJ for reading MakeHuman assets).
+
+use std::io::{BufRead, Read, Write};
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use nalgebra::{Point3, Vector3};
+
+/// A triangle mesh in millimetres (unless a caller says otherwise), with optional
+/// per-vertex texture coordinates in [0,1]² (v = 0 at the top row of the image).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Mesh {
+    pub positions: Vec<Point3<f64>>,
+    pub triangles: Vec<[u32; 3]>,
+    pub uvs: Option<Vec<[f32; 2]>>,
+}
+
+impl Mesh {
+    pub fn new(positions: Vec<Point3<f64>>, triangles: Vec<[u32; 3]>) -> Self {
+        Mesh { positions, triangles, uvs: None }
+    }
+
+    pub fn vertex_count(&self) -> usize {
+        self.positions.len()
+    }
+
+    pub fn triangle_count(&self) -> usize {
+        self.triangles.len()
+    }
+
+    /// The three corner positions of triangle `t`.
+    pub fn corners(&self, t: usize) -> [Point3<f64>; 3] {
+        let [a, b, c] = self.triangles[t];
+        [self.positions[a as usize], self.positions[b as usize], self.positions[c as usize]]
+    }
+
+    /// Area-weighted vertex normals (unit length; zero for isolated vertices).
+    pub fn vertex_normals(&self) -> Vec<Vector3<f64>> {
+        let mut normals = vec![Vector3::zeros(); self.positions.len()];
+        for tri in &self.triangles {
+            let [a, b, c] = tri.map(|i| self.positions[i as usize]);
+            let n = (b - a).cross(&(c - a));
+            for &i in tri {
+                normals[i as usize] += n;
+            }
+        }
+        for n in &mut normals {
+            let len = n.norm();
+            if len > 0.0 {
+                *n /= len;
+            }
+        }
+        normals
+    }
+
+    /// Axis-aligned bounding box (min, max); `None` for an empty mesh.
+    pub fn bounding_box(&self) -> Option<(Point3<f64>, Point3<f64>)> {
+        let first = *self.positions.first()?;
+        Some(self.positions.iter().fold((first, first), |(lo, hi), p| {
+            (lo.inf(p), hi.sup(p))
+        }))
+    }
+
+    /// Checks indices and texture-coordinate count; the formats' readers call this so a
+    /// corrupt file is refused at the door rather than panicking later.
+    pub fn validate(&self) -> Result<()> {
+        let n = self.positions.len();
+        if let Some((t, tri)) = self.triangles.iter().enumerate().find(|(_, tri)| tri.iter().any(|&i| i as usize >= n)) {
+            bail!("triangle {t} refers to vertex {:?} but the mesh has {n} vertices", tri);
+        }
+        if let Some(uvs) = &self.uvs {
+            if uvs.len() != n {
+                bail!("mesh has {n} vertices but {} texture coordinates", uvs.len());
+            }
+        }
+        if let Some(i) = self.positions.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
+            bail!("vertex {i} has a non-finite coordinate");
+        }
+        Ok(())
+    }
+
+    /// Writes binary little-endian PLY: float x,y,z (+ float s,t when the mesh has
+    /// texture coordinates) and uchar-counted int vertex_indices.
+    pub fn write_ply(&self, path: &Path) -> Result<()> {
+        let file = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let mut out = std::io::BufWriter::new(file);
+        self.write_ply_to(&mut out)?;
+        out.flush()?;
+        Ok(())
+    }
+
+    pub fn write_ply_to<W: Write>(&self, out: &mut W) -> Result<()> {
+        writeln!(out, "ply\nformat binary_little_endian 1.0\ncomment facesynth mesh, millimetres")?;
+        writeln!(out, "element vertex {}", self.positions.len())?;
+        writeln!(out, "property float x\nproperty float y\nproperty float z")?;
+        if self.uvs.is_some() {
+            writeln!(out, "property float s\nproperty float t")?;
+        }
+        writeln!(out, "element face {}", self.triangles.len())?;
+        writeln!(out, "property list uchar int vertex_indices\nend_header")?;
+        for (i, p) in self.positions.iter().enumerate() {
+            for c in p.coords.iter() {
+                out.write_all(&(*c as f32).to_le_bytes())?;
+            }
+            if let Some(uvs) = &self.uvs {
+                out.write_all(&uvs[i][0].to_le_bytes())?;
+                out.write_all(&uvs[i][1].to_le_bytes())?;
+            }
+        }
+        for tri in &self.triangles {
+            out.write_all(&[3u8])?;
+            for &i in tri {
+                out.write_all(&(i as i32).to_le_bytes())?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads the binary little-endian PLY subset that [`Mesh::write_ply`] writes (and that
+    /// most scanner software exports): float vertex properties x, y, z and optionally
+    /// s/t (or u/v), faces as a uchar-counted int/uint list of 3 or more indices
+    /// (polygons are fanned into triangles).
+    pub fn read_ply(path: &Path) -> Result<Mesh> {
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        Self::read_ply_bytes(&bytes).with_context(|| format!("parsing PLY {}", path.display()))
+    }
+
+    pub fn read_ply_bytes(bytes: &[u8]) -> Result<Mesh> {
+        let mut reader = std::io::Cursor::new(bytes);
+        let mut line = String::new();
+        let mut header = Vec::new();
+        loop {
+            line.clear();
+            if reader.read_line(&mut line)? == 0 {
+                bail!("file ends inside the header (no end_header)");
+            }
+            let l = line.trim().to_string();
+            if l == "end_header" {
+                break;
+            }
+            header.push(l);
+        }
+        if header.first().map(String::as_str) != Some("ply") {
+            bail!("not a PLY file (no 'ply' magic)");
+        }
+        if !header.iter().any(|l| l == "format binary_little_endian 1.0") {
+            bail!("only binary_little_endian 1.0 PLY is supported");
+        }
+        let mut vertex_count = None;
+        let mut face_count = None;
+        let mut vertex_props: Vec<String> = Vec::new();
+        let mut face_index_type = None;
+        let mut current = "";
+        for l in &header {
+            let words: Vec<&str> = l.split_whitespace().collect();
+            match words.as_slice() {
+                ["element", "vertex", n] => {
+                    vertex_count = Some(n.parse::<usize>()?);
+                    current = "vertex";
+                }
+                ["element", "face", n] => {
+                    face_count = Some(n.parse::<usize>()?);
+                    current = "face";
+                }
+                ["element", other, _] => bail!("unsupported PLY element '{other}'"),
+                ["property", "float", name] if current == "vertex" => vertex_props.push(name.to_string()),
+                ["property", ty, _] if current == "vertex" => bail!("unsupported vertex property type '{ty}' (float only)"),
+                ["property", "list", "uchar", ty @ ("int" | "uint"), "vertex_indices" | "vertex_index"] if current == "face" => {
+                    face_index_type = Some(ty.to_string())
+                }
+                ["property", ..] if current == "face" => bail!("unsupported face property '{l}'"),
+                _ => {}
+            }
+        }
+        let vertex_count = vertex_count.context("no vertex element")?;
+        let face_count = face_count.unwrap_or(0);
+        if face_count > 0 && face_index_type.is_none() {
+            bail!("face element without a vertex_indices list");
+        }
+        let find = |names: &[&str]| names.iter().find_map(|n| vertex_props.iter().position(|p| p == n));
+        let (ix, iy, iz) = (
+            find(&["x"]).context("no x property")?,
+            find(&["y"]).context("no y property")?,
+            find(&["z"]).context("no z property")?,
+        );
+        let tex = find(&["s", "u", "texture_u"]).zip(find(&["t", "v", "texture_v"]));
+        let stride = vertex_props.len() * 4;
+        let mut body = Vec::new();
+        reader.read_to_end(&mut body)?;
+        if body.len() < vertex_count * stride {
+            bail!("truncated: {} vertices need {} bytes, file has {}", vertex_count, vertex_count * stride, body.len());
+        }
+        let f = |off: usize| f32::from_le_bytes(body[off..off + 4].try_into().unwrap());
+        let mut positions = Vec::with_capacity(vertex_count);
+        let mut uvs = tex.map(|_| Vec::with_capacity(vertex_count));
+        for v in 0..vertex_count {
+            let base = v * stride;
+            positions.push(Point3::new(f(base + ix * 4) as f64, f(base + iy * 4) as f64, f(base + iz * 4) as f64));
+            if let (Some(uvs), Some((is, it))) = (uvs.as_mut(), tex) {
+                uvs.push([f(base + is * 4), f(base + it * 4)]);
+            }
+        }
+        let mut off = vertex_count * stride;
+        let mut triangles = Vec::with_capacity(face_count);
+        for face in 0..face_count {
+            let n = *body.get(off).with_context(|| format!("truncated at face {face}"))? as usize;
+            off += 1;
+            if n < 3 {
+                bail!("face {face} has {n} vertices");
+            }
+            let end = off + 4 * n;
+            if body.len() < end {
+                bail!("truncated at face {face}");
+            }
+            let idx: Vec<u32> = (0..n)
+                .map(|k| i32::from_le_bytes(body[off + 4 * k..off + 4 * k + 4].try_into().unwrap()))
+                .map(|i| u32::try_from(i).map_err(|_| anyhow::anyhow!("face {face} has negative index {i}")))
+                .collect::<Result<_>>()?;
+            off = end;
+            for k in 1..n - 1 {
+                triangles.push([idx[0], idx[k], idx[k + 1]]);
+            }
+        }
+        let mesh = Mesh { positions, triangles, uvs };
+        mesh.validate()?;
+        Ok(mesh)
+    }
+}
+
+/// A Wavefront OBJ as MakeHuman writes it: positions, texture coordinates, and faces
+/// (triangles or quads) grouped by `g` name. Faces keep their polygon form so that
+/// callers can subdivide quads as quads.
+#[derive(Debug, Clone, Default)]
+pub struct ObjModel {
+    pub positions: Vec<Point3<f64>>,
+    pub texcoords: Vec<[f64; 2]>,
+    pub faces: Vec<ObjFace>,
+    pub groups: Vec<String>,
+}
+
+#[derive(Debug, Clone)]
+pub struct ObjFace {
+    pub vertices: Vec<u32>,
+    pub texcoords: Vec<u32>,
+    pub group: usize,
+}
+
+impl ObjModel {
+    pub fn parse(text: &str) -> Result<ObjModel> {
+        let mut model = ObjModel::default();
+        let mut group = usize::MAX;
+        for (lineno, line) in text.lines().enumerate() {
+            let mut words = line.split_whitespace();
+            let ctx = || format!("OBJ line {}", lineno + 1);
+            match words.next() {
+                Some("v") => {
+                    let c: Vec<f64> = words.take(3).map(str::parse).collect::<Result<_, _>>().with_context(ctx)?;
+                    if c.len() != 3 {
+                        bail!("{}: vertex needs 3 coordinates", ctx());
+                    }
+                    model.positions.push(Point3::new(c[0], c[1], c[2]));
+                }
+                Some("vt") => {
+                    let c: Vec<f64> = words.take(2).map(str::parse).collect::<Result<_, _>>().with_context(ctx)?;
+                    if c.len() != 2 {
+                        bail!("{}: texture coordinate needs 2 values", ctx());
+                    }
+                    model.texcoords.push([c[0], c[1]]);
+                }
+                Some("g") => {
+                    let name = words.collect::<Vec<_>>().join(" ");
+                    group = match model.groups.iter().position(|g| *g == name) {
+                        Some(i) => i,
+                        None => {
+                            model.groups.push(name);
+                            model.groups.len() - 1
+                        }
+                    };
+                }
+                Some("f") => {
+                    let mut face = ObjFace { vertices: Vec::new(), texcoords: Vec::new(), group };
+                    for w in words {
+                        let mut parts = w.split('/');
+                        let v: i64 = parts.next().unwrap_or("").parse().with_context(ctx)?;
+                        face.vertices.push(u32::try_from(v - 1).with_context(ctx)?);
+                        if let Some(t) = parts.next().filter(|t| !t.is_empty()) {
+                            let t: i64 = t.parse().with_context(ctx)?;
+                            face.texcoords.push(u32::try_from(t - 1).with_context(ctx)?);
+                        }
+                    }
+                    if face.vertices.len() < 3 {
+                        bail!("{}: face with fewer than 3 vertices", ctx());
+                    }
+                    if group == usize::MAX {
+                        bail!("{}: face before any group", ctx());
+                    }
+                    model.faces.push(face);
+                }
+                _ => {}
+            }
+        }
+        Ok(model)
+    }
+
+    pub fn group_index(&self, name: &str) -> Option<usize> {
+        self.groups.iter().position(|g| g == name)
+    }
+}
+
+/// Barycentric coordinates of `p` with respect to triangle (a, b, c), for `p` in (or
+/// near) the triangle's plane.
+pub fn barycentric(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>, c: &Point3<f64>) -> [f64; 3] {
+    let v0 = b - a;
+    let v1 = c - a;
+    let v2 = p - a;
+    let d00 = v0.dot(&v0);
+    let d01 = v0.dot(&v1);
+    let d11 = v1.dot(&v1);
+    let d20 = v2.dot(&v0);
+    let d21 = v2.dot(&v1);
+    let denom = d00 * d11 - d01 * d01;
+    if denom.abs() < f64::MIN_POSITIVE {
+        return [1.0, 0.0, 0.0];
+    }
+    let v = (d11 * d20 - d01 * d21) / denom;
+    let w = (d00 * d21 - d01 * d20) / denom;
+    [1.0 - v - w, v, w]
+}
+
+/// One level of quaternary (1-to-4 midpoint) subdivision, the refinement the paper's
+/// normal meshes are built on (§5.3): every edge gets a new vertex, every triangle four
+/// similar children. Returns the new triangles and, for each new vertex (numbered after
+/// the old ones, in order), the edge it splits.
+pub fn quaternary_subdivision(vertex_count: usize, triangles: &[[u32; 3]]) -> (Vec<[u32; 3]>, Vec<[u32; 2]>) {
+    let mut edge_vertex: std::collections::HashMap<(u32, u32), u32> = std::collections::HashMap::new();
+    let mut edges = Vec::new();
+    let mut midpoint = |a: u32, b: u32, edges: &mut Vec<[u32; 2]>| {
+        let key = (a.min(b), a.max(b));
+        *edge_vertex.entry(key).or_insert_with(|| {
+            edges.push([key.0, key.1]);
+            (vertex_count + edges.len() - 1) as u32
+        })
+    };
+    let mut out = Vec::with_capacity(triangles.len() * 4);
+    for &[a, b, c] in triangles {
+        let ab = midpoint(a, b, &mut edges);
+        let bc = midpoint(b, c, &mut edges);
+        let ca = midpoint(c, a, &mut edges);
+        out.extend([[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]]);
+    }
+    (out, edges)
+}
+
+/// The edges used by only one triangle, as (from, to) in triangle order.
+pub fn boundary_edges(triangles: &[[u32; 3]]) -> Vec<[u32; 2]> {
+    let mut count: std::collections::HashMap<(u32, u32), (usize, [u32; 2])> = std::collections::HashMap::new();
+    for t in triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            count.entry((a.min(b), a.max(b))).or_insert((0, [a, b])).0 += 1;
+        }
+    }
+    let mut out: Vec<[u32; 2]> = count.into_values().filter(|(n, _)| *n == 1).map(|(_, e)| e).collect();
+    out.sort_unstable();
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tetra() -> Mesh {
+        let mut m = Mesh::new(
+            vec![
+                Point3::new(0.0, 0.0, 0.0),
+                Point3::new(1.0, 0.0, 0.0),
+                Point3::new(0.0, 1.0, 0.0),
+                Point3::new(0.0, 0.0, 1.0),
+            ],
+            vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+        );
+        m.uvs = Some(vec![[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.5, 0.5]]);
+        m
+    }
+
+    #[test]
+    fn ply_round_trips_positions_uvs_and_triangles() {
+        let m = tetra();
+        let mut bytes = Vec::new();
+        m.write_ply_to(&mut bytes).unwrap();
+        let back = Mesh::read_ply_bytes(&bytes).unwrap();
+        assert_eq!(back, m);
+    }
+
+    #[test]
+    fn truncated_ply_is_refused() {
+        let mut bytes = Vec::new();
+        tetra().write_ply_to(&mut bytes).unwrap();
+        let err = Mesh::read_ply_bytes(&bytes[..bytes.len() - 3]).unwrap_err();
+        assert!(err.to_string().contains("truncated"), "{err}");
+    }
+
+    #[test]
+    fn ply_with_out_of_range_index_is_refused() {
+        let mut m = tetra();
+        m.triangles.push([0, 1, 9]);
+        let mut bytes = Vec::new();
+        m.write_ply_to(&mut bytes).unwrap();
+        assert!(Mesh::read_ply_bytes(&bytes).unwrap_err().to_string().contains("vertex"));
+    }
+
+    #[test]
+    fn normals_of_closed_tetrahedron_point_outwards() {
+        let m = tetra();
+        let centroid = Point3::new(0.25, 0.25, 0.25);
+        for (p, n) in m.positions.iter().zip(m.vertex_normals()) {
+            assert!((p - centroid).dot(&n) > 0.0);
+        }
+    }
+
+    #[test]
+    fn barycentric_recovers_weights() {
+        let (a, b, c) = (Point3::new(0.0, 0.0, 0.0), Point3::new(2.0, 0.0, 0.0), Point3::new(0.0, 2.0, 1.0));
+        let p = Point3::from(a.coords * 0.2 + b.coords * 0.3 + c.coords * 0.5);
+        let w = barycentric(&p, &a, &b, &c);
+        for (got, want) in w.iter().zip([0.2, 0.3, 0.5]) {
+            assert!((got - want).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn quaternary_subdivision_quadruples_triangles_and_shares_edge_vertices() {
+        let m = tetra();
+        let (tris, edges) = quaternary_subdivision(4, &m.triangles);
+        assert_eq!(tris.len(), 16);
+        assert_eq!(edges.len(), 6, "a tetrahedron has six edges, each split once");
+        let (tris2, edges2) = quaternary_subdivision(4 + edges.len(), &tris);
+        assert_eq!(tris2.len(), 64);
+        // Euler: a closed surface keeps V - E + F = 2.
+        let v = 4 + edges.len() + edges2.len();
+        assert_eq!(v as i64 - (tris2.len() * 3 / 2) as i64 + tris2.len() as i64, 2);
+        assert!(boundary_edges(&tris2).is_empty());
+    }
+
+    #[test]
+    fn obj_parses_groups_and_quads() {
+        let obj = ObjModel::parse("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\ng body\nf 1/1 2/1 3/1 4/1\n").unwrap();
+        assert_eq!(obj.positions.len(), 4);
+        assert_eq!(obj.faces[0].vertices, vec![0, 1, 2, 3]);
+        assert_eq!(obj.groups, vec!["body"]);
+    }
+}

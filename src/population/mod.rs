@@ -1,0 +1,372 @@
+//! The simulated scan database (paper §4): MakeHuman heads sampled with the USF
+//! demographics, painted with recorded texture attributes, and scanned by a simulated
+//! Cyberware scanner. Each subject keeps its ground truth beside the scan for reports
+//! and tests; the pipeline never reads it.
+
+pub mod head;
+pub mod landmarks;
+pub mod paint;
+pub mod realism;
+pub mod sampling;
+pub mod scanner;
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use nalgebra::{Point3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+
+use crate::assets::{self, Assets};
+use crate::mesh::Mesh;
+use head::{HeadModel, Part};
+use paint::{AttributeValues, Demographics, Painter};
+use sampling::{Axis, Sex, SubjectSpec};
+use crate::cylinder::{CylinderGrid, Hit};
+use scanner::{Scan, ScannerConfig};
+
+/// Folders of face targets sampled for local variation (design §2).
+const LOCAL_FOLDERS: [&str; 9] = ["eyes", "eyebrows", "nose", "mouth", "chin", "cheek", "forehead", "head", "ears"];
+/// Landmark placement noise (mm), tangential to the skin: the paper tuned feature points
+/// by hand on the scan, which is about this accurate.
+pub const LANDMARK_NOISE_MM: f64 = 0.5;
+/// Bumped whenever the generator's output for a given seed changes.
+pub const GENERATOR_VERSION: u32 = 1;
+
+/// Everything that is the same for every subject: the morphable head, its axes of
+/// variation, the reference (undeformed) surface and the scanner.
+pub struct Generator {
+    head: HeadModel,
+    axes: Vec<Axis>,
+    /// The canonical frame's origin in hm08 millimetres (the rest head's box centre).
+    origin: Vector3<f64>,
+    /// The undeformed refined head in the canonical frame: where texture regions live.
+    reference: Mesh,
+    reference_normals: Vec<Vector3<f64>>,
+    reference_landmarks: HashMap<String, Point3<f64>>,
+    landmark_vertices: Vec<(&'static str, u32)>,
+    eye_centres: [Point3<f64>; 2],
+    pub scanner: ScannerConfig,
+}
+
+/// One generated subject, in memory.
+pub struct Subject {
+    pub spec: SubjectSpec,
+    pub attributes: AttributeValues,
+    pub scan: Scan,
+    /// The 86 feature points as a person would tag them (with placement noise).
+    pub landmarks: Vec<(String, Point3<f64>)>,
+    pub truth_surface: Mesh,
+    pub truth_landmarks: Vec<(String, Point3<f64>)>,
+    pub target_weights: Vec<(String, f64)>,
+}
+
+impl Generator {
+    pub fn new(assets: &mut Assets) -> Result<Generator> {
+        let names_by_folder: Vec<(String, Vec<String>)> =
+            LOCAL_FOLDERS.iter().map(|f| (f.to_string(), assets.target_names(f))).collect();
+        let axes = sampling::local_axes(&names_by_folder);
+        let mut targets = sampling::all_macro_names();
+        targets.extend(axes.iter().flat_map(|a| a.sides.iter().flat_map(|(n, p)| [n.clone(), p.clone()])));
+        let head = HeadModel::load(assets, &targets)?;
+        let (lo, hi) = head.coarse_mesh(&head.rest).bounding_box().context("empty head")?;
+        let origin = (lo.coords + hi.coords) / 2.0;
+        let rest: Vec<Point3<f64>> = head.rest.iter().map(|p| p - origin).collect();
+        let reference = head.refine(&rest);
+        let reference_normals = reference.vertex_normals();
+        let mut landmark_vertices = Vec::new();
+        for def in landmarks::FEATURE_POINTS.iter() {
+            let local = head.local(def.vertex).with_context(|| format!("landmark {} (hm08 vertex {}) is not on the head", def.name, def.vertex))?;
+            landmark_vertices.push((def.name, local));
+        }
+        let reference_landmarks = landmark_vertices.iter().map(|&(n, v)| (n.to_string(), reference.positions[v as usize])).collect();
+        let eye_centre = |part: Part| {
+            let pts: Vec<Point3<f64>> = head
+                .polygon_parts()
+                .iter()
+                .zip(head.coarse_mesh(&rest).triangles.iter())
+                .filter(|(p, _)| **p == part)
+                .flat_map(|(_, t)| t.map(|i| rest[i as usize]))
+                .collect();
+            Point3::from(pts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / pts.len().max(1) as f64)
+        };
+        let eye_centres = [eye_centre(Part::LeftEye), eye_centre(Part::RightEye)];
+        let (_, top) = reference.bounding_box().context("empty head")?;
+        let defaults = ScannerConfig::default();
+        let scanner = ScannerConfig { grid: CylinderGrid { top_y: top.y + 12.0, ..defaults.grid }, ..defaults };
+        Ok(Generator { head, axes, origin, reference, reference_normals, reference_landmarks, landmark_vertices, eye_centres, scanner })
+    }
+
+    /// Refined-surface vertex indices of the left and right eyeballs, and of the skin.
+    pub fn vertex_sets(&self) -> ([Vec<u32>; 2], Vec<u32>) {
+        let mut part_of = vec![Part::Skin; self.reference.vertex_count()];
+        for (tri, part) in self.reference.triangles.iter().zip(self.head.refined_parts()) {
+            for &v in tri {
+                if *part != Part::Skin {
+                    part_of[v as usize] = *part;
+                }
+            }
+        }
+        let select = |want: Part| (0..part_of.len() as u32).filter(|&v| part_of[v as usize] == want).collect::<Vec<u32>>();
+        ([select(Part::LeftEye), select(Part::RightEye)], select(Part::Skin))
+    }
+
+    pub fn axes(&self) -> &[Axis] {
+        &self.axes
+    }
+
+    /// Landmarks on the undeformed head, canonical frame (mm).
+    pub fn reference_landmarks(&self) -> &HashMap<String, Point3<f64>> {
+        &self.reference_landmarks
+    }
+
+    /// The subject's true head in the canonical (unposed) frame.
+    pub fn canonical_surface(&self, spec: &SubjectSpec) -> Result<(Mesh, Vec<(String, f64)>)> {
+        let weights = sampling::all_weights(spec);
+        let morphed = self.head.morph(&weights)?;
+        // The macros change stature, which moves the whole head; put every subject's
+        // landmark centroid where the reference head has it, so the scanner sees each
+        // head centred on its axis before the subject's own small pose.
+        let centroid = |points: &mut dyn Iterator<Item = Vector3<f64>>| points.fold(Vector3::zeros(), |a, p| a + p) / self.landmark_vertices.len() as f64;
+        let subject_centre = centroid(&mut self.landmark_vertices.iter().map(|&(_, v)| morphed[v as usize].coords));
+        let reference_centre = centroid(&mut self.landmark_vertices.iter().map(|&(_, v)| self.head.rest[v as usize].coords));
+        let shift = reference_centre - subject_centre - self.origin;
+        let placed: Vec<Point3<f64>> = morphed.into_iter().map(|p| p + shift).collect();
+        Ok((self.head.refine(&placed), weights))
+    }
+
+    pub fn demographics(spec: &SubjectSpec) -> Demographics {
+        Demographics { male: spec.sex == Sex::Male, age: spec.age, ethnic: spec.ethnic_mix }
+    }
+
+    /// Generates one subject: morph, pose, paint, scan.
+    pub fn subject(&self, spec: &SubjectSpec, attributes: Option<AttributeValues>) -> Result<Subject> {
+        let stream = |k: u64| {
+            let mut r = ChaCha8Rng::seed_from_u64(spec.seed);
+            r.set_stream(k);
+            r
+        };
+        let demo = Self::demographics(spec);
+        let attributes = attributes.unwrap_or_else(|| paint::sample_attributes(&demo, &mut stream(1)));
+        let painter = Painter::new(&self.reference_landmarks, &attributes, &demo, spec.seed ^ 0x7061_696e_74)?;
+        let (canonical, target_weights) = self.canonical_surface(spec)?;
+        let pose = spec.pose.isometry();
+        let mut truth_surface = canonical;
+        for p in &mut truth_surface.positions {
+            *p = pose * *p;
+        }
+        let normals = truth_surface.vertex_normals();
+        let mut grid = self.scanner.cast(&truth_surface);
+        self.scanner.drop_unseen(&mut grid, &truth_surface, &normals);
+        let parts = self.head.refined_parts();
+        let scan = self.scanner.assemble(&grid, &mut stream(2), |hit: &Hit| {
+            let tri = truth_surface.triangles[hit.triangle as usize];
+            let reference_point = interpolate(&self.reference.positions, tri, hit.barycentric);
+            let reference_normal = interpolate_vec(&self.reference_normals, tri, hit.barycentric);
+            let albedo = match parts[hit.triangle as usize] {
+                Part::Skin => painter.color(&reference_point, &reference_normal.normalize()),
+                Part::LeftEye => eye_color(&reference_point, &self.eye_centres[0], spec),
+                Part::RightEye => eye_color(&reference_point, &self.eye_centres[1], spec),
+            };
+            // The scanner's lamp sits beside its camera: a little shading is baked in,
+            // as in a real Cyberware colour image.
+            let n = interpolate_vec(&normals, tri, hit.barycentric).normalize();
+            let p = interpolate(&truth_surface.positions, tri, hit.barycentric);
+            let outward = Vector3::new(p.x, 0.0, p.z).normalize();
+            let shade = 0.78 + 0.22 * n.dot(&outward).max(0.0);
+            albedo.map(|c| (c as f64 * shade).round().clamp(0.0, 255.0) as u8)
+        });
+        let truth_landmarks: Vec<(String, Point3<f64>)> =
+            self.landmark_vertices.iter().map(|&(n, v)| (n.to_string(), truth_surface.positions[v as usize])).collect();
+        let mut noise_rng = stream(3);
+        let normal = Normal::new(0.0, LANDMARK_NOISE_MM / 2f64.sqrt()).expect("valid");
+        let landmarks = self
+            .landmark_vertices
+            .iter()
+            .map(|&(n, v)| {
+                let p = truth_surface.positions[v as usize];
+                let nrm = normals[v as usize];
+                let raw = Vector3::new(normal.sample(&mut noise_rng), normal.sample(&mut noise_rng), normal.sample(&mut noise_rng));
+                // Tangential only: a hand-placed point still sits on the skin.
+                (n.to_string(), p + (raw - nrm * raw.dot(&nrm)))
+            })
+            .collect();
+        Ok(Subject { spec: spec.clone(), attributes, scan, landmarks, truth_surface, truth_landmarks, target_weights })
+    }
+}
+
+fn interpolate(values: &[Point3<f64>], tri: [u32; 3], w: [f64; 3]) -> Point3<f64> {
+    Point3::from(values[tri[0] as usize].coords * w[0] + values[tri[1] as usize].coords * w[1] + values[tri[2] as usize].coords * w[2])
+}
+
+fn interpolate_vec(values: &[Vector3<f64>], tri: [u32; 3], w: [f64; 3]) -> Vector3<f64> {
+    values[tri[0] as usize] * w[0] + values[tri[1] as usize] * w[1] + values[tri[2] as usize] * w[2]
+}
+
+/// The visible eyeball: pupil, iris (brown for most, lighter for some Caucasians), and
+/// sclera, by the angle from the eye's forward axis.
+fn eye_color(p: &Point3<f64>, centre: &Point3<f64>, spec: &SubjectSpec) -> [u8; 3] {
+    let d = (p - centre).normalize();
+    let angle = d.z.clamp(-1.0, 1.0).acos().to_degrees();
+    let iris = match (spec.ethnic_mix[2] > 0.85, spec.seed % 3) {
+        (true, 0) => [70, 105, 140],
+        (true, 1) => [95, 110, 70],
+        _ => [70, 45, 25],
+    };
+    if angle < 9.0 {
+        [15, 12, 12]
+    } else if angle < 27.0 {
+        iris
+    } else {
+        [225, 215, 205]
+    }
+}
+
+fn landmarks_json(subject: &str, frame: &str, points: &[(String, Point3<f64>)]) -> serde_json::Value {
+    json!({
+        "subject": subject,
+        "units": "mm",
+        "frame": frame,
+        "landmarks": points.iter().map(|(n, p)| json!({"name": n, "position": [r4(p.x), r4(p.y), r4(p.z)]})).collect::<Vec<_>>(),
+    })
+}
+
+fn r4(x: f64) -> f64 {
+    sampling::round(x, 4)
+}
+
+fn write_json(path: &Path, value: &serde_json::Value) -> Result<()> {
+    let mut bytes = serde_json::to_vec_pretty(value)?;
+    bytes.push(b'\n');
+    std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+impl Subject {
+    /// Writes the subject's folder (scan, texture, landmarks, attributes, subject, truth).
+    pub fn write(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir.join("truth")).with_context(|| format!("creating {}", dir.display()))?;
+        let id = &self.spec.id;
+        self.scan.mesh.write_ply(&dir.join("scan.ply"))?;
+        self.scan.texture.save(dir.join("texture.png")).with_context(|| format!("writing {id} texture"))?;
+        write_json(&dir.join("landmarks.json"), &landmarks_json(id, "scan", &self.landmarks))?;
+        let attributes: serde_json::Map<String, serde_json::Value> = paint::ATTRIBUTES
+            .iter()
+            .zip(&self.attributes.0)
+            .map(|(def, v)| (def.id.to_string(), json!(r4(*v))))
+            .collect();
+        write_json(&dir.join("attributes.json"), &json!({"subject": id, "attributes": attributes}))?;
+        let spec = &self.spec;
+        let weights: serde_json::Map<String, serde_json::Value> =
+            self.target_weights.iter().map(|(n, w)| (n.clone(), json!(sampling::round(*w, 6)))).collect();
+        write_json(
+            &dir.join("subject.json"),
+            &json!({
+                "id": id,
+                "sex": spec.sex,
+                "age": spec.age,
+                "ancestry": spec.ancestry,
+                "ethnic_mix": {"african": spec.ethnic_mix[0], "asian": spec.ethnic_mix[1], "caucasian": spec.ethnic_mix[2]},
+                "makehuman": {"sex": spec.sex_value, "muscle": spec.muscle, "weight": spec.weight},
+                "target_weights": weights,
+                "pose": spec.pose,
+                "seed": spec.seed,
+                "scan": {"points": self.scan.mesh.vertex_count(), "triangles": self.scan.mesh.triangle_count()},
+            }),
+        )?;
+        self.truth_surface.write_ply(&dir.join("truth/surface.ply"))?;
+        write_json(&dir.join("truth/landmarks.json"), &landmarks_json(id, "scan", &self.truth_landmarks))?;
+        Ok(())
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct PopulationOptions {
+    pub count: usize,
+    pub seed: u64,
+    pub out: PathBuf,
+    pub force: bool,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ManifestEntry {
+    pub id: String,
+    pub sex: Sex,
+    pub age: f64,
+    pub ancestry: sampling::Ancestry,
+    pub scan_points: usize,
+}
+
+/// Builds the whole population into `opts.out`. Everything is written into a sibling
+/// temporary folder that is renamed into place only when every subject is complete, so
+/// an interrupted or failed build never leaves a folder that looks finished.
+pub fn build_population(opts: &PopulationOptions) -> Result<Vec<ManifestEntry>> {
+    if opts.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    let out = &opts.out;
+    if out.exists() {
+        if !out.is_dir() {
+            bail!("{} exists and is not a folder", out.display());
+        }
+        let non_empty = std::fs::read_dir(out).with_context(|| format!("cannot read {}", out.display()))?.next().is_some();
+        if non_empty && !opts.force {
+            bail!("{} is not empty: choose another folder or pass --force to replace it", out.display());
+        }
+    }
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    let name = out.file_name().context("output folder has no name")?.to_string_lossy();
+    let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
+    if staging.exists() {
+        std::fs::remove_dir_all(&staging)?;
+    }
+    std::fs::create_dir(&staging).with_context(|| format!("cannot write to {}: check permissions", parent.display()))?;
+    let result = build_into(opts, &staging);
+    match result {
+        Ok(entries) => {
+            if out.exists() {
+                std::fs::remove_dir_all(out).with_context(|| format!("cannot replace {}", out.display()))?;
+            }
+            std::fs::rename(&staging, out).with_context(|| format!("cannot move the finished population to {}", out.display()))?;
+            Ok(entries)
+        }
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&staging);
+            Err(e)
+        }
+    }
+}
+
+fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>> {
+    let wheel = assets::locate_wheel()?;
+    let mut assets = Assets::open(&wheel)?;
+    let generator = Generator::new(&mut assets)?;
+    let specs = sampling::sample_population(opts.count, opts.seed, generator.axes());
+    let entries: Vec<ManifestEntry> = specs
+        .par_iter()
+        .map(|spec| {
+            let subject = generator.subject(spec, None).with_context(|| format!("subject {}", spec.id))?;
+            subject.write(&dir.join(&spec.id)).with_context(|| format!("writing subject {}", spec.id))?;
+            Ok(ManifestEntry { id: spec.id.clone(), sex: spec.sex, age: spec.age, ancestry: spec.ancestry, scan_points: subject.scan.mesh.vertex_count() })
+        })
+        .collect::<Result<_>>()?;
+    let scanner = &generator.scanner;
+    write_json(
+        &dir.join("population.json"),
+        &json!({
+            "generator": {"name": "facesynth population", "version": GENERATOR_VERSION, "assets": assets::WHEEL_REQUIREMENT, "assets_sha256": assets::WHEEL_SHA256},
+            "seed": opts.seed,
+            "count": opts.count,
+            "units": "mm",
+            "scanner": {"columns": scanner.grid.columns, "rows": scanner.grid.rows, "top_y_mm": r4(scanner.grid.top_y), "row_pitch_mm": scanner.grid.row_pitch, "range_noise_mm": scanner.range_noise_mm},
+            "landmark_noise_mm": LANDMARK_NOISE_MM,
+            "subjects": entries,
+        }),
+    )?;
+    Ok(entries)
+}
