@@ -86,7 +86,8 @@ fn angular_span(corners: &[Point3<f64>; 3], step: f64, cols: usize) -> Vec<usize
     angles.sort_by(f64::total_cmp);
     // The covered arc is the complement of the largest gap between corner angles.
     let gaps = [angles[1] - angles[0], angles[2] - angles[1], angles[0] + std::f64::consts::TAU - angles[2]];
-    let (largest, gap) = gaps.iter().enumerate().fold((0, f64::MIN), |acc, (i, &g)| if g > acc.1 { (i, g) } else { acc });
+    let (largest, gap) =
+        gaps.iter().enumerate().fold((0, f64::MIN), |acc, (i, &g)| if g > acc.1 { (i, g) } else { acc });
     if gap < pi {
         return (0..cols).collect();
     }
@@ -103,7 +104,14 @@ fn angular_span(corners: &[Point3<f64>; 3], step: f64, cols: usize) -> Vec<usize
 
 /// Intersection of the horizontal ray at height `y` along angle (sin, cos) with triangle
 /// (a, b, c): the hit's distance from the axis and its barycentric coordinates.
-fn intersect_radial(a: &Point3<f64>, b: &Point3<f64>, c: &Point3<f64>, sin: f64, cos: f64, y: f64) -> Option<(f64, [f64; 3])> {
+fn intersect_radial(
+    a: &Point3<f64>,
+    b: &Point3<f64>,
+    c: &Point3<f64>,
+    sin: f64,
+    cos: f64,
+    y: f64,
+) -> Option<(f64, [f64; 3])> {
     // Möller–Trumbore with the origin on the axis and the direction outwards, so the
     // ray parameter is the radius itself (hits behind the axis have t < 0).
     let origin = Point3::new(0.0, y, 0.0);

@@ -37,6 +37,9 @@ enum Command {
         /// Also write the report to this file.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Also render a contact sheet of the first 16 subjects to this PNG.
+        #[arg(long)]
+        sheet: Option<PathBuf>,
     },
     /// Render a mesh (PLY) front and profile to a PNG, shaded or textured.
     Render {
@@ -79,7 +82,10 @@ fn run(command: Command) -> Result<()> {
             );
             Ok(())
         }
-        Command::PopulationReport { dir, out } => {
+        Command::PopulationReport { dir, out, sheet } => {
+            if let Some(sheet) = sheet {
+                population::contact_sheet(&dir, 16, 256)?.save(&sheet).with_context(|| format!("writing {}", sheet.display()))?;
+            }
             let mut assets = assets::Assets::open_default()?;
             let generator = population::Generator::new(&mut assets)?;
             let (eyes, skin) = generator.vertex_sets();
@@ -94,7 +100,9 @@ fn run(command: Command) -> Result<()> {
         Command::Render { mesh, texture, out, size } => {
             let mesh = Mesh::read_ply(&mesh)?;
             let texture = texture
-                .map(|t| image::open(&t).map(|i| i.to_rgb8()).with_context(|| format!("reading texture {}", t.display())))
+                .map(|t| {
+                    image::open(&t).map(|i| i.to_rgb8()).with_context(|| format!("reading texture {}", t.display()))
+                })
                 .transpose()?;
             let opts = render::RenderOptions { height: size, textured: texture.is_some(), ..Default::default() };
             let img = render::render_front_and_profile(&mesh, texture.as_ref(), &opts);

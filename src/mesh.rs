@@ -57,16 +57,15 @@ impl Mesh {
     /// Axis-aligned bounding box (min, max); `None` for an empty mesh.
     pub fn bounding_box(&self) -> Option<(Point3<f64>, Point3<f64>)> {
         let first = *self.positions.first()?;
-        Some(self.positions.iter().fold((first, first), |(lo, hi), p| {
-            (lo.inf(p), hi.sup(p))
-        }))
+        Some(self.positions.iter().fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p))))
     }
 
     /// Checks indices and texture-coordinate count; the formats' readers call this so a
     /// corrupt file is refused at the door rather than panicking later.
     pub fn validate(&self) -> Result<()> {
         let n = self.positions.len();
-        if let Some((t, tri)) = self.triangles.iter().enumerate().find(|(_, tri)| tri.iter().any(|&i| i as usize >= n)) {
+        if let Some((t, tri)) = self.triangles.iter().enumerate().find(|(_, tri)| tri.iter().any(|&i| i as usize >= n))
+        {
             bail!("triangle {t} refers to vertex {:?} but the mesh has {n} vertices", tri);
         }
         if let Some(uvs) = &self.uvs {
@@ -165,8 +164,12 @@ impl Mesh {
                 }
                 ["element", other, _] => bail!("unsupported PLY element '{other}'"),
                 ["property", "float", name] if current == "vertex" => vertex_props.push(name.to_string()),
-                ["property", ty, _] if current == "vertex" => bail!("unsupported vertex property type '{ty}' (float only)"),
-                ["property", "list", "uchar", ty @ ("int" | "uint"), "vertex_indices" | "vertex_index"] if current == "face" => {
+                ["property", ty, _] if current == "vertex" => {
+                    bail!("unsupported vertex property type '{ty}' (float only)")
+                }
+                ["property", "list", "uchar", ty @ ("int" | "uint"), "vertex_indices" | "vertex_index"]
+                    if current == "face" =>
+                {
                     face_index_type = Some(ty.to_string())
                 }
                 ["property", ..] if current == "face" => bail!("unsupported face property '{l}'"),

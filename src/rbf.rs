@@ -62,7 +62,12 @@ impl Rbf {
     /// matching row of `values` exactly. With `affine`, the weights are also orthogonal
     /// to the affine functions (eq. 2: Σ w_j = 0, Σ w_j v_jᵀ = 0) so that the affine part
     /// carries the global rotation, scale and translation.
-    pub fn fit(kernel: Kernel, centres: DMatrix<f64>, values: &DMatrix<f64>, affine: bool) -> std::result::Result<Rbf, RbfError> {
+    pub fn fit(
+        kernel: Kernel,
+        centres: DMatrix<f64>,
+        values: &DMatrix<f64>,
+        affine: bool,
+    ) -> std::result::Result<Rbf, RbfError> {
         let (n, d) = centres.shape();
         let k = values.ncols();
         assert_eq!(values.nrows(), n, "one value row per centre");
@@ -107,7 +112,8 @@ impl Rbf {
         let xv = DVector::from_column_slice(x);
         DVector::from_iterator(
             self.centres.nrows(),
-            (0..self.centres.nrows()).map(|j| self.kernel.phi((self.centres.row(j).transpose() - &xv).norm(), self.rho[j])),
+            (0..self.centres.nrows())
+                .map(|j| self.kernel.phi((self.centres.row(j).transpose() - &xv).norm(), self.rho[j])),
         )
     }
 
@@ -196,7 +202,11 @@ mod tests {
                     let got = rbf.eval(&x);
                     for c in 0..3 {
                         let want = values[(i, c)];
-                        assert!((got[c] - want).abs() <= 1e-6 * want.abs().max(1.0), "{kernel:?} {affine}: {} vs {want}", got[c]);
+                        assert!(
+                            (got[c] - want).abs() <= 1e-6 * want.abs().max(1.0),
+                            "{kernel:?} {affine}: {} vs {want}",
+                            got[c]
+                        );
                     }
                 }
             }

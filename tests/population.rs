@@ -47,14 +47,26 @@ fn a_small_population_is_complete_deterministic_and_seed_dependent() {
     }
     let listing = files(&a);
     for id in ["S001", "S002", "S003"] {
-        for f in ["scan.ply", "texture.png", "landmarks.json", "attributes.json", "subject.json", "truth/surface.ply", "truth/landmarks.json"] {
+        for f in [
+            "scan.ply",
+            "texture.png",
+            "landmarks.json",
+            "attributes.json",
+            "subject.json",
+            "truth/surface.ply",
+            "truth/landmarks.json",
+        ] {
             assert!(listing.contains(&Path::new(id).join(f)), "{id}/{f} missing");
         }
     }
     assert!(listing.contains(&PathBuf::from("population.json")));
     assert_eq!(listing, files(&b));
     for f in &listing {
-        assert!(std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(), "{} differs between two runs with one seed", f.display());
+        assert!(
+            std::fs::read(a.join(f)).unwrap() == std::fs::read(b.join(f)).unwrap(),
+            "{} differs between two runs with one seed",
+            f.display()
+        );
     }
     let scan_a = std::fs::read(a.join("S001/scan.ply")).unwrap();
     let scan_c = std::fs::read(c.join("S001/scan.ply")).unwrap();
@@ -78,7 +90,11 @@ fn a_small_population_is_complete_deterministic_and_seed_dependent() {
     }
     for l in lm["landmarks"].as_array().unwrap() {
         let p: [f64; 3] = serde_json::from_value(l["position"].clone()).unwrap();
-        let nearest = truth.positions.iter().map(|q| ((q.x - p[0]).powi(2) + (q.y - p[1]).powi(2) + (q.z - p[2]).powi(2)).sqrt()).fold(f64::MAX, f64::min);
+        let nearest = truth
+            .positions
+            .iter()
+            .map(|q| ((q.x - p[0]).powi(2) + (q.y - p[1]).powi(2) + (q.z - p[2]).powi(2)).sqrt())
+            .fold(f64::MAX, f64::min);
         assert!(nearest < 3.0, "{} is {nearest:.2} mm from the surface", l["name"]);
     }
 }
@@ -111,6 +127,10 @@ fn bad_requests_are_refused_with_a_clear_message_and_leave_nothing_behind() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("SHA-256") && err.lines().count() == 1, "{err}");
     assert!(!tmp.path().join("pop").exists());
-    let leftovers: Vec<_> = std::fs::read_dir(tmp.path()).unwrap().map(|e| e.unwrap().file_name()).filter(|n| n.to_string_lossy().contains("partial")).collect();
+    let leftovers: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .filter(|n| n.to_string_lossy().contains("partial"))
+        .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
 }

@@ -12,9 +12,15 @@ use crate::mesh::Mesh;
 
 /// MakeHuman stores decimetres; everything downstream is millimetres.
 pub const MM_PER_MAKEHUMAN_UNIT: f64 = 100.0;
+/// hm08's head is about 12 % smaller than adult norms (face height n–gn 108 mm against
+/// 127, zy–zy 122 against 137, p–p 56 against 63; see `population-report`), so the
+/// generator scales it uniformly, rest shape and targets alike.
+pub const SIZE_CALIBRATION: f64 = 1.13;
+const MM_PER_UNIT: f64 = MM_PER_MAKEHUMAN_UNIT * SIZE_CALIBRATION;
 /// Faces with every vertex above this height (decimetres, hm08 rest pose) form the head.
-/// It sits about 4 cm below the chin, so the scan keeps a short neck as a Cyberware does.
-const NECK_CUT_Y: f64 = 6.35;
+/// The chin's lower border is at about 6.2 and the trapezius starts below 5.85, so the
+/// scan keeps a short neck, as a Cyberware head scan does.
+const NECK_CUT_Y: f64 = 5.92;
 /// Catmull–Clark levels for the true surface: two make the 5 mm hm08 quads about 1.2 mm,
 /// finer than the scanner's 1.7 mm angular step, so the range image sees no facets.
 pub const SUBDIVISION_LEVELS: usize = 2;
@@ -104,10 +110,7 @@ impl HeadModel {
             polygons.push(local);
             polygon_part.push(part);
         }
-        let rest = hm08_index
-            .iter()
-            .map(|&v| Point3::from(obj.positions[v as usize].coords * MM_PER_MAKEHUMAN_UNIT))
-            .collect();
+        let rest = hm08_index.iter().map(|&v| Point3::from(obj.positions[v as usize].coords * MM_PER_UNIT)).collect();
         let (levels, refined_triangles, refined_part) = build_levels(hm08_index.len(), &polygons, &polygon_part)?;
         let mut targets = HashMap::new();
         for name in target_names {
@@ -115,12 +118,22 @@ impl HeadModel {
                 .target(name)?
                 .into_iter()
                 .filter_map(|(v, d): (u32, [f32; 3])| {
-                    local_index.get(&v).map(|&l| (l, Vector3::new(d[0] as f64, d[1] as f64, d[2] as f64) * MM_PER_MAKEHUMAN_UNIT))
+                    local_index.get(&v).map(|&l| (l, Vector3::new(d[0] as f64, d[1] as f64, d[2] as f64) * MM_PER_UNIT))
                 })
                 .collect();
             targets.insert(name.clone(), sparse);
         }
-        Ok(HeadModel { hm08_index, rest, polygons, polygon_part, levels, refined_triangles, refined_part, local_index, targets })
+        Ok(HeadModel {
+            hm08_index,
+            rest,
+            polygons,
+            polygon_part,
+            levels,
+            refined_triangles,
+            refined_part,
+            local_index,
+            targets,
+        })
     }
 
     /// Head-local index of an hm08 vertex, if the head uses it.
@@ -179,7 +192,10 @@ impl HeadModel {
 /// Precomputes `SUBDIVISION_LEVELS` Catmull–Clark levels as stencils on the previous
 /// level, and the final triangles. Boundary edges (the neck, the eyeball rims) use the
 /// standard crease rules so the open border stays put instead of shrinking.
-fn build_levels(vertex_count: usize, polygons: &[Vec<u32>], parts: &[Part]) -> Result<(Vec<Level>, Vec<[u32; 3]>, Vec<Part>)> {
+/// The refinement levels, the final triangles and the part of each.
+type Refinement = (Vec<Level>, Vec<[u32; 3]>, Vec<Part>);
+
+fn build_levels(vertex_count: usize, polygons: &[Vec<u32>], parts: &[Part]) -> Result<Refinement> {
     let mut levels = Vec::new();
     let mut n = vertex_count;
     let mut faces: Vec<Vec<u32>> = polygons.to_vec();
@@ -327,8 +343,11 @@ mod tests {
         let (level, faces, _, n) = catmull_clark(8, &cube, &parts).unwrap();
         assert_eq!(n, 8 + 6 + 12);
         assert_eq!(faces.len(), 24);
-        let corners: Vec<Point3<f64>> =
-            (0..8).map(|i| Point3::new((i & 1) as f64 * 2.0 - 1.0, (i >> 1 & 1) as f64 * 2.0 - 1.0, (i >> 2) as f64 * 2.0 - 1.0)).collect();
+        let corners: Vec<Point3<f64>> = (0..8)
+            .map(|i| {
+                Point3::new((i & 1) as f64 * 2.0 - 1.0, (i >> 1 & 1) as f64 * 2.0 - 1.0, (i >> 2) as f64 * 2.0 - 1.0)
+            })
+            .collect();
         let refined = level.apply(&corners);
         // The classic result: a cube corner (±1,±1,±1) moves to ±5/9.
         assert!((refined[0].x + 5.0 / 9.0).abs() < 1e-12, "{}", refined[0]);

@@ -29,6 +29,7 @@
 //!   targets (cheek-bones, forehead-temple, head-square), the jaw line is the
 //!   edge loop gn..go, split by arc length;
 //! * every point was checked visually on front/profile renders.
+//!
 //! Bilateral points: the left vertex was chosen, the right one is its partner
 //! in `hm08.mirror`, so the pairs are exact mirror images.
 //!
@@ -70,25 +71,55 @@ const fn lm(
     appendix_a: bool,
     description: &'static str,
 ) -> LandmarkDef {
-    LandmarkDef {
-        name,
-        vertex,
-        group,
-        appendix_a,
-        description,
-    }
+    LandmarkDef { name, vertex, group, appendix_a, description }
 }
 
 use FeatureGroup::{Chin, Eyes, Mouth, Nose, Other};
 
 /// The 86 feature points, in a fixed order (left before right for each pair).
 pub const FEATURE_POINTS: [LandmarkDef; 86] = [
-    lm("sci_l", 7002, Other, true, "superciliare: highest point of the upper margin of the middle of the eyebrow (left)"),
-    lm("sci_r", 229, Other, true, "superciliare: highest point of the upper margin of the middle of the eyebrow (right)"),
-    lm("fz_l", 6987, Eyes, true, "frontozygomaticus: most lateral point of the frontozygomatic suture (lateral orbital rim) (left)"),
-    lm("fz_r", 212, Eyes, true, "frontozygomaticus: most lateral point of the frontozygomatic suture (lateral orbital rim) (right)"),
-    lm("ft_l", 11803, Other, true, "frontotemporale: most medial point on the temporal crest of the frontal bone (left)"),
-    lm("ft_r", 5191, Other, true, "frontotemporale: most medial point on the temporal crest of the frontal bone (right)"),
+    lm(
+        "sci_l",
+        7002,
+        Other,
+        true,
+        "superciliare: highest point of the upper margin of the middle of the eyebrow (left)",
+    ),
+    lm(
+        "sci_r",
+        229,
+        Other,
+        true,
+        "superciliare: highest point of the upper margin of the middle of the eyebrow (right)",
+    ),
+    lm(
+        "fz_l",
+        6987,
+        Eyes,
+        true,
+        "frontozygomaticus: most lateral point of the frontozygomatic suture (lateral orbital rim) (left)",
+    ),
+    lm(
+        "fz_r",
+        212,
+        Eyes,
+        true,
+        "frontozygomaticus: most lateral point of the frontozygomatic suture (lateral orbital rim) (right)",
+    ),
+    lm(
+        "ft_l",
+        11803,
+        Other,
+        true,
+        "frontotemporale: most medial point on the temporal crest of the frontal bone (left)",
+    ),
+    lm(
+        "ft_r",
+        5191,
+        Other,
+        true,
+        "frontotemporale: most medial point on the temporal crest of the frontal bone (right)",
+    ),
     lm("en_l", 7821, Eyes, true, "endocanthion: inner eye corner (medial commissure of the lid margins) (left)"),
     lm("en_r", 1129, Eyes, true, "endocanthion: inner eye corner (medial commissure of the lid margins) (right)"),
     lm("ex_l", 7754, Eyes, true, "exocanthion: outer eye corner (left)"),
@@ -97,16 +128,40 @@ pub const FEATURE_POINTS: [LandmarkDef; 86] = [
     lm("ps_r", 1056, Eyes, true, "palpebrale superius: highest point of the upper eyelid margin (right)"),
     lm("pi_l", 7761, Eyes, true, "palpebrale inferius: lowest point of the lower eyelid margin (left)"),
     lm("pi_r", 1069, Eyes, true, "palpebrale inferius: lowest point of the lower eyelid margin (right)"),
-    lm("mf_l", 6888, Nose, true, "maxillofrontale: side of the nasal root on the medial orbital rim, above-medial to en (left)"),
-    lm("mf_r", 104, Nose, true, "maxillofrontale: side of the nasal root on the medial orbital rim, above-medial to en (right)"),
-    lm("sbal_l", 7119, Nose, true, "subalare: lower margin of the ala base where it meets the upper-lip skin (left)"),
-    lm("sbal_r", 358, Nose, true, "subalare: lower margin of the ala base where it meets the upper-lip skin (right)"),
+    lm(
+        "mf_l",
+        6888,
+        Nose,
+        true,
+        "maxillofrontale: side of the nasal root on the medial orbital rim, above-medial to en (left)",
+    ),
+    lm(
+        "mf_r",
+        104,
+        Nose,
+        true,
+        "maxillofrontale: side of the nasal root on the medial orbital rim, above-medial to en (right)",
+    ),
+    lm("sbal_l", 7054, Nose, true, "subalare: lower margin of the ala base where it meets the upper-lip skin (left)"),
+    lm("sbal_r", 285, Nose, true, "subalare: lower margin of the ala base where it meets the upper-lip skin (right)"),
     lm("al_l", 11669, Nose, true, "alare: most lateral point of the ala (left)"),
     lm("al_r", 5051, Nose, true, "alare: most lateral point of the ala (right)"),
     lm("ch_l", 7188, Mouth, true, "cheilion: mouth corner (left)"),
     lm("ch_r", 428, Mouth, true, "cheilion: mouth corner (right)"),
-    lm("cph_l", 7215, Mouth, true, "crista philtri: philtrum ridge point on the upper vermilion border (Cupid's bow peak) (left)"),
-    lm("cph_r", 456, Mouth, true, "crista philtri: philtrum ridge point on the upper vermilion border (Cupid's bow peak) (right)"),
+    lm(
+        "cph_l",
+        7215,
+        Mouth,
+        true,
+        "crista philtri: philtrum ridge point on the upper vermilion border (Cupid's bow peak) (left)",
+    ),
+    lm(
+        "cph_r",
+        456,
+        Mouth,
+        true,
+        "crista philtri: philtrum ridge point on the upper vermilion border (Cupid's bow peak) (right)",
+    ),
     lm("ls_lat_l", 11956, Mouth, true, "labiale superius lateralis: upper vermilion border directly below sbal (left)"),
     lm("ls_lat_r", 5354, Mouth, true, "labiale superius lateralis: upper vermilion border directly below sbal (right)"),
     lm("go_l", 7460, Chin, true, "gonion: most lateral point of the mandible angle (left)"),
@@ -181,12 +236,9 @@ mod tests {
     use super::*;
     use std::collections::HashSet;
 
-    const APPENDIX_A_BILATERAL: [&str; 15] = [
-        "sci", "fz", "ft", "en", "ex", "ps", "pi", "mf", "sbal", "al", "ch", "cph", "ls_lat", "go",
-        "go_lat",
-    ];
-    const APPENDIX_A_MIDLINE: [&str; 10] =
-        ["n", "se", "prn", "sn", "ls", "li", "sto", "sl", "pg", "gn"];
+    const APPENDIX_A_BILATERAL: [&str; 15] =
+        ["sci", "fz", "ft", "en", "ex", "ps", "pi", "mf", "sbal", "al", "ch", "cph", "ls_lat", "go", "go_lat"];
+    const APPENDIX_A_MIDLINE: [&str; 10] = ["n", "se", "prn", "sn", "ls", "li", "sto", "sl", "pg", "gn"];
 
     #[test]
     fn names_are_unique() {

@@ -23,11 +23,11 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use crate::assets::{self, Assets};
+use crate::cylinder::{CylinderGrid, Hit};
 use crate::mesh::Mesh;
 use head::{HeadModel, Part};
 use paint::{AttributeValues, Demographics, Painter};
 use sampling::{Axis, Sex, SubjectSpec};
-use crate::cylinder::{CylinderGrid, Hit};
 use scanner::{Scan, ScannerConfig};
 
 /// Folders of face targets sampled for local variation (design §2).
@@ -35,6 +35,11 @@ const LOCAL_FOLDERS: [&str; 9] = ["eyes", "eyebrows", "nose", "mouth", "chin", "
 /// Landmark placement noise (mm), tangential to the skin: the paper tuned feature points
 /// by hand on the scan, which is about this accurate.
 pub const LANDMARK_NOISE_MM: f64 = 0.5;
+/// Mixed into a subject's seed for its painter, so texture randomness is independent of
+/// the other streams drawn from the same seed.
+const PAINT_STREAM: u64 = 0x7061_696e_7400;
+/// See [`Generator::canonical_surface`].
+const FEMALE_SIZE_CORRECTION: f64 = 0.015;
 /// Bumped whenever the generator's output for a given seed changes.
 pub const GENERATOR_VERSION: u32 = 1;
 
@@ -81,25 +86,39 @@ impl Generator {
         let reference_normals = reference.vertex_normals();
         let mut landmark_vertices = Vec::new();
         for def in landmarks::FEATURE_POINTS.iter() {
-            let local = head.local(def.vertex).with_context(|| format!("landmark {} (hm08 vertex {}) is not on the head", def.name, def.vertex))?;
+            let local = head
+                .local(def.vertex)
+                .with_context(|| format!("landmark {} (hm08 vertex {}) is not on the head", def.name, def.vertex))?;
             landmark_vertices.push((def.name, local));
         }
-        let reference_landmarks = landmark_vertices.iter().map(|&(n, v)| (n.to_string(), reference.positions[v as usize])).collect();
-        let eye_centre = |part: Part| {
-            let pts: Vec<Point3<f64>> = head
-                .polygon_parts()
-                .iter()
-                .zip(head.coarse_mesh(&rest).triangles.iter())
-                .filter(|(p, _)| **p == part)
-                .flat_map(|(_, t)| t.map(|i| rest[i as usize]))
-                .collect();
-            Point3::from(pts.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / pts.len().max(1) as f64)
-        };
-        let eye_centres = [eye_centre(Part::LeftEye), eye_centre(Part::RightEye)];
-        let (_, top) = reference.bounding_box().context("empty head")?;
+        let reference_landmarks =
+            landmark_vertices.iter().map(|&(n, v)| (n.to_string(), reference.positions[v as usize])).collect();
+        let (bottom, top) = reference.bounding_box().context("empty head")?;
         let defaults = ScannerConfig::default();
-        let scanner = ScannerConfig { grid: CylinderGrid { top_y: top.y + 12.0, ..defaults.grid }, ..defaults };
-        Ok(Generator { head, axes, origin, reference, reference_normals, reference_landmarks, landmark_vertices, eye_centres, scanner })
+        // The head sits in the middle of the scanner's field.
+        let field = defaults.grid.rows as f64 * defaults.grid.row_pitch;
+        let top_y = (top.y + bottom.y) / 2.0 + field / 2.0;
+        let scanner = ScannerConfig { grid: CylinderGrid { top_y, ..defaults.grid }, ..defaults };
+        let mut generator = Generator {
+            head,
+            axes,
+            origin,
+            reference,
+            reference_normals,
+            reference_landmarks,
+            landmark_vertices,
+            eye_centres: [Point3::origin(); 2],
+            scanner,
+        };
+        let (eyes, _) = generator.vertex_sets();
+        let centre = |verts: &[u32]| {
+            Point3::from(
+                verts.iter().fold(Vector3::zeros(), |a, &v| a + generator.reference.positions[v as usize].coords)
+                    / verts.len().max(1) as f64,
+            )
+        };
+        generator.eye_centres = [centre(&eyes[0]), centre(&eyes[1])];
+        Ok(generator)
     }
 
     /// Refined-surface vertex indices of the left and right eyeballs, and of the skin.
@@ -112,7 +131,8 @@ impl Generator {
                 }
             }
         }
-        let select = |want: Part| (0..part_of.len() as u32).filter(|&v| part_of[v as usize] == want).collect::<Vec<u32>>();
+        let select =
+            |want: Part| (0..part_of.len() as u32).filter(|&v| part_of[v as usize] == want).collect::<Vec<u32>>();
         ([select(Part::LeftEye), select(Part::RightEye)], select(Part::Skin))
     }
 
@@ -132,11 +152,19 @@ impl Generator {
         // The macros change stature, which moves the whole head; put every subject's
         // landmark centroid where the reference head has it, so the scanner sees each
         // head centred on its axis before the subject's own small pose.
-        let centroid = |points: &mut dyn Iterator<Item = Vector3<f64>>| points.fold(Vector3::zeros(), |a, p| a + p) / self.landmark_vertices.len() as f64;
+        let centroid = |points: &mut dyn Iterator<Item = Vector3<f64>>| {
+            points.fold(Vector3::zeros(), |a, p| a + p) / self.landmark_vertices.len() as f64
+        };
         let subject_centre = centroid(&mut self.landmark_vertices.iter().map(|&(_, v)| morphed[v as usize].coords));
-        let reference_centre = centroid(&mut self.landmark_vertices.iter().map(|&(_, v)| self.head.rest[v as usize].coords));
-        let shift = reference_centre - subject_centre - self.origin;
-        let placed: Vec<Point3<f64>> = morphed.into_iter().map(|p| p + shift).collect();
+        let reference_centre =
+            centroid(&mut self.landmark_vertices.iter().map(|&(_, v)| self.head.rest[v as usize].coords));
+        // MakeHuman's female macros shrink the face some 1–2 % more than the norms' sex
+        // difference (n–gn, zy–zy, eu–eu in `population-report`); undo that part.
+        let scale = 1.0 + FEMALE_SIZE_CORRECTION * (1.0 - spec.sex_value);
+        let placed: Vec<Point3<f64>> = morphed
+            .into_iter()
+            .map(|p| Point3::from(reference_centre - self.origin + (p.coords - subject_centre) * scale))
+            .collect();
         Ok((self.head.refine(&placed), weights))
     }
 
@@ -153,7 +181,7 @@ impl Generator {
         };
         let demo = Self::demographics(spec);
         let attributes = attributes.unwrap_or_else(|| paint::sample_attributes(&demo, &mut stream(1)));
-        let painter = Painter::new(&self.reference_landmarks, &attributes, &demo, spec.seed ^ 0x7061_696e_74)?;
+        let painter = Painter::new(&self.reference_landmarks, &attributes, &demo, spec.seed ^ PAINT_STREAM)?;
         let (canonical, target_weights) = self.canonical_surface(spec)?;
         let pose = spec.pose.isometry();
         let mut truth_surface = canonical;
@@ -191,7 +219,11 @@ impl Generator {
             .map(|&(n, v)| {
                 let p = truth_surface.positions[v as usize];
                 let nrm = normals[v as usize];
-                let raw = Vector3::new(normal.sample(&mut noise_rng), normal.sample(&mut noise_rng), normal.sample(&mut noise_rng));
+                let raw = Vector3::new(
+                    normal.sample(&mut noise_rng),
+                    normal.sample(&mut noise_rng),
+                    normal.sample(&mut noise_rng),
+                );
                 // Tangential only: a hand-placed point still sits on the skin.
                 (n.to_string(), p + (raw - nrm * raw.dot(&nrm)))
             })
@@ -201,7 +233,11 @@ impl Generator {
 }
 
 fn interpolate(values: &[Point3<f64>], tri: [u32; 3], w: [f64; 3]) -> Point3<f64> {
-    Point3::from(values[tri[0] as usize].coords * w[0] + values[tri[1] as usize].coords * w[1] + values[tri[2] as usize].coords * w[2])
+    Point3::from(
+        values[tri[0] as usize].coords * w[0]
+            + values[tri[1] as usize].coords * w[1]
+            + values[tri[2] as usize].coords * w[2],
+    )
 }
 
 fn interpolate_vec(values: &[Vector3<f64>], tri: [u32; 3], w: [f64; 3]) -> Vector3<f64> {
@@ -313,7 +349,8 @@ pub fn build_population(opts: &PopulationOptions) -> Result<Vec<ManifestEntry>> 
         if !out.is_dir() {
             bail!("{} exists and is not a folder", out.display());
         }
-        let non_empty = std::fs::read_dir(out).with_context(|| format!("cannot read {}", out.display()))?.next().is_some();
+        let non_empty =
+            std::fs::read_dir(out).with_context(|| format!("cannot read {}", out.display()))?.next().is_some();
         if non_empty && !opts.force {
             bail!("{} is not empty: choose another folder or pass --force to replace it", out.display());
         }
@@ -325,14 +362,16 @@ pub fn build_population(opts: &PopulationOptions) -> Result<Vec<ManifestEntry>> 
     if staging.exists() {
         std::fs::remove_dir_all(&staging)?;
     }
-    std::fs::create_dir(&staging).with_context(|| format!("cannot write to {}: check permissions", parent.display()))?;
+    std::fs::create_dir(&staging)
+        .with_context(|| format!("cannot write to {}: check permissions", parent.display()))?;
     let result = build_into(opts, &staging);
     match result {
         Ok(entries) => {
             if out.exists() {
                 std::fs::remove_dir_all(out).with_context(|| format!("cannot replace {}", out.display()))?;
             }
-            std::fs::rename(&staging, out).with_context(|| format!("cannot move the finished population to {}", out.display()))?;
+            std::fs::rename(&staging, out)
+                .with_context(|| format!("cannot move the finished population to {}", out.display()))?;
             Ok(entries)
         }
         Err(e) => {
@@ -352,7 +391,13 @@ fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>
         .map(|spec| {
             let subject = generator.subject(spec, None).with_context(|| format!("subject {}", spec.id))?;
             subject.write(&dir.join(&spec.id)).with_context(|| format!("writing subject {}", spec.id))?;
-            Ok(ManifestEntry { id: spec.id.clone(), sex: spec.sex, age: spec.age, ancestry: spec.ancestry, scan_points: subject.scan.mesh.vertex_count() })
+            Ok(ManifestEntry {
+                id: spec.id.clone(),
+                sex: spec.sex,
+                age: spec.age,
+                ancestry: spec.ancestry,
+                scan_points: subject.scan.mesh.vertex_count(),
+            })
         })
         .collect::<Result<_>>()?;
     let scanner = &generator.scanner;
@@ -370,3 +415,29 @@ fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>
     )?;
     Ok(entries)
 }
+
+/// A contact sheet of the first `count` subjects of a population folder: each scan,
+/// textured, front and profile (for `docs/population.png`).
+pub fn contact_sheet(dir: &Path, count: usize, tile_height: u32) -> Result<image::RgbImage> {
+    let manifest: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("population.json")).with_context(|| format!("{} has no population.json", dir.display()))?,
+    )?;
+    let ids: Vec<String> = manifest["subjects"]
+        .as_array()
+        .context("population.json has no subjects")?
+        .iter()
+        .take(count)
+        .filter_map(|s| s["id"].as_str().map(str::to_string))
+        .collect();
+    let opts = crate::render::RenderOptions { height: tile_height, textured: true, ..Default::default() };
+    let tiles = ids
+        .par_iter()
+        .map(|id| {
+            let scan = Mesh::read_ply(&dir.join(id).join("scan.ply"))?;
+            let texture = image::open(dir.join(id).join("texture.png"))?.to_rgb8();
+            Ok(crate::render::render_front_and_profile(&scan, Some(&texture), &opts))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(crate::render::contact_sheet(&tiles, 4, 4, [255, 255, 255]))
+}
+

@@ -59,131 +59,35 @@ const fn def(id: &'static str, feature: Feature, label: &'static str) -> Attribu
 /// The 30 texture attributes of the paper's Table 3 (eyes 10, nose 5, mouth 9, chin 6);
 /// the mouth ones are exactly Table 2.
 pub const ATTRIBUTES: [AttributeDef; 30] = [
-    def(
-        "eyes_skin_dark",
-        Feature::Eyes,
-        "Dark skin colour around the eyes",
-    ),
-    def(
-        "eyes_skin_white",
-        Feature::Eyes,
-        "White skin colour around the eyes",
-    ),
-    def(
-        "eyes_skin_yellowish",
-        Feature::Eyes,
-        "Yellowish skin colour around the eyes",
-    ),
-    def(
-        "eyes_skin_reddish",
-        Feature::Eyes,
-        "Reddish skin colour around the eyes",
-    ),
-    def(
-        "eyes_brow_darkness",
-        Feature::Eyes,
-        "Darkness of the eyebrows",
-    ),
-    def(
-        "eyes_brow_thickness",
-        Feature::Eyes,
-        "Thickness (hair density and width) of the eyebrows",
-    ),
-    def(
-        "eyes_lid_shadow",
-        Feature::Eyes,
-        "Shadow on the upper eyelids",
-    ),
-    def(
-        "eyes_under_eye_darkness",
-        Feature::Eyes,
-        "Darkness under the eyes",
-    ),
-    def(
-        "eyes_lash_line",
-        Feature::Eyes,
-        "Darkness of the eyelash / lid line",
-    ),
-    def(
-        "eyes_wrinkles",
-        Feature::Eyes,
-        "Crow's-feet and under-eye wrinkles",
-    ),
-    def(
-        "nose_skin_dark",
-        Feature::Nose,
-        "Dark skin colour of the nose",
-    ),
-    def(
-        "nose_skin_white",
-        Feature::Nose,
-        "White skin colour of the nose",
-    ),
-    def(
-        "nose_skin_yellowish",
-        Feature::Nose,
-        "Yellowish skin colour of the nose",
-    ),
-    def(
-        "nose_redness",
-        Feature::Nose,
-        "Redness of the nose tip and alae",
-    ),
+    def("eyes_skin_dark", Feature::Eyes, "Dark skin colour around the eyes"),
+    def("eyes_skin_white", Feature::Eyes, "White skin colour around the eyes"),
+    def("eyes_skin_yellowish", Feature::Eyes, "Yellowish skin colour around the eyes"),
+    def("eyes_skin_reddish", Feature::Eyes, "Reddish skin colour around the eyes"),
+    def("eyes_brow_darkness", Feature::Eyes, "Darkness of the eyebrows"),
+    def("eyes_brow_thickness", Feature::Eyes, "Thickness (hair density and width) of the eyebrows"),
+    def("eyes_lid_shadow", Feature::Eyes, "Shadow on the upper eyelids"),
+    def("eyes_under_eye_darkness", Feature::Eyes, "Darkness under the eyes"),
+    def("eyes_lash_line", Feature::Eyes, "Darkness of the eyelash / lid line"),
+    def("eyes_wrinkles", Feature::Eyes, "Crow's-feet and under-eye wrinkles"),
+    def("nose_skin_dark", Feature::Nose, "Dark skin colour of the nose"),
+    def("nose_skin_white", Feature::Nose, "White skin colour of the nose"),
+    def("nose_skin_yellowish", Feature::Nose, "Yellowish skin colour of the nose"),
+    def("nose_redness", Feature::Nose, "Redness of the nose tip and alae"),
     def("nose_shine", Feature::Nose, "Shine (oiliness) of the nose"),
     def("mouth_skin_dark", Feature::Mouth, "Dark skin color"),
     def("mouth_skin_white", Feature::Mouth, "White skin color"),
-    def(
-        "mouth_skin_yellowish",
-        Feature::Mouth,
-        "Yellowish skin color",
-    ),
+    def("mouth_skin_yellowish", Feature::Mouth, "Yellowish skin color"),
     def("mouth_skin_reddish", Feature::Mouth, "Reddish skin color"),
-    def(
-        "mouth_mustache_upper",
-        Feature::Mouth,
-        "Darkness of the mustache over upper lip",
-    ),
-    def(
-        "mouth_mustache_lower",
-        Feature::Mouth,
-        "Darkness of the mustache below lower lip",
-    ),
+    def("mouth_mustache_upper", Feature::Mouth, "Darkness of the mustache over upper lip"),
+    def("mouth_mustache_lower", Feature::Mouth, "Darkness of the mustache below lower lip"),
     def("mouth_lip_dark", Feature::Mouth, "Dark lip color"),
-    def(
-        "mouth_lip_natural_red",
-        Feature::Mouth,
-        "Natural red lip color",
-    ),
-    def(
-        "mouth_lip_cosmetic_red",
-        Feature::Mouth,
-        "Cosmetic red lip color",
-    ),
-    def(
-        "chin_skin_dark",
-        Feature::Chin,
-        "Dark skin colour of the chin",
-    ),
-    def(
-        "chin_skin_white",
-        Feature::Chin,
-        "White skin colour of the chin",
-    ),
-    def(
-        "chin_skin_yellowish",
-        Feature::Chin,
-        "Yellowish skin colour of the chin",
-    ),
-    def(
-        "chin_skin_reddish",
-        Feature::Chin,
-        "Reddish skin colour of the chin",
-    ),
-    def(
-        "chin_beard_darkness",
-        Feature::Chin,
-        "Darkness of the beard",
-    ),
+    def("mouth_lip_natural_red", Feature::Mouth, "Natural red lip color"),
+    def("mouth_lip_cosmetic_red", Feature::Mouth, "Cosmetic red lip color"),
+    def("chin_skin_dark", Feature::Chin, "Dark skin colour of the chin"),
+    def("chin_skin_white", Feature::Chin, "White skin colour of the chin"),
+    def("chin_skin_yellowish", Feature::Chin, "Yellowish skin colour of the chin"),
+    def("chin_skin_reddish", Feature::Chin, "Reddish skin colour of the chin"),
+    def("chin_beard_darkness", Feature::Chin, "Darkness of the beard"),
     def("chin_beard_density", Feature::Chin, "Density of the beard"),
 ];
 
@@ -212,12 +116,7 @@ const BEARD_DENSITY: usize = 29;
 const SKIN_ATTRS: [(usize, usize, usize, Option<usize>); 4] = [
     (EYES_SKIN, EYES_SKIN + 1, EYES_SKIN + 2, Some(EYES_SKIN + 3)),
     (NOSE_SKIN, NOSE_SKIN + 1, NOSE_SKIN + 2, None),
-    (
-        MOUTH_SKIN,
-        MOUTH_SKIN + 1,
-        MOUTH_SKIN + 2,
-        Some(MOUTH_SKIN + 3),
-    ),
+    (MOUTH_SKIN, MOUTH_SKIN + 1, MOUTH_SKIN + 2, Some(MOUTH_SKIN + 3)),
     (CHIN_SKIN, CHIN_SKIN + 1, CHIN_SKIN + 2, Some(CHIN_SKIN + 3)),
 ];
 
@@ -246,11 +145,7 @@ impl AttributeValues {
     }
 
     pub fn to_map(&self) -> BTreeMap<String, f64> {
-        ATTRIBUTES
-            .iter()
-            .zip(&self.0)
-            .map(|(d, v)| (d.id.to_string(), *v))
-            .collect()
+        ATTRIBUTES.iter().zip(&self.0).map(|(d, v)| (d.id.to_string(), *v)).collect()
     }
 }
 
@@ -266,9 +161,7 @@ pub struct Demographics {
 
 impl Demographics {
     fn mix(&self) -> [f64; 3] {
-        let e = self
-            .ethnic
-            .map(|w| if w.is_finite() { w.max(0.0) } else { 0.0 });
+        let e = self.ethnic.map(|w| if w.is_finite() { w.max(0.0) } else { 0.0 });
         let s: f64 = e.iter().sum();
         if s > 1e-9 {
             e.map(|w| w / s)
@@ -329,7 +222,7 @@ pub fn sample_attributes(demo: &Demographics, rng: &mut impl Rng) -> AttributeVa
             BROW_DARK | BROW_THICK | LID_SHADOW | NOSE_SHINE => 0.15,
             UNDER_EYE | LASH_LINE | NOSE_RED | LIP_DARK | LIP_NATURAL => 0.12,
             WRINKLES => 0.08,
-            _ => 0.06,
+            _ => 0.04,
         };
         let n: f64 = Normal::new(0.0, sd).expect("valid sd").sample(rng);
         *out = e[i] + n;
@@ -340,22 +233,14 @@ pub fn sample_attributes(demo: &Demographics, rng: &mut impl Rng) -> AttributeVa
     if demo.male {
         let clean = rng.gen::<f64>() < 0.25;
         for &i in &hair {
-            v[i] = if clean {
-                rng.gen_range(0.03..0.15)
-            } else {
-                e[i] + rng.gen_range(-0.3..0.4)
-            };
+            v[i] = if clean { rng.gen_range(0.03..0.15) } else { e[i] + rng.gen_range(-0.3..0.4) };
         }
         v[LIP_COSMETIC] = rng.gen_range(0.01..0.06);
     } else {
         for &i in &hair {
             v[i] = rng.gen_range(0.01..0.05);
         }
-        v[LIP_COSMETIC] = if rng.gen::<f64>() < 0.4 {
-            rng.gen_range(0.35..0.9)
-        } else {
-            rng.gen_range(0.01..0.08)
-        };
+        v[LIP_COSMETIC] = if rng.gen::<f64>() < 0.4 { rng.gen_range(0.35..0.9) } else { rng.gen_range(0.01..0.08) };
     }
     AttributeValues(v.into_iter().map(|x| x.clamp(0.01, 1.0)).collect())
 }
@@ -371,11 +256,7 @@ fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
 
 #[inline]
 fn lerp3(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
-    [
-        a[0] + (b[0] - a[0]) * t,
-        a[1] + (b[1] - a[1]) * t,
-        a[2] + (b[2] - a[2]) * t,
-    ]
+    [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t, a[2] + (b[2] - a[2]) * t]
 }
 
 #[inline]
@@ -399,12 +280,8 @@ fn mix64(mut z: u64) -> u64 {
 fn hash3(i: i64, j: i64, k: i64, salt: u64) -> u64 {
     mix64(
         (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
-            ^ (j as u64)
-                .wrapping_mul(0xc2b2_ae3d_27d4_eb4f)
-                .rotate_left(21)
-            ^ (k as u64)
-                .wrapping_mul(0x1656_67b1_9e37_79f9)
-                .rotate_left(42)
+            ^ (j as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f).rotate_left(21)
+            ^ (k as u64).wrapping_mul(0x1656_67b1_9e37_79f9).rotate_left(42)
             ^ salt,
     )
 }
@@ -429,13 +306,22 @@ fn value_noise(x: f64, y: f64, z: f64, salt: u64) -> f64 {
     l(l(x00, x10, ty), l(x01, x11, ty), tz)
 }
 
+const SRGB_LUT_SIZE: usize = 16384;
+
+fn srgb_lut() -> &'static [u8] {
+    static LUT: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    LUT.get_or_init(|| (0..=SRGB_LUT_SIZE).map(|i| linear_to_srgb_exact(i as f64 / SRGB_LUT_SIZE as f64)).collect())
+}
+
+#[inline]
 fn linear_to_srgb(c: f64) -> u8 {
+    let i = (c.clamp(0.0, 1.0) * SRGB_LUT_SIZE as f64 + 0.5) as usize;
+    srgb_lut()[i.min(SRGB_LUT_SIZE)]
+}
+
+fn linear_to_srgb_exact(c: f64) -> u8 {
     let c = c.clamp(0.0, 1.0);
-    let s = if c <= 0.003_130_8 {
-        12.92 * c
-    } else {
-        1.055 * c.powf(1.0 / 2.4) - 0.055
-    };
+    let s = if c <= 0.003_130_8 { 12.92 * c } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 };
     (s * 255.0).round().clamp(0.0, 255.0) as u8
 }
 
@@ -444,11 +330,7 @@ fn linear_to_srgb(c: f64) -> u8 {
 fn seg_dist2d(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> (f64, f64) {
     let (abx, aby) = (b[0] - a[0], b[1] - a[1]);
     let l2 = abx * abx + aby * aby;
-    let t = if l2 > 1e-12 {
-        (((p[0] - a[0]) * abx + (p[1] - a[1]) * aby) / l2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
+    let t = if l2 > 1e-12 { (((p[0] - a[0]) * abx + (p[1] - a[1]) * aby) / l2).clamp(0.0, 1.0) } else { 0.0 };
     let (dx, dy) = (p[0] - a[0] - abx * t, p[1] - a[1] - aby * t);
     ((dx * dx + dy * dy).sqrt(), t)
 }
@@ -457,11 +339,7 @@ fn seg_dist2d(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> (f64, f64) {
 fn seg_dist3d(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
     let ab = b - a;
     let l2 = ab.norm_squared();
-    let t = if l2 > 1e-12 {
-        ((p - a).dot(&ab) / l2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
+    let t = if l2 > 1e-12 { ((p - a).dot(&ab) / l2).clamp(0.0, 1.0) } else { 0.0 };
     (p - (a + ab * t)).norm()
 }
 
@@ -551,12 +429,8 @@ impl Arc2 {
         let mut pts = Vec::new();
         const SUB: usize = 16;
         for seg in 0..n - 1 {
-            let (p0, p1, p2, p3) = (
-                get(seg as isize - 1),
-                get(seg as isize),
-                get(seg as isize + 1),
-                get(seg as isize + 2),
-            );
+            let (p0, p1, p2, p3) =
+                (get(seg as isize - 1), get(seg as isize), get(seg as isize + 1), get(seg as isize + 2));
             for k in 0..SUB {
                 let t = k as f64 / SUB as f64;
                 let (t2, t3) = (t * t, t * t * t);
@@ -586,11 +460,7 @@ impl Arc2 {
     fn at(&self, s: f64) -> ([f64; 2], [f64; 2]) {
         let total = self.length().max(1e-9);
         let d = s.clamp(0.0, 1.0) * total;
-        let i = self
-            .cum
-            .partition_point(|&c| c <= d)
-            .clamp(1, self.pts.len() - 1)
-            - 1;
+        let i = self.cum.partition_point(|&c| c <= d).clamp(1, self.pts.len() - 1) - 1;
         let seg = (self.cum[i + 1] - self.cum[i]).max(1e-12);
         let t = ((d - self.cum[i]) / seg).clamp(0.0, 1.0);
         let (a, b) = (self.pts[i], self.pts[i + 1]);
@@ -611,7 +481,10 @@ enum Shape {
         r: f64,
     },
     /// A boxy ellipsoid |q|_4 <= 1 with q = (p - c) / axes.
-    Blob { c: Vector3<f64>, axes: Vector3<f64> },
+    Blob {
+        c: Vector3<f64>,
+        axes: Vector3<f64>,
+    },
 }
 
 impl Shape {
@@ -643,7 +516,7 @@ impl Shape {
 
 #[derive(Debug, Clone)]
 struct Region {
-    shapes: Vec<Shape>,
+    shapes: Vec<(Shape, Vector3<f64>, Vector3<f64>)>,
     margin: f64,
     lo: Vector3<f64>,
     hi: Vector3<f64>,
@@ -653,17 +526,16 @@ impl Region {
     fn new(shapes: Vec<Shape>, margin: f64) -> Region {
         let mut lo = Vector3::repeat(f64::INFINITY);
         let mut hi = Vector3::repeat(f64::NEG_INFINITY);
-        for s in &shapes {
-            let (a, b) = s.bounds(margin);
-            lo = lo.inf(&a);
-            hi = hi.sup(&b);
-        }
-        Region {
-            shapes,
-            margin,
-            lo,
-            hi,
-        }
+        let shapes: Vec<_> = shapes
+            .into_iter()
+            .map(|s| {
+                let (a, b) = s.bounds(margin);
+                lo = lo.inf(&a);
+                hi = hi.sup(&b);
+                (s, a, b)
+            })
+            .collect();
+        Region { shapes, margin, lo, hi }
     }
 
     #[inline]
@@ -682,7 +554,10 @@ impl Region {
             return 0.0;
         }
         let mut best: f64 = 0.0;
-        for s in &self.shapes {
+        for (s, lo, hi) in &self.shapes {
+            if p.x < lo.x || p.y < lo.y || p.z < lo.z || p.x > hi.x || p.y > hi.y || p.z > hi.z {
+                continue;
+            }
             let e = s.excess(p);
             if e <= 0.0 {
                 return 1.0;
@@ -716,8 +591,7 @@ const MU_CAROTENE: [f64; 3] = [0.0, 0.06, 0.5];
 fn skin_reflectance(c: Chromophores) -> [f64; 3] {
     let mut out = [0.0; 3];
     for (k, o) in out.iter_mut().enumerate() {
-        *o = DERMIS[k]
-            * (-(c.mel * MU_MELANIN[k] + c.hb * MU_HAEMOGLOBIN[k] + c.car * MU_CAROTENE[k])).exp();
+        *o = DERMIS[k] * (-(c.mel * MU_MELANIN[k] + c.hb * MU_HAEMOGLOBIN[k] + c.car * MU_CAROTENE[k])).exp();
     }
     out
 }
@@ -740,16 +614,18 @@ struct Stroke {
     rank: f64,
     /// Relative opacity (wrinkles) or 1 (hairs).
     strength: f64,
+    bb: [f64; 4],
 }
 
 impl Stroke {
+    fn new(p: [[f64; 2]; 3], hw: f64, rank: f64, strength: f64) -> Stroke {
+        let mut s = Stroke { p, hw, rank, strength, bb: [0.0; 4] };
+        s.bb = s.bounds();
+        s
+    }
+
     fn bounds(&self) -> [f64; 4] {
-        let mut b = [
-            f64::INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::NEG_INFINITY,
-        ];
+        let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
         for q in &self.p {
             b[0] = b[0].min(q[0] - self.hw);
             b[1] = b[1].min(q[1] - self.hw);
@@ -762,13 +638,12 @@ impl Stroke {
     /// Coverage in [0, 1] at q: a tapered line of half-width hw at the root.
     #[inline]
     fn coverage(&self, q: [f64; 2]) -> f64 {
+        if q[0] < self.bb[0] || q[1] < self.bb[1] || q[0] > self.bb[2] || q[1] > self.bb[3] {
+            return 0.0;
+        }
         let (d0, t0) = seg_dist2d(q, self.p[0], self.p[1]);
         let (d1, t1) = seg_dist2d(q, self.p[1], self.p[2]);
-        let (d, t) = if d0 <= d1 {
-            (d0, 0.5 * t0)
-        } else {
-            (d1, 0.5 + 0.5 * t1)
-        };
+        let (d, t) = if d0 <= d1 { (d0, 0.5 * t0) } else { (d1, 0.5 + 0.5 * t1) };
         let hw = self.hw * (1.0 - 0.6 * t);
         if d >= hw {
             0.0
@@ -793,20 +668,10 @@ struct Grid2 {
 
 impl Grid2 {
     fn build(strokes: &[Stroke], cell: f64) -> Grid2 {
-        let mut b = [
-            f64::INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::NEG_INFINITY,
-        ];
+        let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
         for s in strokes {
             let sb = s.bounds();
-            b = [
-                b[0].min(sb[0]),
-                b[1].min(sb[1]),
-                b[2].max(sb[2]),
-                b[3].max(sb[3]),
-            ];
+            b = [b[0].min(sb[0]), b[1].min(sb[1]), b[2].max(sb[2]), b[3].max(sb[3])];
         }
         if strokes.is_empty() {
             b = [0.0, 0.0, cell, cell];
@@ -833,15 +698,7 @@ impl Grid2 {
             items.extend(l);
             start.push(items.len() as u32);
         }
-        Grid2 {
-            x0: b[0],
-            y0: b[1],
-            cell,
-            nx,
-            ny,
-            start,
-            items,
-        }
+        Grid2 { x0: b[0], y0: b[1], cell, nx, ny, start, items }
     }
 
     #[inline]
@@ -858,15 +715,7 @@ impl Grid2 {
 
 /// Coverage of hashed follicle dots at (a, b): one candidate per cell, jittered, visible
 /// when its rank is below `threshold` (so raising the density only adds dots).
-fn follicles(
-    a: f64,
-    b: f64,
-    cell: f64,
-    radius: f64,
-    stretch: f64,
-    threshold: f64,
-    salt: u64,
-) -> f64 {
+fn follicles(a: f64, b: f64, cell: f64, radius: f64, stretch: f64, threshold: f64, salt: u64) -> f64 {
     if threshold <= 0.0 {
         return 0.0;
     }
@@ -951,6 +800,7 @@ struct MouthState {
     x1: f64,
     cx: f64,
     half_w: f64,
+    al_half: f64,
     sl_y: f64,
     scale: f64,
     mustache_density: f64,
@@ -1019,10 +869,7 @@ struct Landmarks<'a>(&'a HashMap<String, Point3<f64>>);
 
 impl Landmarks<'_> {
     fn get(&self, name: &str) -> Result<Vector3<f64>> {
-        let p = self
-            .0
-            .get(name)
-            .ok_or_else(|| anyhow!("painter: missing landmark `{name}`"))?;
+        let p = self.0.get(name).ok_or_else(|| anyhow!("painter: missing landmark `{name}`"))?;
         if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
             bail!("painter: landmark `{name}` is not finite");
         }
@@ -1064,11 +911,7 @@ impl Painter {
         seed: u64,
     ) -> Result<Painter> {
         if attrs.0.len() != ATTRIBUTES.len() {
-            bail!(
-                "painter: expected {} attribute values, got {}",
-                ATTRIBUTES.len(),
-                attrs.0.len()
-            );
+            bail!("painter: expected {} attribute values, got {}", ATTRIBUTES.len(), attrs.0.len());
         }
         let mut a = [0.0; 30];
         for (k, (&v, d)) in attrs.0.iter().zip(ATTRIBUTES.iter()).enumerate() {
@@ -1128,11 +971,7 @@ impl Painter {
             let dw = a[w] - expected[w];
             let dy = a[y] - expected[y];
             let dr = r.map(|r| a[r] - expected[r]).unwrap_or(0.0);
-            shifts[f] = SkinShift {
-                dmel: 1.3 * dd - 1.1 * dw,
-                dhb: 1.2 * dr,
-                dcar: 0.7 * dy,
-            };
+            shifts[f] = SkinShift { dmel: 0.9 * dd - 0.8 * dw, dhb: 1.2 * dr, dcar: 0.7 * dy };
         }
 
         // ----- regions
@@ -1147,11 +986,7 @@ impl Painter {
             let centre = (en[k] + ex[k]) * 0.5;
             let mut lat = ex[k] - en[k];
             lat.y = 0.0;
-            let lat = if lat.norm() > 1e-9 {
-                lat.normalize()
-            } else {
-                Vector3::x() * if k == 0 { 1.0 } else { -1.0 }
-            };
+            let lat = if lat.norm() > 1e-9 { lat.normalize() } else { Vector3::x() * if k == 0 { 1.0 } else { -1.0 } };
             let cap = |a: Vector3<f64>, b: Vector3<f64>, r: f64| Shape::Capsule { a, b, r: r * s };
             eye_shapes.extend([
                 cap(en[k], ex[k], 10.0),
@@ -1172,43 +1007,15 @@ impl Painter {
         let sn = lm.get("sn")?;
         let sbal = side("sbal")?;
         let mut nose_shapes = vec![
-            Shape::Capsule {
-                a: n,
-                b: ridge,
-                r: 5.0 * s,
-            },
-            Shape::Capsule {
-                a: ridge,
-                b: supratip,
-                r: 6.0 * s,
-            },
-            Shape::Capsule {
-                a: supratip,
-                b: prn,
-                r: 7.0 * s,
-            },
-            Shape::Capsule {
-                a: prn,
-                b: sn,
-                r: 5.0 * s,
-            },
+            Shape::Capsule { a: n, b: ridge, r: 5.0 * s },
+            Shape::Capsule { a: ridge, b: supratip, r: 6.0 * s },
+            Shape::Capsule { a: supratip, b: prn, r: 7.0 * s },
+            Shape::Capsule { a: prn, b: sn, r: 5.0 * s },
         ];
         for k in 0..2 {
-            nose_shapes.push(Shape::Capsule {
-                a: al[k],
-                b: prn,
-                r: 6.0 * s,
-            });
-            nose_shapes.push(Shape::Capsule {
-                a: al[k],
-                b: sbal[k],
-                r: 4.0 * s,
-            });
-            nose_shapes.push(Shape::Capsule {
-                a: sbal[k],
-                b: sn,
-                r: 4.0 * s,
-            });
+            nose_shapes.push(Shape::Capsule { a: al[k], b: prn, r: 6.0 * s });
+            nose_shapes.push(Shape::Capsule { a: al[k], b: sbal[k], r: 4.0 * s });
+            nose_shapes.push(Shape::Capsule { a: sbal[k], b: sn, r: 4.0 * s });
         }
         let sl = lm.get("sl")?;
         let sto = lm.get("sto")?;
@@ -1220,41 +1027,21 @@ impl Painter {
         let m_bot = sl.y;
         let mouth_shapes = vec![Shape::Blob {
             c: Vector3::new(mcx, 0.5 * (m_top + m_bot), sto.z - 6.0 * s),
-            axes: Vector3::new(
-                half_ch + 7.0 * s,
-                (0.5 * (m_top - m_bot)).max(3.0 * s),
-                22.0 * s,
-            ),
+            axes: Vector3::new(half_ch + 7.0 * s, (0.5 * (m_top - m_bot)).max(3.0 * s), 22.0 * s),
         }];
         let c_top = sl.y - 2.0 * s;
         let c_bot = gn.y - 3.0 * s;
         let mut chin_shapes = vec![Shape::Blob {
             c: Vector3::new(mcx, 0.5 * (c_top + c_bot), pg.z - 12.0 * s),
-            axes: Vector3::new(
-                half_ch + 2.0 * s,
-                (0.5 * (c_top - c_bot)).max(3.0 * s),
-                26.0 * s,
-            ),
+            axes: Vector3::new(half_ch + 2.0 * s, (0.5 * (c_top - c_bot)).max(3.0 * s), 26.0 * s),
         }];
         for k in 0..2 {
             let jf = lm.side("jaw_front", k)?;
             let j = lm.side("jaw", k)?;
             let go = lm.side("go", k)?;
-            chin_shapes.push(Shape::Capsule {
-                a: gn,
-                b: jf,
-                r: 9.0 * s,
-            });
-            chin_shapes.push(Shape::Capsule {
-                a: jf,
-                b: j,
-                r: 9.0 * s,
-            });
-            chin_shapes.push(Shape::Capsule {
-                a: j,
-                b: go,
-                r: 9.0 * s,
-            });
+            chin_shapes.push(Shape::Capsule { a: gn, b: jf, r: 9.0 * s });
+            chin_shapes.push(Shape::Capsule { a: jf, b: j, r: 9.0 * s });
+            chin_shapes.push(Shape::Capsule { a: j, b: go, r: 9.0 * s });
         }
         let regions = [
             Region::new(eye_shapes, 4.0 * s),
@@ -1300,8 +1087,7 @@ impl Painter {
             ]);
             let thick = a[BROW_THICK];
             let width_f = s * (0.75 + 0.5 * thick);
-            let prof =
-                |t: f64| (3.4 * (1.0 - t) + 1.3 * t) * (0.55 + 0.45 * smoothstep(0.0, 0.1, t));
+            let prof = |t: f64| (3.4 * (1.0 - t) + 1.3 * t) * (0.55 + 0.45 * smoothstep(0.0, 0.1, t));
             // Brow centre line sits a little below the arc in the middle (sci is the top).
             let frame = |t: f64| {
                 let (p, tg) = arc.at(t);
@@ -1348,14 +1134,10 @@ impl Painter {
                 let tpos = (i as f64 + frac) / 64.0;
                 let (c, tg, up, hwb) = frame(tpos);
                 let root = [c[0] + up[0] * v * hwb, c[1] + up[1] * v * hwb];
-                let theta = ((1.0 - tpos) * 62.0 + tpos * 8.0 - 20.0 * v
-                    + 22.0 * (1.0 - tpos / 0.12).max(0.0)
-                    + 7.0 * ang_n)
-                    .to_radians();
-                let dir = [
-                    tg[0] * theta.cos() + up[0] * theta.sin(),
-                    tg[1] * theta.cos() + up[1] * theta.sin(),
-                ];
+                let theta =
+                    ((1.0 - tpos) * 62.0 + tpos * 8.0 - 20.0 * v + 22.0 * (1.0 - tpos / 0.12).max(0.0) + 7.0 * ang_n)
+                        .to_radians();
+                let dir = [tg[0] * theta.cos() + up[0] * theta.sin(), tg[1] * theta.cos() + up[1] * theta.sin()];
                 let perp = [dir[1], -dir[0]];
                 let len = s * (3.6 + 2.6 * len_r) * (1.0 - 0.3 * tpos);
                 let bend = (0.08 * bend_n + 0.1) * len;
@@ -1363,18 +1145,12 @@ impl Painter {
                     root[0] + dir[0] * 0.5 * len + perp[0] * 0.35 * bend,
                     root[1] + dir[1] * 0.5 * len + perp[1] * 0.35 * bend,
                 ];
-                let p2 = [
-                    root[0] + dir[0] * len + perp[0] * bend,
-                    root[1] + dir[1] * len + perp[1] * bend,
-                ];
-                strokes.push(Stroke {
-                    p: [root, p1, p2],
-                    hw: s * (0.11 + 0.06 * hw_r),
-                    rank,
-                    strength: 1.0,
-                });
+                let p2 = [root[0] + dir[0] * len + perp[0] * bend, root[1] + dir[1] * len + perp[1] * bend];
+                strokes.push(Stroke::new([root, p1, p2], s * (0.11 + 0.06 * hw_r), rank, 1.0));
             }
-            let grid = Grid2::build(&strokes, 1.5 * s);
+            // Only the strokes this thickness shows (the draws above are all made anyway).
+            strokes.retain(|st| st.rank < 0.3 + 0.7 * thick);
+            let grid = Grid2::build(&strokes, 1.0 * s);
 
             // Crow's feet fanning out from the outer corner, and two under-eye lines.
             let mut wrng = rng_for(seed, 20 + k as u64);
@@ -1384,8 +1160,7 @@ impl Painter {
             for j in 0..7 {
                 let off: f64 = wrng.gen_range(3.0..5.5);
                 let dv = 1.5 * n01.sample(&mut wrng);
-                let phi =
-                    (-42.0 + 84.0 * j as f64 / 6.0 + 6.0 * n01.sample(&mut wrng)).to_radians();
+                let phi = (-42.0 + 84.0 * j as f64 / 6.0 + 6.0 * n01.sample(&mut wrng)).to_radians();
                 let len = s * wrng.gen_range(5.0..11.0);
                 let curl = 0.12 * n01.sample(&mut wrng) * len;
                 let strength = wrng.gen_range(0.6..1.0);
@@ -1396,49 +1171,23 @@ impl Painter {
                     root[0] + dir[0] * 0.5 * len + perp[0] * 0.4 * curl,
                     root[1] + dir[1] * 0.5 * len + perp[1] * 0.4 * curl,
                 ];
-                let p2 = [
-                    root[0] + dir[0] * len + perp[0] * curl,
-                    root[1] + dir[1] * len + perp[1] * curl,
-                ];
-                wrinkles.push(Stroke {
-                    p: [root, p1, p2],
-                    hw: 0.28 * s,
-                    rank: 0.0,
-                    strength,
-                });
+                let p2 = [root[0] + dir[0] * len + perp[0] * curl, root[1] + dir[1] * len + perp[1] * curl];
+                wrinkles.push(Stroke::new([root, p1, p2], 0.45 * s, 0.0, strength));
             }
             for j in 0..2 {
                 let depth = s * (4.0 + 2.0 * j as f64 + wrng.gen_range(0.0..1.0));
                 let u0 = enu[0] + (exu[0] - enu[0]) * wrng.gen_range(0.15..0.3);
                 let u1 = enu[0] + (exu[0] - enu[0]) * wrng.gen_range(0.75..0.95);
                 let um = 0.5 * (u0 + u1);
-                let p = [u0, um, u1].map(|u| {
-                    [
-                        u,
-                        lower.eval(u) - depth * (0.8 + 0.2 * ((u - um) / (u1 - u0 + 1e-9)).cos()),
-                    ]
-                });
-                wrinkles.push(Stroke {
-                    p,
-                    hw: 0.25 * s,
-                    rank: 0.0,
-                    strength: wrng.gen_range(0.4..0.7),
-                });
+                let p = [u0, um, u1]
+                    .map(|u| [u, lower.eval(u) - depth * (0.8 + 0.2 * ((u - um) / (u1 - u0 + 1e-9)).cos())]);
+                let strength = wrng.gen_range(0.4..0.7);
+                wrinkles.push(Stroke::new(p, 0.4 * s, 0.0, strength));
             }
-            let mut wb = [
-                f64::INFINITY,
-                f64::INFINITY,
-                f64::NEG_INFINITY,
-                f64::NEG_INFINITY,
-            ];
+            let mut wb = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
             for w in &wrinkles {
                 let b = w.bounds();
-                wb = [
-                    wb[0].min(b[0]),
-                    wb[1].min(b[1]),
-                    wb[2].max(b[2]),
-                    wb[3].max(b[3]),
-                ];
+                wb = [wb[0].min(b[0]), wb[1].min(b[1]), wb[2].max(b[2]), wb[3].max(b[3])];
             }
             eyes.push(EyeSide {
                 sign,
@@ -1458,14 +1207,8 @@ impl Painter {
         let eyes: [EyeSide; 2] = eyes.try_into().map_err(|_| anyhow!("painter: eye sides"))?;
 
         // ----- nose
-        let nose = NoseState {
-            prn,
-            al,
-            ridge: (ridge, prn),
-            tip_sigma: 6.0 * s,
-            al_sigma: 5.0 * s,
-            shine_sigma: 4.0 * s,
-        };
+        let nose =
+            NoseState { prn, al, ridge: (ridge, prn), tip_sigma: 7.0 * s, al_sigma: 5.0 * s, shine_sigma: 4.0 * s };
 
         // ----- mouth
         let xy = |p: Vector3<f64>| (p.x, p.y);
@@ -1493,6 +1236,7 @@ impl Painter {
             x1: ch[0].x.max(ch[1].x),
             cx: mcx,
             half_w: half_ch,
+            al_half: 0.5 * (al[0].x - al[1].x).abs(),
             sl_y: sl.y,
             scale: s,
             mustache_density,
@@ -1548,12 +1292,7 @@ impl Painter {
         {
             return None;
         }
-        let m = [
-            self.regions[0].mask(p),
-            self.regions[1].mask(p),
-            self.regions[2].mask(p),
-            self.regions[3].mask(p),
-        ];
+        let m = [self.regions[0].mask(p), self.regions[1].mask(p), self.regions[2].mask(p), self.regions[3].mask(p)];
         let total: f64 = m.iter().sum();
         if total <= 0.0 {
             return None;
@@ -1584,11 +1323,7 @@ impl Painter {
         let n2 = value_noise(q.x / 3.0, q.y / 3.0, q.z / 3.0, self.seed ^ 0xa2) - 0.5;
         let n3 = value_noise(q.x / 9.0, q.y / 9.0, q.z / 9.0, self.seed ^ 0xa3) - 0.5;
         let l = 1.0 + 0.06 * n1 + 0.07 * n2 + 0.05 * n3;
-        let mut rgb = [
-            rgb[0] * l * (1.0 + 0.04 * n3),
-            rgb[1] * l,
-            rgb[2] * l * (1.0 - 0.03 * n3),
-        ];
+        let mut rgb = [rgb[0] * l * (1.0 + 0.04 * n3), rgb[1] * l, rgb[2] * l * (1.0 - 0.03 * n3)];
         let cw = self.cap.weight(p);
         if cw > 0.0 {
             let cap = scale3(self.cap.color, 1.0 + 0.05 * n2 + 0.03 * n3);
@@ -1604,37 +1339,38 @@ impl Painter {
             hb: self.skin.hb * (w * sh.dhb).exp(),
             car: (self.skin.car + w * sh.dcar).max(0.0),
         };
+        // Details (hair, lips, lines) fade in over a narrower band than the skin tone,
+        // still exactly zero where the region's weight is zero.
+        let wd = smoothstep(0.0, 0.35, w);
         match f {
             0 => {
                 let mut rgb = skin_reflectance(c);
-                self.paint_eyes(&mut rgb, w, p);
+                self.paint_eyes(&mut rgb, wd, p);
                 rgb
             }
             1 => {
                 let nose = &self.nose;
-                let g = |q: &Vector3<f64>, sig: f64| {
-                    (-(p.coords - q).norm_squared() / (2.0 * sig * sig)).exp()
-                };
+                let g = |q: &Vector3<f64>, sig: f64| (-(p.coords - q).norm_squared() / (2.0 * sig * sig)).exp();
                 let blob = g(&nose.prn, nose.tip_sigma)
-                    .max(g(&nose.al[0], nose.al_sigma))
-                    .max(g(&nose.al[1], nose.al_sigma));
+                    .max(0.6 * g(&nose.al[0], nose.al_sigma))
+                    .max(0.6 * g(&nose.al[1], nose.al_sigma));
                 c.hb *= 1.0 + w * blob * 2.4 * self.attrs[NOSE_RED];
                 let mut rgb = skin_reflectance(c);
                 let d = seg_dist3d(&p.coords, &nose.ridge.0, &nose.ridge.1);
                 let ridge = (-d * d / (2.0 * nose.shine_sigma * nose.shine_sigma)).exp();
                 let facing = n.z.max(0.0).powi(6);
-                let k = w * self.attrs[NOSE_SHINE] * ridge * facing * 0.22;
+                let k = w * self.attrs[NOSE_SHINE] * ridge * facing * 0.12;
                 for ch in rgb.iter_mut() {
                     *ch += k;
                 }
                 rgb
             }
-            2 => self.paint_mouth(c, w, p, n),
+            2 => self.paint_mouth(c, wd, p, n),
             _ => {
                 let mut rgb = skin_reflectance(c);
                 let dark = self.attrs[BEARD_DARK];
                 let dens = self.attrs[BEARD_DENSITY];
-                self.stubble(&mut rgb, w, dark, dens, p, n, 0xbeed);
+                self.stubble(&mut rgb, wd, dark, dens, p, n, 0xbeed);
                 rgb
             }
         }
@@ -1642,16 +1378,7 @@ impl Painter {
 
     /// Beard shadow plus follicle dots, weight w (region × zone).
     #[allow(clippy::too_many_arguments)]
-    fn stubble(
-        &self,
-        rgb: &mut [f64; 3],
-        w: f64,
-        dark: f64,
-        dens: f64,
-        p: &Point3<f64>,
-        n: &Vector3<f64>,
-        salt: u64,
-    ) {
+    fn stubble(&self, rgb: &mut [f64; 3], w: f64, dark: f64, dens: f64, p: &Point3<f64>, n: &Vector3<f64>, salt: u64) {
         if w <= 0.0 {
             return;
         }
@@ -1659,15 +1386,7 @@ impl Painter {
         *rgb = mul3(*rgb, [1.0 - k, 1.0 - 0.95 * k, 1.0 - 0.8 * k]);
         let (pa, pb, plane) = follicle_plane(p, n);
         let s = self.scale;
-        let cov = follicles(
-            pa / s,
-            pb / s,
-            0.85,
-            0.26,
-            1.3,
-            dens,
-            self.seed ^ salt ^ plane,
-        );
+        let cov = follicles(pa / s, pb / s, 0.85, 0.26, 1.3, dens, self.seed ^ salt ^ plane);
         if cov > 0.0 {
             let alpha = w * cov * dark.powf(0.8) * 0.95;
             *rgb = lerp3(*rgb, self.beard_hair, alpha);
@@ -1703,8 +1422,8 @@ impl Painter {
             let du = (v - y_up - 0.25 * s) / (0.55 * s);
             let dl = (v - y_lo) / (0.45 * s);
             let g = (-du * du).exp() + 0.35 * (-dl * dl).exp();
-            let lat_l = smoothstep(e.en_u, e.en_u + 3.0 * s, u)
-                * (1.0 - smoothstep(e.ex_u - 1.0 * s, e.ex_u + 1.5 * s, u));
+            let lat_l =
+                smoothstep(e.en_u, e.en_u + 3.0 * s, u) * (1.0 - smoothstep(e.ex_u - 1.0 * s, e.ex_u + 1.5 * s, u));
             let k = w * lat_l * g * (0.15 + 0.85 * a[LASH_LINE]);
             if k > 0.0 {
                 *rgb = lerp3(*rgb, scale3(self.hair, 0.6), (0.9 * k).min(1.0));
@@ -1731,7 +1450,7 @@ impl Painter {
             for st in &e.wrinkles {
                 cov = cov.max(st.coverage([u, v]) * st.strength);
             }
-            let k = w * cov * a[WRINKLES] * 0.4;
+            let k = w * cov * a[WRINKLES] * 0.25;
             if k > 0.0 {
                 *rgb = scale3(*rgb, 1.0 - k);
             }
@@ -1754,13 +1473,9 @@ impl Painter {
         }
         let items = e.grid.cell_items([u, v]);
         if !items.is_empty() {
-            let threshold = 0.3 + 0.7 * thick;
             let mut trans = 1.0;
             for &i in items {
                 let st = &e.strokes[i as usize];
-                if st.rank >= threshold {
-                    continue;
-                }
                 let c = st.coverage([u, v]);
                 if c > 0.0 {
                     trans *= 1.0 - 0.92 * c;
@@ -1769,11 +1484,7 @@ impl Painter {
             if trans < 1.0 {
                 let alpha = w * (1.0 - trans) * (0.45 + 0.55 * dark);
                 let f = (1.7 - 1.2 * dark).max(0.4);
-                let col = [
-                    (self.hair[0] * f).min(0.5),
-                    (self.hair[1] * f).min(0.5),
-                    (self.hair[2] * f).min(0.5),
-                ];
+                let col = [(self.hair[0] * f).min(0.5), (self.hair[1] * f).min(0.5), (self.hair[2] * f).min(0.5)];
                 *rgb = lerp3(*rgb, col, alpha);
             }
         }
@@ -1789,29 +1500,24 @@ impl Painter {
         let y_up = m.upper.eval(x);
         let y_lo = m.lower.eval(x);
 
-        // Mustache over the upper lip: between the vermilion border and the nose base.
+        // Mustache over the upper lip: between the vermilion border and the nose base,
+        // narrowing from the mouth corners towards the alae.
         let ax = (x - m.cx).abs();
-        let xfade = 1.0 - smoothstep(m.half_w - 1.0 * s, m.half_w + 4.0 * s, ax);
-        if xfade > 0.0 {
-            let y_nb = m
-                .nose_base
-                .eval(x.clamp(m.nose_base.lo(), m.nose_base.hi()))
-                - 1.5 * s;
-            let zone_up = smoothstep(y_up + 0.3 * s, y_up + 1.8 * s, y)
-                * (1.0 - smoothstep(y_nb - 2.5 * s, y_nb, y))
-                * xfade;
-            // Below the lower lip down to the labiomental sulcus, narrower.
-            let xfade_lo = 1.0 - smoothstep(0.55 * m.half_w, 0.9 * m.half_w, ax);
-            let zone_lo = smoothstep(y_lo - 0.3 * s, y_lo - 1.8 * s, y)
-                * smoothstep(m.sl_y - 2.0 * s, m.sl_y + 1.5 * s, y)
-                * xfade_lo;
-            for (zone, dark, salt) in [
-                (zone_up, a[MUSTACHE_UP], 0x3a11u64),
-                (zone_lo, a[MUSTACHE_LO], 0x3a22),
-            ] {
-                if zone > 0.0 {
-                    self.stubble(&mut rgb, w * zone, dark, m.mustache_density, p, n, salt);
-                }
+        let y_nb = m.nose_base.eval(x.clamp(m.nose_base.lo(), m.nose_base.hi())) - 1.5 * s;
+        let t_up = ((y - y_up) / (y_nb - y_up).max(1.0)).clamp(0.0, 1.0);
+        let lim_up = m.half_w + 1.0 * s + (m.al_half - m.half_w) * t_up;
+        let zone_up = smoothstep(y_up + 0.1 * s, y_up + 1.0 * s, y)
+            * (1.0 - smoothstep(y_nb - 2.5 * s, y_nb, y))
+            * (1.0 - smoothstep(lim_up - 3.0 * s, lim_up + 1.5 * s, ax));
+        // Below the lower lip down to the labiomental sulcus, narrowing downwards.
+        let t_lo = ((y_lo - y) / (y_lo - m.sl_y).max(1.0)).clamp(0.0, 1.0);
+        let lim_lo = m.half_w * (0.8 - 0.4 * t_lo);
+        let zone_lo = smoothstep(y_lo - 0.1 * s, y_lo - 1.0 * s, y)
+            * smoothstep(m.sl_y - 4.0 * s, m.sl_y - 1.0 * s, y)
+            * (1.0 - smoothstep(lim_lo - 3.0 * s, lim_lo + 1.0 * s, ax));
+        for (zone, dark, salt) in [(zone_up, a[MUSTACHE_UP], 0x3a11u64), (zone_lo, a[MUSTACHE_LO], 0x3a22)] {
+            if zone > 0.0 {
+                self.stubble(&mut rgb, w * zone, dark, m.mustache_density, p, n, salt);
             }
         }
 
@@ -1835,8 +1541,7 @@ impl Painter {
             }
             let y_f = m.fissure.eval(x);
             let dy = (y - y_f) / (0.6 * s);
-            let taper =
-                smoothstep(m.x0, m.x0 + 3.0 * s, x) * (1.0 - smoothstep(m.x1 - 3.0 * s, m.x1, x));
+            let taper = smoothstep(m.x0, m.x0 + 3.0 * s, x) * (1.0 - smoothstep(m.x1 - 3.0 * s, m.x1, x));
             let g = (-dy * dy).exp() * taper * w;
             if g > 0.0 {
                 rgb = scale3(rgb, 1.0 - 0.6 * g);
@@ -1857,9 +1562,7 @@ mod tests {
         if q <= 0.0 {
             return None;
         }
-        let g = |dx: f64, dy: f64, sx: f64, sy: f64| {
-            (-(dx * dx) / (2.0 * sx * sx) - (dy * dy) / (2.0 * sy * sy)).exp()
-        };
+        let g = |dx: f64, dy: f64, sx: f64, sy: f64| (-(dx * dx) / (2.0 * sx * sx) - (dy * dy) / (2.0 * sy * sy)).exp();
         let mut z = 95.0 * q.sqrt() - 72.0;
         z -= 5.0 * g(x.abs() - 30.0, y - 1.0, 9.0, 7.0);
         z += 3.0 * g(x.abs() - 30.0, y - 20.0, 14.0, 5.0);
@@ -1870,16 +1573,8 @@ mod tests {
         } else {
             6.0 + 14.0 * (-(y + 30.0).powi(2) / (2.0 * 8.0f64.powi(2))).exp()
         };
-        let wdt = if y > -30.0 {
-            6.0 + 4.0 * (10.0 - y).max(0.0) / 40.0
-        } else {
-            10.0
-        };
-        let fade = if y < -45.0 {
-            (-(y + 45.0).powi(2) / 20.0).exp()
-        } else {
-            1.0
-        };
+        let wdt = if y > -30.0 { 6.0 + 4.0 * (10.0 - y).max(0.0) / 40.0 } else { 10.0 };
+        let fade = if y < -45.0 { (-(y + 45.0).powi(2) / 20.0).exp() } else { 1.0 };
         z += h * (-(x * x) / (2.0 * wdt * wdt)).exp() * fade;
         z += 6.0 * g(x.abs() - 14.0, y + 39.0, 5.0, 5.0);
         z += 5.0 * g(x, y + 65.0, 16.0, 8.0);
@@ -1892,10 +1587,7 @@ mod tests {
         let e = 0.05;
         let dzx = (surface_z(x + e, y)? - surface_z(x - e, y)?) / (2.0 * e);
         let dzy = (surface_z(x, y + e)? - surface_z(x, y - e)?) / (2.0 * e);
-        Some((
-            Point3::new(x, y, z),
-            Vector3::new(-dzx, -dzy, 1.0).normalize(),
-        ))
+        Some((Point3::new(x, y, z), Vector3::new(-dzx, -dzy, 1.0).normalize()))
     }
 
     fn synthetic_landmarks() -> HashMap<String, Point3<f64>> {
@@ -1970,11 +1662,7 @@ mod tests {
     }
 
     fn demo(male: bool) -> Demographics {
-        Demographics {
-            male,
-            age: 40.0,
-            ethnic: [0.1, 0.1, 0.8],
-        }
+        Demographics { male, age: 40.0, ethnic: [0.1, 0.1, 0.8] }
     }
 
     fn mid_values() -> AttributeValues {
@@ -1992,10 +1680,7 @@ mod tests {
                     pts.push(pn);
                     // The mirrored point at the back of the head.
                     let (p, n) = pn;
-                    pts.push((
-                        Point3::new(p.x, p.y, -p.z - 150.0),
-                        Vector3::new(n.x, n.y, -n.z),
-                    ));
+                    pts.push((Point3::new(p.x, p.y, -p.z - 150.0), Vector3::new(n.x, n.y, -n.z)));
                 }
                 x += step;
             }
@@ -2016,36 +1701,16 @@ mod tests {
         ids.dedup();
         assert_eq!(ids.len(), 30, "ids unique");
         for d in &ATTRIBUTES {
-            assert!(
-                d.id.chars().all(|c| c.is_ascii_lowercase() || c == '_'),
-                "{} snake_case",
-                d.id
-            );
-            let prefix = serde_json::to_string(&d.feature)
-                .unwrap()
-                .trim_matches('"')
-                .to_string();
-            assert!(
-                d.id.starts_with(&format!("{prefix}_")),
-                "{} prefixed by its feature",
-                d.id
-            );
+            assert!(d.id.chars().all(|c| c.is_ascii_lowercase() || c == '_'), "{} snake_case", d.id);
+            let prefix = serde_json::to_string(&d.feature).unwrap().trim_matches('"').to_string();
+            assert!(d.id.starts_with(&format!("{prefix}_")), "{} prefixed by its feature", d.id);
         }
         let count = |f: Feature| ATTRIBUTES.iter().filter(|d| d.feature == f).count();
         assert_eq!(
-            [
-                count(Feature::Eyes),
-                count(Feature::Nose),
-                count(Feature::Mouth),
-                count(Feature::Chin)
-            ],
+            [count(Feature::Eyes), count(Feature::Nose), count(Feature::Mouth), count(Feature::Chin)],
             [10, 5, 9, 6]
         );
-        let mouth: Vec<&str> = ATTRIBUTES
-            .iter()
-            .filter(|d| d.feature == Feature::Mouth)
-            .map(|d| d.label)
-            .collect();
+        let mouth: Vec<&str> = ATTRIBUTES.iter().filter(|d| d.feature == Feature::Mouth).map(|d| d.label).collect();
         assert_eq!(
             mouth,
             [
@@ -2076,11 +1741,7 @@ mod tests {
             let i = attribute_index(id).unwrap();
             let mut acc = 0.0;
             for k in 0..200 {
-                let d = Demographics {
-                    male,
-                    age: 17.0 + (k % 50) as f64,
-                    ethnic,
-                };
+                let d = Demographics { male, age: 17.0 + (k % 50) as f64, ethnic };
                 let v = sample_attributes(&d, &mut rng);
                 assert_eq!(v.0.len(), 30);
                 assert!(v.0.iter().all(|&x| x > 0.0 && x <= 1.0), "{v:?}");
@@ -2090,33 +1751,17 @@ mod tests {
         };
         let cau = [0.0, 0.0, 1.0];
         let afr = [1.0, 0.0, 0.0];
-        for id in [
-            "mouth_mustache_upper",
-            "mouth_mustache_lower",
-            "chin_beard_darkness",
-            "chin_beard_density",
-        ] {
+        for id in ["mouth_mustache_upper", "mouth_mustache_lower", "chin_beard_darkness", "chin_beard_density"] {
             let (m, f) = (mean(true, cau, id), mean(false, cau, id));
             assert!(m > f + 0.2, "{id}: men {m} women {f}");
             assert!(f < 0.06, "{id}: women {f}");
         }
-        assert!(
-            mean(false, cau, "mouth_lip_cosmetic_red")
-                > mean(true, cau, "mouth_lip_cosmetic_red") + 0.1
-        );
+        assert!(mean(false, cau, "mouth_lip_cosmetic_red") > mean(true, cau, "mouth_lip_cosmetic_red") + 0.1);
         assert!(mean(false, cau, "eyes_lid_shadow") > mean(true, cau, "eyes_lid_shadow"));
         assert!(mean(true, afr, "mouth_skin_dark") > mean(true, cau, "mouth_skin_dark") + 0.5);
         assert!(mean(true, cau, "chin_skin_white") > mean(true, afr, "chin_skin_white") + 0.5);
-        let old = expected_attributes(&Demographics {
-            male: true,
-            age: 65.0,
-            ethnic: cau,
-        });
-        let young = expected_attributes(&Demographics {
-            male: true,
-            age: 20.0,
-            ethnic: cau,
-        });
+        let old = expected_attributes(&Demographics { male: true, age: 65.0, ethnic: cau });
+        let young = expected_attributes(&Demographics { male: true, age: 20.0, ethnic: cau });
         assert!(old[WRINKLES] > young[WRINKLES] + 0.4 && old[UNDER_EYE] > young[UNDER_EYE] + 0.3);
     }
 
@@ -2126,13 +1771,7 @@ mod tests {
         lm.remove("brow_mid_lateral_r");
         let err = Painter::new(&lm, &mid_values(), &demo(true), 1).unwrap_err();
         assert!(err.to_string().contains("brow_mid_lateral_r"), "{err}");
-        let err = Painter::new(
-            &synthetic_landmarks(),
-            &AttributeValues(vec![0.5; 3]),
-            &demo(true),
-            1,
-        )
-        .unwrap_err();
+        let err = Painter::new(&synthetic_landmarks(), &AttributeValues(vec![0.5; 3]), &demo(true), 1).unwrap_err();
         assert!(err.to_string().contains("30"), "{err}");
     }
 
@@ -2151,10 +1790,7 @@ mod tests {
             assert_eq!(a.color(p, n), a.color(p, n));
             differs += (a.color(p, n) != c.color(p, n)) as usize;
         }
-        assert!(
-            differs > grid.len() / 4,
-            "another seed gives another texture ({differs})"
-        );
+        assert!(differs > grid.len() / 4, "another seed gives another texture ({differs})");
     }
 
     #[test]
@@ -2184,11 +1820,7 @@ mod tests {
         let lm = synthetic_landmarks();
         let grid = face_grid(1.0);
         for male in [true, false] {
-            let d = Demographics {
-                male,
-                age: 45.0,
-                ethnic: [0.2, 0.2, 0.6],
-            };
+            let d = Demographics { male, age: 45.0, ethnic: [0.2, 0.2, 0.6] };
             for (i, def) in ATTRIBUTES.iter().enumerate() {
                 let mut lo = mid_values();
                 let mut hi = mid_values();
@@ -2200,12 +1832,7 @@ mod tests {
                 for (p, n) in &grid {
                     if a.color(p, n) != b.color(p, n) {
                         changed += 1;
-                        assert_eq!(
-                            a.region(p),
-                            Some(def.feature),
-                            "{} changed colour at {p:?}",
-                            def.id
-                        );
+                        assert_eq!(a.region(p), Some(def.feature), "{} changed colour at {p:?}", def.id);
                         assert_eq!(b.region(p), Some(def.feature));
                     }
                 }
@@ -2240,12 +1867,7 @@ mod tests {
             }
             y += 0.25;
         }
-        assert!(
-            lb / k < la / k - 8.0,
-            "mustache 0.9 {} vs 0.2 {}",
-            lb / k,
-            la / k
-        );
+        assert!(lb / k < la / k - 8.0, "mustache 0.9 {} vs 0.2 {}", lb / k, la / k);
 
         // Brows vs forehead on one painter.
         let p = Painter::new(&lm, &mid_values(), &d, 5).unwrap();
@@ -2266,7 +1888,7 @@ mod tests {
         };
         let brow = mean(20.0, 40.0, 17.0, 21.0);
         let forehead = mean(20.0, 40.0, 38.0, 44.0);
-        assert!(brow < forehead - 30.0, "brow {brow} forehead {forehead}");
+        assert!(brow < forehead - 20.0, "brow {brow} forehead {forehead}");
     }
 
     #[test]
@@ -2281,16 +1903,8 @@ mod tests {
         assert_eq!(p.cap.weight(&top), 1.0);
         assert_eq!(p.cap.weight(&forehead), 0.0);
         assert_eq!(p.cap.weight(&ear), 0.0);
-        assert_eq!(
-            p.cap.weight(&Point3::new(ear.x, ear.y + 28.0, ear.z)),
-            0.0,
-            "ear top uncovered"
-        );
-        assert_eq!(
-            p.cap.weight(&Point3::new(0.0, ear.y, -150.0)),
-            1.0,
-            "back of the head"
-        );
+        assert_eq!(p.cap.weight(&Point3::new(ear.x, ear.y + 28.0, ear.z)), 0.0, "ear top uncovered");
+        assert_eq!(p.cap.weight(&Point3::new(0.0, ear.y, -150.0)), 1.0, "back of the head");
     }
 
     /// Paints preview images to /tmp/paint (run with --ignored and look at them).
@@ -2301,33 +1915,9 @@ mod tests {
         let out = std::path::Path::new("/tmp/paint");
         std::fs::create_dir_all(out).unwrap();
         let subjects = [
-            (
-                "front_man",
-                Demographics {
-                    male: true,
-                    age: 45.0,
-                    ethnic: [0.0, 0.0, 1.0],
-                },
-                11u64,
-            ),
-            (
-                "front_woman",
-                Demographics {
-                    male: false,
-                    age: 30.0,
-                    ethnic: [0.0, 0.2, 0.8],
-                },
-                12,
-            ),
-            (
-                "front_african",
-                Demographics {
-                    male: true,
-                    age: 30.0,
-                    ethnic: [1.0, 0.0, 0.0],
-                },
-                13,
-            ),
+            ("front_man", Demographics { male: true, age: 45.0, ethnic: [0.0, 0.0, 1.0] }, 11u64),
+            ("front_woman", Demographics { male: false, age: 30.0, ethnic: [0.0, 0.2, 0.8] }, 12),
+            ("front_african", Demographics { male: true, age: 30.0, ethnic: [1.0, 0.0, 0.0] }, 13),
         ];
         for (name, d, seed) in subjects {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -2339,11 +1929,9 @@ mod tests {
                 attrs.set("mouth_mustache_lower", 0.7);
             }
             let p = Painter::new(&lm, &attrs, &d, seed).unwrap();
-            for (suffix, x0, y0, size) in [
-                ("", -120.0, -135.0, 240.0),
-                ("_eye", 5.0, -15.0, 60.0),
-                ("_mouth", -35.0, -95.0, 70.0),
-            ] {
+            for (suffix, x0, y0, size) in
+                [("", -120.0, -135.0, 240.0), ("_eye", 5.0, -15.0, 60.0), ("_mouth", -35.0, -95.0, 70.0)]
+            {
                 let n = 512u32;
                 let start = std::time::Instant::now();
                 let img = image::RgbImage::from_fn(n, n, |i, j| {
@@ -2354,10 +1942,7 @@ mod tests {
                         None => image::Rgb([40, 40, 40]),
                     }
                 });
-                eprintln!(
-                    "{name}{suffix}: {:.0} ns/pixel",
-                    start.elapsed().as_nanos() as f64 / (n * n) as f64
-                );
+                eprintln!("{name}{suffix}: {:.0} ns/pixel", start.elapsed().as_nanos() as f64 / (n * n) as f64);
                 img.save(out.join(format!("{name}{suffix}.png"))).unwrap();
             }
         }

@@ -49,7 +49,10 @@ impl Pose {
     pub fn isometry(&self) -> nalgebra::Isometry3<f64> {
         let [rx, ry, rz] = self.rotation_deg.map(f64::to_radians);
         let rotation = nalgebra::UnitQuaternion::from_euler_angles(rx, ry, rz);
-        nalgebra::Isometry3::from_parts(nalgebra::Translation3::from(nalgebra::Vector3::from(self.translation_mm)), rotation)
+        nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::from(nalgebra::Vector3::from(self.translation_mm)),
+            rotation,
+        )
     }
 }
 
@@ -94,6 +97,7 @@ pub struct Axis {
     /// Targets for the negative and positive directions, per side (one entry for
     /// midline targets, left and right for bilateral ones).
     pub sides: Vec<(String, String)>,
+    pub mean: f64,
     pub sigma: f64,
 }
 
@@ -122,13 +126,35 @@ fn excluded(folder: &str, stem: &str, pair: (&str, &str)) -> bool {
 /// measurements land near the published norms.
 fn folder_sigma(folder: &str) -> f64 {
     match folder {
-        "head" => 0.30,
-        "ears" => 0.30,
-        "forehead" => 0.30,
-        "cheek" => 0.35,
-        _ => 0.40,
+        "head" => 0.18,
+        "ears" => 0.25,
+        "forehead" => 0.2,
+        "cheek" => 0.22,
+        _ => 0.22,
     }
 }
+
+/// Mean weights of axes whose hm08 default is off the adult norms (found with
+/// `population-report`): hm08's lips are full and high, its head long and wide, its nose
+/// tip short. Keyed by the axis' stem (the target name without its direction word).
+const AXIS_MEANS: [(&str, f64); 16] = [
+    ("mouth/mouth-upperlip-height", -0.8),
+    ("mouth/mouth-lowerlip-height", -0.7),
+    ("mouth/mouth-upperlip-volume", -0.3),
+    ("mouth/mouth-scale-horiz", 0.35),
+    ("mouth/mouth-cupidsbow-width", -0.6),
+    ("mouth/mouth-trans", -0.3),
+    ("head/head-scale-depth", -0.9),
+    ("head/head-back-scale-depth", -0.1),
+    ("head/head-scale-horiz", -0.15),
+    ("nose/nose-scale-depth", 0.3),
+    ("nose/nose-scale-horiz", -0.35),
+    ("forehead/forehead-temple", -0.5),
+    ("chin/chin-height", 0.05),
+    ("nose/nose-scale-vert", -0.3),
+    ("eyes/eye-trans", -0.2),
+    ("eyes/eye-scale", 0.15),
+];
 
 /// Finds the axes among the names of `targets/<folder>/…` (relative names).
 pub fn local_axes(names_by_folder: &[(String, Vec<String>)]) -> Vec<Axis> {
@@ -154,14 +180,20 @@ pub fn local_axes(names_by_folder: &[(String, Vec<String>)]) -> Vec<Axis> {
             let generic = stem.strip_prefix("l-").or_else(|| stem.strip_prefix("r-"));
             match generic {
                 Some(g) => bilateral.entry(format!("{g}-{neg}-{pos}")).or_default().push((n, p)),
-                None => axes.push(Axis { sides: vec![(n, p)], sigma: folder_sigma(folder) }),
+                None => axes.push(Axis { mean: axis_mean(&n), sides: vec![(n, p)], sigma: folder_sigma(folder) }),
             }
         }
         for (_, sides) in bilateral {
-            axes.push(Axis { sides, sigma: folder_sigma(folder) });
+            axes.push(Axis { mean: axis_mean(&sides[0].0), sides, sigma: folder_sigma(folder) });
         }
     }
     axes
+}
+
+fn axis_mean(negative_target: &str) -> f64 {
+    let stem =
+        negative_target.rsplit_once('-').map_or(negative_target, |(s, _)| s).replace("/l-", "/").replace("/r-", "/");
+    AXIS_MEANS.iter().find(|(s, _)| *s == stem).map_or(0.0, |&(_, m)| m)
 }
 
 fn truncated_normal(rng: &mut impl Rng, sigma: f64, limit: f64) -> f64 {
@@ -180,7 +212,8 @@ pub fn sample_population(count: usize, seed: u64, axes: &[Axis]) -> Vec<SubjectS
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let sexes = counts(count, &[126, 60]);
     let ancestries = counts(count, &[129, 37, 20]);
-    let mut sex_list: Vec<Sex> = std::iter::repeat_n(Sex::Male, sexes[0]).chain(std::iter::repeat_n(Sex::Female, sexes[1])).collect();
+    let mut sex_list: Vec<Sex> =
+        std::iter::repeat_n(Sex::Male, sexes[0]).chain(std::iter::repeat_n(Sex::Female, sexes[1])).collect();
     let mut ancestry_list: Vec<Ancestry> = std::iter::repeat_n(Ancestry::Caucasian, ancestries[0])
         .chain(std::iter::repeat_n(Ancestry::AfricanAmerican, ancestries[1]))
         .chain(std::iter::repeat_n(Ancestry::Asian, ancestries[2]))
@@ -219,11 +252,15 @@ pub fn sample_population(count: usize, seed: u64, axes: &[Axis]) -> Vec<SubjectS
             let weight = (0.5 + truncated_normal(&mut r, 0.15, 0.45)).clamp(0.0, 1.0);
             let mut local_targets = BTreeMap::new();
             for axis in axes {
-                let w = truncated_normal(&mut r, axis.sigma, 1.0);
+                let w = (axis.mean + truncated_normal(&mut r, axis.sigma, 1.0)).clamp(-1.0, 1.0);
                 for (neg, pos) in &axis.sides {
                     // Faces are nearly symmetric: each side gets the shared value plus a
                     // little asymmetry.
-                    let side = if axis.sides.len() > 1 { (w + truncated_normal(&mut r, 0.04, 0.1)).clamp(-1.0, 1.0) } else { w };
+                    let side = if axis.sides.len() > 1 {
+                        (w + truncated_normal(&mut r, 0.04, 0.1)).clamp(-1.0, 1.0)
+                    } else {
+                        w
+                    };
                     let (name, value) = if side < 0.0 { (neg, -side) } else { (pos, side) };
                     if value > 1e-4 {
                         local_targets.insert(name.clone(), round(value, 4));
@@ -383,8 +420,24 @@ mod tests {
     #[test]
     fn axes_pair_opposites_and_join_sides() {
         let names = vec![
-            ("nose".to_string(), vec!["nose/nose-width1-decr".into(), "nose/nose-width1-incr".into(), "nose/nose-trans-in".into(), "nose/nose-trans-out".into()]),
-            ("eyes".to_string(), vec!["eyes/l-eye-scale-decr".into(), "eyes/l-eye-scale-incr".into(), "eyes/r-eye-scale-decr".into(), "eyes/r-eye-scale-incr".into()]),
+            (
+                "nose".to_string(),
+                vec![
+                    "nose/nose-width1-decr".into(),
+                    "nose/nose-width1-incr".into(),
+                    "nose/nose-trans-in".into(),
+                    "nose/nose-trans-out".into(),
+                ],
+            ),
+            (
+                "eyes".to_string(),
+                vec![
+                    "eyes/l-eye-scale-decr".into(),
+                    "eyes/l-eye-scale-incr".into(),
+                    "eyes/r-eye-scale-decr".into(),
+                    "eyes/r-eye-scale-incr".into(),
+                ],
+            ),
         ];
         let axes = local_axes(&names);
         assert_eq!(axes.len(), 2, "{axes:?}");

@@ -13,7 +13,8 @@ use crate::mesh::Mesh;
 
 #[derive(Debug, Clone)]
 pub struct ScannerConfig {
-    /// The range image: 360 angular steps × 524 rows, 0.7 mm apart.
+    /// The range image: 360 angular steps × 524 rows, 1 mm apart (a 524 mm field, of
+    /// which a head and neck fill about half: some 80,000 surface points, as in §4).
     pub grid: CylinderGrid,
     /// Samples whose surface normal is within this angle of perpendicular to the ray
     /// return no range (the laser stripe is too faint at grazing incidence).
@@ -30,7 +31,7 @@ pub struct ScannerConfig {
 impl Default for ScannerConfig {
     fn default() -> Self {
         ScannerConfig {
-            grid: CylinderGrid { columns: 360, rows: 524, top_y: 0.0, row_pitch: 0.7 },
+            grid: CylinderGrid { columns: 360, rows: 524, top_y: 0.0, row_pitch: 1.0 },
             grazing_limit_deg: 80.0,
             camera_elevation_deg: 15.0,
             range_noise_mm: 0.1,
@@ -109,11 +110,20 @@ impl ScannerConfig {
         for row in 0..rows - 1 {
             for col in 0..cols {
                 let next = (col + 1) % cols;
-                let q = [index[row * cols + col], index[row * cols + next], index[(row + 1) * cols + col], index[(row + 1) * cols + next]];
+                let q = [
+                    index[row * cols + col],
+                    index[row * cols + next],
+                    index[(row + 1) * cols + col],
+                    index[(row + 1) * cols + next],
+                ];
                 // Outward-facing winding: columns run counter-clockwise seen from above
                 // (increasing angle), rows run downwards.
                 for tri in [[q[0], q[2], q[1]], [q[1], q[2], q[3]]] {
-                    if tri.iter().all(|&v| v != u32::MAX) && short(tri[0], tri[1]) && short(tri[1], tri[2]) && short(tri[2], tri[0]) {
+                    if tri.iter().all(|&v| v != u32::MAX)
+                        && short(tri[0], tri[1])
+                        && short(tri[1], tri[2])
+                        && short(tri[2], tri[0])
+                    {
                         triangles.push(tri);
                     }
                 }
@@ -131,7 +141,10 @@ mod tests {
 
     #[test]
     fn the_grid_scan_has_uvs_and_noise_of_the_configured_size() {
-        let cfg = ScannerConfig { grid: CylinderGrid { columns: 120, rows: 30, top_y: 15.0, row_pitch: 1.0 }, ..Default::default() };
+        let cfg = ScannerConfig {
+            grid: CylinderGrid { columns: 120, rows: 30, top_y: 15.0, row_pitch: 1.0 },
+            ..Default::default()
+        };
         let mesh = crate::cylinder::tests::prism(50.0, 20.0, 720);
         let grid = cfg.cast(&mesh);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
