@@ -9,6 +9,8 @@ pub mod assets;
 pub mod cylinder;
 pub mod fit;
 pub mod mesh;
+pub mod output;
 pub mod population;
 pub mod rbf;
 pub mod render;
+pub mod texture;

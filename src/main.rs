@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 use facesynth::population::{self, realism, PopulationOptions};
-use facesynth::{assets, mesh::Mesh, render};
+use facesynth::{assets, fit, mesh::Mesh, render};
 
 #[derive(Parser)]
 #[command(name = "facesynth", version, about = "Statistical local-feature face synthesis (Zhang & Badler)")]
@@ -52,6 +52,35 @@ enum Command {
         #[arg(long, default_value_t = 512)]
         size: u32,
     },
+    /// Make the generic head model (a remesh of the population's mean head) into a folder.
+    Generic {
+        #[arg(long, default_value_t = 186)]
+        count: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value = "models/generic")]
+        out: PathBuf,
+    },
+    /// Fit the generic model to every scan of a population (paper §5) and report.
+    Fit {
+        #[arg(long)]
+        population: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "models/generic")]
+        generic: PathBuf,
+        /// Also write the Markdown summary here (e.g. docs/fitting.md).
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Also render a contact sheet of 8 subjects (scan, fit, error) to this PNG.
+        #[arg(long)]
+        sheet: Option<PathBuf>,
+        /// Also write the mean cylindrical texture to this PNG.
+        #[arg(long)]
+        mean_texture: Option<PathBuf>,
+        #[arg(long)]
+        force: bool,
+    },
     /// Fetch and verify the MakeHuman assets now (other commands do it when needed).
     Assets,
 }
@@ -84,7 +113,9 @@ fn run(command: Command) -> Result<()> {
         }
         Command::PopulationReport { dir, out, sheet } => {
             if let Some(sheet) = sheet {
-                population::contact_sheet(&dir, 16, 256)?.save(&sheet).with_context(|| format!("writing {}", sheet.display()))?;
+                population::contact_sheet(&dir, 16, 256)?
+                    .save(&sheet)
+                    .with_context(|| format!("writing {}", sheet.display()))?;
             }
             let mut assets = assets::Assets::open_default()?;
             let generator = population::Generator::new(&mut assets)?;
@@ -107,6 +138,65 @@ fn run(command: Command) -> Result<()> {
             let opts = render::RenderOptions { height: size, textured: texture.is_some(), ..Default::default() };
             let img = render::render_front_and_profile(&mesh, texture.as_ref(), &opts);
             img.save(&out).with_context(|| format!("writing {}", out.display()))?;
+            Ok(())
+        }
+        Command::Generic { count, seed, out } => {
+            let started = Instant::now();
+            let (model, _) =
+                fit::generic::build_generic(&fit::generic::GenericOptions { count, seed, out: out.clone() })?;
+            eprintln!(
+                "wrote the generic model ({} vertices, {} triangles) to {} in {:.1} s",
+                model.mesh.vertex_count(),
+                model.mesh.triangle_count(),
+                out.display(),
+                started.elapsed().as_secs_f64()
+            );
+            Ok(())
+        }
+        Command::Fit { population, out, generic, report, sheet, mean_texture, force } => {
+            let started = Instant::now();
+            let outcomes = fit::fit_population(&fit::FitOptions {
+                population: population.clone(),
+                out: out.clone(),
+                generic: generic.clone(),
+                force,
+            })?;
+            let failed: Vec<&fit::SubjectOutcome> = outcomes.iter().filter(|o| o.result.is_err()).collect();
+            for f in &failed {
+                if let Err(e) = &f.result {
+                    eprintln!("subject {} failed: {e:#}", f.id);
+                }
+            }
+            eprintln!(
+                "fitted {} of {} subjects into {} in {:.1} s",
+                outcomes.len() - failed.len(),
+                outcomes.len(),
+                out.display(),
+                started.elapsed().as_secs_f64()
+            );
+            if let Some(path) = report {
+                let summary = fit::report::population_report(&outcomes);
+                let command = format!("facesynth fit --population {} --out {}", population.display(), out.display());
+                std::fs::write(&path, fit::report::markdown(&summary, &command))
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            if failed.len() == outcomes.len() {
+                anyhow::bail!("no subject could be fitted");
+            }
+            let fitted: Vec<String> = outcomes.iter().filter(|o| o.result.is_ok()).map(|o| o.id.clone()).collect();
+            if let Some(path) = mean_texture {
+                fit::report::mean_texture(&out, &fitted)?
+                    .save(&path)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            if let Some(path) = sheet {
+                let fitter = fit::Fitter::new(fit::generic::GenericModel::load(&generic)?, fit::FitParams::default());
+                let truth_map = fit::generic::TruthMap::load(&generic)?;
+                let ids: Vec<String> = fitted.iter().take(8).cloned().collect();
+                fit::report::contact_sheet(&fitter, &population, &out, &ids, &truth_map)?
+                    .save(&path)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
             Ok(())
         }
         Command::Assets => {

@@ -355,6 +355,55 @@ pub fn quaternary_subdivision(vertex_count: usize, triangles: &[[u32; 3]]) -> (V
     (out, edges)
 }
 
+/// The normal-mesh hierarchy's topology (§5.3): level 0 is the generic mesh, each level
+/// after it one quaternary subdivision of the one before. The same for every subject, so
+/// it is computed once from the generic mesh.
+#[derive(Debug, Clone)]
+pub struct Hierarchy {
+    /// Vertex count of each level (level 0 first).
+    pub vertex_counts: Vec<usize>,
+    /// Triangles of each level.
+    pub triangles: Vec<Vec<[u32; 3]>>,
+    /// For level k ≥ 1, the edge of level k − 1 that each new vertex splits (new vertices
+    /// are numbered after the previous level's).
+    pub split_edges: Vec<Vec<[u32; 2]>>,
+}
+
+impl Hierarchy {
+    pub fn new(vertex_count: usize, triangles: &[[u32; 3]], levels: usize) -> Hierarchy {
+        let mut h = Hierarchy {
+            vertex_counts: vec![vertex_count],
+            triangles: vec![triangles.to_vec()],
+            split_edges: vec![vec![]],
+        };
+        for _ in 0..levels {
+            let n = *h.vertex_counts.last().expect("level 0");
+            let (tris, edges) = quaternary_subdivision(n, h.triangles.last().expect("level 0"));
+            h.vertex_counts.push(n + edges.len());
+            h.triangles.push(tris);
+            h.split_edges.push(edges);
+        }
+        h
+    }
+
+    pub fn levels(&self) -> usize {
+        self.triangles.len() - 1
+    }
+
+    /// Plain midpoint refinement of level-0 positions up to `level` (no normal offsets):
+    /// the flat subdivision of the undeformed generic mesh, used for its cylindrical
+    /// texture parameterization.
+    pub fn midpoints(&self, base: &[Point3<f64>], level: usize) -> Vec<Point3<f64>> {
+        let mut p = base.to_vec();
+        for edges in &self.split_edges[1..=level] {
+            let added: Vec<Point3<f64>> =
+                edges.iter().map(|&[a, b]| nalgebra::center(&p[a as usize], &p[b as usize])).collect();
+            p.extend(added);
+        }
+        p
+    }
+}
+
 /// The edges used by only one triangle, as (from, to) in triangle order.
 pub fn boundary_edges(triangles: &[[u32; 3]]) -> Vec<[u32; 2]> {
     let mut count: std::collections::HashMap<(u32, u32), (usize, [u32; 2])> = std::collections::HashMap::new();

@@ -1,4 +1,500 @@
-//! Model fitting (paper §5): bringing every scan into full correspondence with the
-//! generic head.
+//! Model fitting (paper §5): every scan brought into full correspondence with the
+//! generic head. Per subject: rigid pose normalization, the global RBF warp on the 86
+//! feature points (§5.1, eq. 1–2), closest-point local deformation (§5.2), normal meshes
+//! to level 2 (§5.3), and the cylindrical texture (§7, eq. 9).
 
 pub mod generic;
+pub mod report;
+pub mod surface;
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use image::RgbImage;
+use nalgebra::{DMatrix, Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use serde_json::json;
+
+use crate::mesh::{Hierarchy, Mesh};
+use crate::rbf::{Kernel, Rbf};
+use crate::texture::CylindricalMap;
+use generic::GenericModel;
+use surface::{ScanSurface, SurfacePoint};
+
+/// Normal-mesh levels (the paper uses level 2: 36,384 triangles from 2,274).
+pub const LEVELS: usize = 2;
+
+/// One scan as the pipeline sees it: the surface, its colour image and the tagged
+/// feature points. Nothing of the ground truth.
+pub struct ScanInput {
+    pub id: String,
+    pub mesh: Mesh,
+    pub texture: RgbImage,
+    /// Feature points in the generic model's order.
+    pub landmarks: Vec<Point3<f64>>,
+}
+
+impl ScanInput {
+    /// Reads `dir/scan.ply`, `dir/texture.png` and `dir/landmarks.json`, checking the
+    /// landmarks against the generic model's names. Errors name the subject and the fault.
+    pub fn load(dir: &Path, id: &str, names: &[&str]) -> Result<ScanInput> {
+        let mesh = Mesh::read_ply(&dir.join("scan.ply")).with_context(|| format!("subject {id}: reading scan.ply"))?;
+        if mesh.triangles.is_empty() {
+            bail!("subject {id}: the scan has no triangles");
+        }
+        if mesh.uvs.is_none() {
+            bail!("subject {id}: the scan has no texture coordinates");
+        }
+        let texture = image::open(dir.join("texture.png"))
+            .with_context(|| format!("subject {id}: reading texture.png"))?
+            .to_rgb8();
+        let text = std::fs::read(dir.join("landmarks.json"))
+            .with_context(|| format!("subject {id}: reading landmarks.json"))?;
+        let landmarks = parse_landmarks(&text, names).with_context(|| format!("subject {id}: landmarks.json"))?;
+        Ok(ScanInput { id: id.to_string(), mesh, texture, landmarks })
+    }
+}
+
+/// Parses `{"landmarks": [{"name", "position": [x, y, z]}, …]}` into `names` order.
+pub fn parse_landmarks(text: &[u8], names: &[&str]) -> Result<Vec<Point3<f64>>> {
+    let value: serde_json::Value = serde_json::from_slice(text).context("not valid JSON")?;
+    let list = value["landmarks"].as_array().context("no \"landmarks\" array")?;
+    let mut by_name: HashMap<&str, Point3<f64>> = HashMap::new();
+    for (i, entry) in list.iter().enumerate() {
+        let name = entry["name"].as_str().with_context(|| format!("landmark #{i} has no name"))?;
+        let p: [f64; 3] = serde_json::from_value(entry["position"].clone())
+            .with_context(|| format!("landmark {name} has no [x, y, z] position"))?;
+        if p.iter().any(|c| !c.is_finite()) {
+            bail!("landmark {name} has a non-finite coordinate");
+        }
+        if !names.contains(&name) {
+            bail!("unknown landmark '{name}'");
+        }
+        if by_name.insert(name, Point3::from(p)).is_some() {
+            bail!("landmark {name} is given twice");
+        }
+    }
+    if list.len() != names.len() {
+        let missing: Vec<&str> = names.iter().filter(|n| !by_name.contains_key(*n)).copied().collect();
+        bail!("{} landmarks given, {} expected; missing: {}", list.len(), names.len(), missing.join(", "));
+    }
+    Ok(names.iter().map(|n| by_name[n]).collect())
+}
+
+/// The rigid motion taking `from` onto `to` in the least-squares sense (Kabsch): the
+/// scan's pose normalization into the generic model's standard posture.
+pub fn rigid_alignment(from: &[Point3<f64>], to: &[Point3<f64>]) -> Isometry3<f64> {
+    let n = from.len() as f64;
+    let cf = from.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+    let ct = to.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n;
+    let mut h = Matrix3::zeros();
+    for (f, t) in from.iter().zip(to) {
+        h += (f.coords - cf) * (t.coords - ct).transpose();
+    }
+    let svd = h.svd(true, true);
+    let (u, vt) = (svd.u.expect("u"), svd.v_t.expect("v_t"));
+    let mut d = Matrix3::identity();
+    if (vt.transpose() * u.transpose()).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    let r = vt.transpose() * d * u.transpose();
+    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let translation = ct - rotation * cf;
+    Isometry3::from_parts(Translation3::from(translation), rotation)
+}
+
+/// The global warp (§5.1): RBF displacements on the feature points plus an affine part,
+/// applied to every vertex of the generic mesh.
+pub fn global_warp(
+    kernel: Kernel,
+    generic_points: &[Point3<f64>],
+    targets: &[Point3<f64>],
+    vertices: &[Point3<f64>],
+) -> Result<Vec<Point3<f64>>> {
+    let centres = crate::rbf::matrix_from_points(generic_points);
+    let displacements = DMatrix::from_fn(targets.len(), 3, |i, c| targets[i][c] - generic_points[i][c]);
+    let rbf = Rbf::fit(kernel, centres, &displacements, true).map_err(|e| anyhow::anyhow!("global warp: {e}"))?;
+    Ok(vertices
+        .iter()
+        .map(|v| {
+            let d = rbf.eval(v.coords.as_slice());
+            v + Vector3::new(d[0], d[1], d[2])
+        })
+        .collect())
+}
+
+/// Knobs of the local steps.
+#[derive(Debug, Clone)]
+pub struct FitParams {
+    pub kernel: Kernel,
+    /// A vertex attaches to its closest scan point only within this distance (mm).
+    pub max_attach_mm: f64,
+    /// …and only if the scan's normal there agrees with the vertex normal this well
+    /// (cosine); this keeps vertices off the far side of an ear or a lip.
+    pub min_normal_agreement: f64,
+}
+
+impl Default for FitParams {
+    fn default() -> Self {
+        FitParams { kernel: Kernel::Multiquadric, max_attach_mm: 8.0, min_normal_agreement: 0.3 }
+    }
+}
+
+/// A fitted subject in the standard posture.
+pub struct Fit {
+    pub id: String,
+    /// Scan coordinates → standard posture.
+    pub pose: Isometry3<f64>,
+    /// Level-0 vertices after the global warp alone.
+    pub warped: Vec<Point3<f64>>,
+    /// Level-0 vertices after local deformation (the base mesh).
+    pub base: Vec<Point3<f64>>,
+    /// The level-`LEVELS` normal mesh.
+    pub fine: Vec<Point3<f64>>,
+    /// Scan texture coordinates of each fine vertex, where it found the scan.
+    pub scan_uvs: Vec<Option<[f64; 2]>>,
+    pub texture: RgbImage,
+    pub attached_base: usize,
+    pub attached_fine: usize,
+}
+
+/// What stays the same for every subject: the generic model, its hierarchy and its
+/// texture map.
+pub struct Fitter {
+    pub generic: GenericModel,
+    pub hierarchy: Hierarchy,
+    pub texture_map: CylindricalMap,
+    pub params: FitParams,
+    /// Rays (origin, direction) of the cranial anchors and where they meet the generic
+    /// (see `warp_correspondences`).
+    cranial_rays: Vec<(Point3<f64>, Vector3<f64>, Point3<f64>)>,
+}
+
+impl Fitter {
+    pub fn new(generic: GenericModel, params: FitParams) -> Fitter {
+        let hierarchy = Hierarchy::new(generic.mesh.vertex_count(), &generic.mesh.triangles, LEVELS);
+        let texture_map = CylindricalMap::new(&generic.mesh, &hierarchy, LEVELS);
+        let cranial_rays = cranial_rays(&generic);
+        Fitter { generic, hierarchy, texture_map, params, cranial_rays }
+    }
+
+    /// Feature points of the undeformed generic model.
+    pub fn generic_points(&self) -> Vec<Point3<f64>> {
+        self.generic.feature_positions(&self.generic.mesh.positions)
+    }
+
+    /// Fits one scan.
+    pub fn fit(&self, scan: &ScanInput) -> Result<Fit> {
+        let id = &scan.id;
+        let generic_points = self.generic_points();
+        if scan.landmarks.len() != generic_points.len() {
+            bail!("subject {id}: {} landmarks, the generic model has {}", scan.landmarks.len(), generic_points.len());
+        }
+        let pose = rigid_alignment(&scan.landmarks, &generic_points);
+        let mut posed = scan.mesh.clone();
+        for p in &mut posed.positions {
+            *p = pose * *p;
+        }
+        let surface = ScanSurface::new(&posed).with_context(|| format!("subject {id}"))?;
+        let (centres, targets) = self.warp_correspondences(&scan.landmarks, &pose, &surface);
+        let warped = global_warp(self.params.kernel, &centres, &targets, &self.generic.mesh.positions)
+            .with_context(|| format!("subject {id}"))?;
+
+        // §5.2: each vertex to its closest scan point, where that point is real skin.
+        let tris0 = &self.hierarchy.triangles[0];
+        let normals = Mesh::new(warped.clone(), tris0.clone()).vertex_normals();
+        let hits: Vec<Option<SurfacePoint>> =
+            warped.iter().zip(&normals).map(|(p, n)| self.attach(&surface, p, n, self.params.max_attach_mm)).collect();
+        let base = fill_unattached(&warped, &hits, tris0);
+        let attached_base = hits.iter().filter(|h| h.is_some()).count();
+
+        // §5.3: normal meshes, one level at a time.
+        let mut positions = base.clone();
+        let mut scan_points = hits;
+        for level in 1..=LEVELS {
+            let normals = Mesh::new(positions.clone(), self.hierarchy.triangles[level - 1].clone()).vertex_normals();
+            let mut added_positions = Vec::new();
+            let mut added_hits = Vec::new();
+            for &[a, b] in &self.hierarchy.split_edges[level] {
+                let (pa, pb) = (positions[a as usize], positions[b as usize]);
+                let mid = nalgebra::center(&pa, &pb);
+                let n = (normals[a as usize] + normals[b as usize]).try_normalize(1e-12).unwrap_or(Vector3::z());
+                let reach = (pa - pb).norm().max(1.0);
+                let hit = surface
+                    .along(&mid, &n, reach)
+                    .filter(|h| !h.on_border && h.normal.dot(&n) >= self.params.min_normal_agreement)
+                    .or_else(|| self.attach(&surface, &mid, &n, 0.5 * reach));
+                added_positions.push(hit.map_or(mid, |h| h.position));
+                added_hits.push(hit);
+            }
+            positions.extend(added_positions);
+            scan_points.extend(added_hits);
+        }
+        let attached_fine = scan_points.iter().filter(|h| h.is_some()).count();
+        let scan_uvs: Vec<Option<[f64; 2]>> =
+            scan_points.iter().map(|h| h.as_ref().and_then(|h| surface.uv(h))).collect();
+        let texture = self.texture_map.resample(&self.hierarchy.triangles[LEVELS], &scan_uvs, &scan.texture);
+        Ok(Fit { id: id.clone(), pose, warped, base, fine: positions, scan_uvs, texture, attached_base, attached_fine })
+    }
+
+    /// The point pairs the global warp interpolates: the 86 feature points, plus cranial
+    /// anchors. The paper's feature mask covers only the face, so eq. 1's affine part,
+    /// fitted to a face some 60 mm deep, swings the back of the head by centimetres
+    /// (a mean correspondence error of 7 mm over the rest of the head, 45 mm at worst).
+    /// Each anchor pairs the generic and scan surface points on one fixed ray from the
+    /// braincase centre, over the back, top and sides of the cap; radial correspondence
+    /// is exact for a cap scaled about that centre and close for one stretched a little
+    /// more in one direction. (An affine ICP of the cap did worse: the back of a head is
+    /// nearly a vertical cylinder, along which ICP slides freely.) Anchors whose ray
+    /// finds a hole in the scan are left out.
+    pub fn warp_correspondences(
+        &self,
+        landmarks: &[Point3<f64>],
+        pose: &Isometry3<f64>,
+        surface: &ScanSurface,
+    ) -> (Vec<Point3<f64>>, Vec<Point3<f64>>) {
+        let mut centres = self.generic_points();
+        let mut targets: Vec<Point3<f64>> = landmarks.iter().map(|p| pose * p).collect();
+        for (from, dir, generic_point) in &self.cranial_rays {
+            if let Some(hit) = surface.ray(from, dir, 250.0).filter(|h| !h.on_border) {
+                centres.push(*generic_point);
+                targets.push(hit.position);
+            }
+        }
+        (centres, targets)
+    }
+
+    /// The closest scan point to `p` if it is a trustworthy correspondence: near, on
+    /// skin (not a hole's rim) and facing the same way.
+    fn attach(
+        &self,
+        surface: &ScanSurface,
+        p: &Point3<f64>,
+        n: &Vector3<f64>,
+        max_distance: f64,
+    ) -> Option<SurfacePoint> {
+        let q = surface.closest(p);
+        let ok = !q.on_border
+            && (q.position - p).norm() <= max_distance
+            && q.normal.dot(n) >= self.params.min_normal_agreement;
+        ok.then_some(q)
+    }
+
+    /// The fitted level-`level` mesh (standard posture) with the generic's cylindrical
+    /// texture coordinates (eq. 9), ready to be written or rendered with the texture.
+    pub fn textured_mesh(&self, fit: &Fit, level: usize) -> Mesh {
+        let n = self.hierarchy.vertex_counts[level];
+        let mut mesh = Mesh::new(fit.fine[..n].to_vec(), self.hierarchy.triangles[level].clone());
+        if level == LEVELS {
+            mesh.uvs = Some(self.texture_map.vertex_uvs.iter().map(|&[u, v]| [u as f32, v as f32]).collect());
+        }
+        mesh
+    }
+}
+
+/// Directions (azimuth from the front, elevation; degrees) of the cranial anchors: the
+/// back and the top of the cap and the temples above the ears, away from the face, the
+/// ears and the neck.
+const CRANIAL_DIRECTIONS: [(f64, f64); 22] = [
+    (120.0, 0.0),
+    (150.0, 0.0),
+    (180.0, 0.0),
+    (210.0, 0.0),
+    (240.0, 0.0),
+    (120.0, 25.0),
+    (150.0, 25.0),
+    (180.0, 25.0),
+    (210.0, 25.0),
+    (240.0, 25.0),
+    (150.0, 50.0),
+    (180.0, 50.0),
+    (210.0, 50.0),
+    (60.0, 40.0),
+    (90.0, 40.0),
+    (270.0, 40.0),
+    (300.0, 40.0),
+    (0.0, 65.0),
+    (90.0, 70.0),
+    (180.0, 75.0),
+    (270.0, 70.0),
+    (135.0, -20.0),
+];
+
+/// The braincase centre (25 mm above the tragions' midpoint) and the cranial rays from
+/// it, with the generic surface point each meets. Rays that meet the generic within
+/// 8 mm of a feature point are dropped, so no two warp centres (nearly) coincide.
+fn cranial_rays(generic: &GenericModel) -> Vec<(Point3<f64>, Vector3<f64>, Point3<f64>)> {
+    let points = generic.feature_positions(&generic.mesh.positions);
+    let names = generic.feature_names();
+    let find = |n: &str| names.iter().position(|m| *m == n).map(|i| points[i]);
+    let (Some(tl), Some(tr)) = (find("t_l"), find("t_r")) else { return Vec::new() };
+    let centre = nalgebra::center(&tl, &tr) + Vector3::new(0.0, 25.0, 0.0);
+    let Ok(surface) = ScanSurface::new(&generic.mesh) else { return Vec::new() };
+    CRANIAL_DIRECTIONS
+        .iter()
+        .filter_map(|&(azimuth, elevation)| {
+            let (a, e) = (f64::to_radians(azimuth), f64::to_radians(elevation));
+            let dir = Vector3::new(a.sin() * e.cos(), e.sin(), a.cos() * e.cos());
+            surface.ray(&centre, &dir, 250.0).map(|hit| (centre, dir, hit.position))
+        })
+        .filter(|(_, _, p)| points.iter().all(|f| (f - p).norm() > 8.0))
+        .collect()
+}
+
+/// Vertices that found no trustworthy scan point keep the warp and take the average
+/// correction of their neighbours (harmonic fill of the displacement field), so a hole
+/// in the scan leaves a smooth patch rather than a dent or a spike.
+fn fill_unattached(warped: &[Point3<f64>], hits: &[Option<SurfacePoint>], triangles: &[[u32; 3]]) -> Vec<Point3<f64>> {
+    let n = warped.len();
+    let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for t in triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            neighbours[a as usize].push(b);
+            neighbours[b as usize].push(a);
+        }
+    }
+    let mut displacement: Vec<Vector3<f64>> =
+        (0..n).map(|i| hits[i].map_or(Vector3::zeros(), |h| h.position - warped[i])).collect();
+    let free: Vec<usize> = (0..n).filter(|&i| hits[i].is_none()).collect();
+    for _ in 0..200 {
+        for &i in &free {
+            let nb = &neighbours[i];
+            if !nb.is_empty() {
+                displacement[i] =
+                    nb.iter().fold(Vector3::zeros(), |a, &j| a + displacement[j as usize]) / nb.len() as f64;
+            }
+        }
+    }
+    (0..n).map(|i| warped[i] + displacement[i]).collect()
+}
+
+#[derive(Debug, Clone)]
+pub struct FitOptions {
+    pub population: PathBuf,
+    pub out: PathBuf,
+    pub generic: PathBuf,
+    pub force: bool,
+}
+
+/// Outcome of one subject of a batch.
+pub struct SubjectOutcome {
+    pub id: String,
+    pub result: Result<report::SubjectReport>,
+}
+
+/// Fits every subject of a population folder into `opts.out` (per subject: `base.ply`,
+/// `level2.ply`, `texture.png`, `fit.json`; and `report.json`). A subject that fails is
+/// reported by name and does not stop the others. Like `population`, the output goes to
+/// a staging folder that is renamed into place when complete.
+pub fn fit_population(opts: &FitOptions) -> Result<Vec<SubjectOutcome>> {
+    let generic = GenericModel::load(&opts.generic)?;
+    let truth_map = generic::TruthMap::load(&opts.generic).ok();
+    let manifest: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(opts.population.join("population.json"))
+            .with_context(|| format!("{} has no population.json", opts.population.display()))?,
+    )
+    .context("population.json is not valid JSON")?;
+    let ids: Vec<String> = manifest["subjects"]
+        .as_array()
+        .context("population.json has no subjects")?
+        .iter()
+        .map(|s| s["id"].as_str().map(str::to_string).context("a subject without an id"))
+        .collect::<Result<_>>()?;
+    let fitter = Fitter::new(generic, FitParams::default());
+    let names = fitter.generic.feature_names();
+    crate::output::staged_dir(&opts.out, opts.force, |dir| {
+        let outcomes: Vec<SubjectOutcome> = ids
+            .par_iter()
+            .map(|id| {
+                let result = (|| {
+                    let scan = ScanInput::load(&opts.population.join(id), id, &names)?;
+                    let fit = fitter.fit(&scan)?;
+                    write_fit(&fitter, &fit, &dir.join(id))?;
+                    report::evaluate(&fitter, &fit, &scan, &opts.population.join(id), truth_map.as_ref())
+                })();
+                SubjectOutcome { id: id.clone(), result }
+            })
+            .collect();
+        let report = report::population_report(&outcomes);
+        std::fs::write(dir.join("report.json"), serde_json::to_vec_pretty(&report)?)?;
+        Ok(outcomes)
+    })
+}
+
+fn write_fit(fitter: &Fitter, fit: &Fit, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    Mesh::new(fit.base.clone(), fitter.hierarchy.triangles[0].clone()).write_ply(&dir.join("base.ply"))?;
+    fitter.textured_mesh(fit, LEVELS).write_ply(&dir.join("level2.ply"))?;
+    fit.texture.save(dir.join("texture.png")).with_context(|| format!("writing {} texture", fit.id))?;
+    let (r, t) = (fit.pose.rotation.to_rotation_matrix(), fit.pose.translation.vector);
+    let fit_json = json!({
+        "subject": fit.id,
+        "pose": {"rotation": r.matrix().row_iter().map(|row| row.iter().copied().collect::<Vec<f64>>()).collect::<Vec<_>>(), "translation_mm": [t.x, t.y, t.z]},
+        "attached": {"base": fit.attached_base, "base_total": fit.base.len(), "level2": fit.attached_fine, "level2_total": fit.fine.len()},
+    });
+    std::fs::write(dir.join("fit.json"), serde_json::to_vec_pretty(&fit_json)?)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kabsch_recovers_a_rigid_motion() {
+        let pts: Vec<Point3<f64>> = (0..20)
+            .map(|i| Point3::new((i as f64).sin() * 50.0, i as f64 * 3.0, (i as f64 * 0.7).cos() * 40.0))
+            .collect();
+        let motion = Isometry3::new(Vector3::new(3.0, -4.0, 5.0), Vector3::new(0.05, -0.08, 0.03));
+        let moved: Vec<Point3<f64>> = pts.iter().map(|p| motion * p).collect();
+        let found = rigid_alignment(&pts, &moved);
+        for (p, q) in pts.iter().zip(&moved) {
+            assert!((found * p - q).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn the_warp_reproduces_every_feature_point() {
+        let generic: Vec<Point3<f64>> = (0..86)
+            .map(|i| {
+                let a = i as f64 * 0.37;
+                Point3::new(60.0 * a.sin(), (i as f64 - 43.0) * 2.5, 60.0 * a.cos())
+            })
+            .collect();
+        let targets: Vec<Point3<f64>> = generic
+            .iter()
+            .enumerate()
+            .map(|(i, p)| p + Vector3::new((i as f64).sin() * 3.0, 1.0, -(i as f64 * 0.3).cos() * 2.0))
+            .collect();
+        for kernel in [Kernel::Multiquadric, Kernel::Gaussian, Kernel::ThinPlate] {
+            let warped = global_warp(kernel, &generic, &targets, &generic).unwrap();
+            for (w, t) in warped.iter().zip(&targets) {
+                assert!((w - t).norm() <= 1e-6 * t.coords.norm(), "{kernel:?}: {}", (w - t).norm());
+            }
+        }
+    }
+
+    #[test]
+    fn collinear_feature_points_are_refused() {
+        let line: Vec<Point3<f64>> = (0..86).map(|i| Point3::new(i as f64, 2.0 * i as f64, 0.5 * i as f64)).collect();
+        let err = global_warp(Kernel::Multiquadric, &line, &line, &line).unwrap_err();
+        assert!(err.to_string().contains("collinear"), "{err}");
+    }
+
+    #[test]
+    fn landmark_files_are_checked_by_name_and_count() {
+        let names = ["a", "b"];
+        let ok = br#"{"landmarks":[{"name":"b","position":[1,2,3]},{"name":"a","position":[4,5,6]}]}"#;
+        assert_eq!(parse_landmarks(ok, &names).unwrap()[0], Point3::new(4.0, 5.0, 6.0));
+        let missing = br#"{"landmarks":[{"name":"a","position":[1,2,3]}]}"#;
+        assert!(parse_landmarks(missing, &names).unwrap_err().to_string().contains("missing: b"));
+        let unnamed = br#"{"landmarks":[{"position":[1,2,3]},{"name":"a","position":[1,2,3]}]}"#;
+        assert!(parse_landmarks(unnamed, &names).unwrap_err().to_string().contains("no name"));
+        let unknown = br#"{"landmarks":[{"name":"zz","position":[1,2,3]},{"name":"a","position":[1,2,3]}]}"#;
+        assert!(parse_landmarks(unknown, &names).unwrap_err().to_string().contains("unknown landmark 'zz'"));
+        let nan = br#"{"landmarks":[{"name":"a","position":[1,2,"x"]},{"name":"b","position":[1,2,3]}]}"#;
+        assert!(parse_landmarks(nan, &names).is_err());
+    }
+}

@@ -337,48 +337,12 @@ pub struct ManifestEntry {
     pub scan_points: usize,
 }
 
-/// Builds the whole population into `opts.out`. Everything is written into a sibling
-/// temporary folder that is renamed into place only when every subject is complete, so
-/// an interrupted or failed build never leaves a folder that looks finished.
+/// Builds the whole population into `opts.out`, all or nothing (see [`crate::output`]).
 pub fn build_population(opts: &PopulationOptions) -> Result<Vec<ManifestEntry>> {
     if opts.count == 0 {
         bail!("--count must be at least 1");
     }
-    let out = &opts.out;
-    if out.exists() {
-        if !out.is_dir() {
-            bail!("{} exists and is not a folder", out.display());
-        }
-        let non_empty =
-            std::fs::read_dir(out).with_context(|| format!("cannot read {}", out.display()))?.next().is_some();
-        if non_empty && !opts.force {
-            bail!("{} is not empty: choose another folder or pass --force to replace it", out.display());
-        }
-    }
-    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
-    let name = out.file_name().context("output folder has no name")?.to_string_lossy();
-    let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
-    if staging.exists() {
-        std::fs::remove_dir_all(&staging)?;
-    }
-    std::fs::create_dir(&staging)
-        .with_context(|| format!("cannot write to {}: check permissions", parent.display()))?;
-    let result = build_into(opts, &staging);
-    match result {
-        Ok(entries) => {
-            if out.exists() {
-                std::fs::remove_dir_all(out).with_context(|| format!("cannot replace {}", out.display()))?;
-            }
-            std::fs::rename(&staging, out)
-                .with_context(|| format!("cannot move the finished population to {}", out.display()))?;
-            Ok(entries)
-        }
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&staging);
-            Err(e)
-        }
-    }
+    crate::output::staged_dir(&opts.out, opts.force, |dir| build_into(opts, dir))
 }
 
 fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>> {

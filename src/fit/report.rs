@@ -1,0 +1,328 @@
+//! How good the fit is, against the population's ground truth (which only reports and
+//! tests read): distance of the fitted surface to the true surface, feature-point error,
+//! and the correspondence error — distance of each fitted vertex to its true home, the
+//! figure that matters for PCA, since sliding along the skin is invisible to the surface
+//! distance. The same figures for the global warp alone with each kernel (Fig. 6).
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use nalgebra::Point3;
+use serde::Serialize;
+
+use super::generic::{Region, TruthMap};
+use super::surface::ScanSurface;
+use super::{global_warp, Fit, Fitter, ScanInput, SubjectOutcome};
+use crate::mesh::Mesh;
+use crate::rbf::Kernel;
+
+#[derive(Debug, Clone, Copy, Serialize, Default)]
+pub struct Stats {
+    pub mean: f64,
+    pub rms: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+impl Stats {
+    pub fn of(values: &[f64]) -> Stats {
+        if values.is_empty() {
+            return Stats::default();
+        }
+        let mut sorted = values.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        let n = sorted.len() as f64;
+        Stats {
+            mean: sorted.iter().sum::<f64>() / n,
+            rms: (sorted.iter().map(|v| v * v).sum::<f64>() / n).sqrt(),
+            p95: sorted[((0.95 * (n - 1.0)).round() as usize).min(sorted.len() - 1)],
+            max: *sorted.last().expect("non-empty"),
+        }
+    }
+}
+
+/// Correspondence error overall and per region.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct Correspondence {
+    pub all: Stats,
+    /// Vertices of the four feature regions together.
+    pub features: Stats,
+    pub eyes: Stats,
+    pub nose: Stats,
+    pub mouth: Stats,
+    pub chin: Stats,
+    pub rest: Stats,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StageFigures {
+    /// Level-2 (or, for the warp alone, level-0) vertices to the true surface.
+    pub surface_mm: Stats,
+    pub correspondence_mm: Option<Correspondence>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SubjectReport {
+    pub id: String,
+    pub fit: StageFigures,
+    pub feature_points_mm: Stats,
+    /// The global warp alone, per kernel: multiquadric (the paper's), Gaussian, thin-plate.
+    pub warp_only: Vec<(Kernel, StageFigures)>,
+    pub attached_fraction_level2: f64,
+}
+
+fn correspondence(fitted: &[Point3<f64>], homes: &[Point3<f64>], regions: &[Region]) -> Correspondence {
+    let d: Vec<f64> = fitted.iter().zip(homes).map(|(p, h)| (p - h).norm()).collect();
+    let select = |keep: &dyn Fn(Region) -> bool| -> Stats {
+        Stats::of(&d.iter().zip(regions).filter(|(_, r)| keep(**r)).map(|(v, _)| *v).collect::<Vec<_>>())
+    };
+    Correspondence {
+        all: Stats::of(&d),
+        features: select(&|r| r != Region::Rest),
+        eyes: select(&|r| r == Region::Eyes),
+        nose: select(&|r| r == Region::Nose),
+        mouth: select(&|r| r == Region::Mouth),
+        chin: select(&|r| r == Region::Chin),
+        rest: select(&|r| r == Region::Rest),
+    }
+}
+
+/// Evaluates one fit against `subject_dir/truth/`.
+pub fn evaluate(
+    fitter: &Fitter,
+    fit: &Fit,
+    scan: &ScanInput,
+    subject_dir: &Path,
+    truth_map: Option<&TruthMap>,
+) -> Result<SubjectReport> {
+    let id = &fit.id;
+    let mut truth = Mesh::read_ply(&subject_dir.join("truth/surface.ply"))
+        .with_context(|| format!("subject {id}: truth surface"))?;
+    for p in &mut truth.positions {
+        *p = fit.pose * *p;
+    }
+    let true_landmarks = super::parse_landmarks(
+        &std::fs::read(subject_dir.join("truth/landmarks.json"))
+            .with_context(|| format!("subject {id}: truth landmarks"))?,
+        &fitter.generic.feature_names(),
+    )?;
+    let truth_surface = ScanSurface::new(&truth)?;
+    let distances = |points: &[Point3<f64>]| -> Vec<f64> {
+        points.iter().map(|p| (truth_surface.closest(p).position - p).norm()).collect()
+    };
+    let homes = truth_map.map(|m| m.homes_on(&truth));
+    let regions = &fitter.generic.regions;
+    let fitted_points = fitter.generic.feature_positions(&fit.base);
+    let feature_errors: Vec<f64> =
+        fitted_points.iter().zip(&true_landmarks).map(|(p, t)| (p - fit.pose * t).norm()).collect();
+    let mut posed = scan.mesh.clone();
+    for p in &mut posed.positions {
+        *p = fit.pose * *p;
+    }
+    let (centres, targets) = fitter.warp_correspondences(&scan.landmarks, &fit.pose, &ScanSurface::new(&posed)?);
+    let warp_only = [Kernel::Multiquadric, Kernel::Gaussian, Kernel::ThinPlate]
+        .into_iter()
+        .map(|kernel| {
+            let warped = if kernel == fitter.params.kernel {
+                fit.warped.clone()
+            } else {
+                global_warp(kernel, &centres, &targets, &fitter.generic.mesh.positions)?
+            };
+            Ok((
+                kernel,
+                StageFigures {
+                    surface_mm: Stats::of(&distances(&warped)),
+                    correspondence_mm: homes.as_ref().map(|h| correspondence(&warped, h, regions)),
+                },
+            ))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(SubjectReport {
+        id: id.clone(),
+        fit: StageFigures {
+            surface_mm: Stats::of(&distances(&fit.fine)),
+            correspondence_mm: homes.as_ref().map(|h| correspondence(&fit.base, h, regions)),
+        },
+        feature_points_mm: Stats::of(&feature_errors),
+        warp_only,
+        attached_fraction_level2: fit.attached_fine as f64 / fit.fine.len() as f64,
+    })
+}
+
+/// Averages of the per-subject figures (means of means, RMS of RMS, …; max of max).
+fn pooled(stats: &[Stats]) -> Stats {
+    let n = stats.len().max(1) as f64;
+    Stats {
+        mean: stats.iter().map(|s| s.mean).sum::<f64>() / n,
+        rms: (stats.iter().map(|s| s.rms * s.rms).sum::<f64>() / n).sqrt(),
+        p95: stats.iter().map(|s| s.p95).sum::<f64>() / n,
+        max: stats.iter().map(|s| s.max).fold(0.0, f64::max),
+    }
+}
+
+fn pooled_correspondence(list: &[&Correspondence]) -> Correspondence {
+    let pick = |f: &dyn Fn(&Correspondence) -> Stats| pooled(&list.iter().map(|c| f(c)).collect::<Vec<_>>());
+    Correspondence {
+        all: pick(&|c| c.all),
+        features: pick(&|c| c.features),
+        eyes: pick(&|c| c.eyes),
+        nose: pick(&|c| c.nose),
+        mouth: pick(&|c| c.mouth),
+        chin: pick(&|c| c.chin),
+        rest: pick(&|c| c.rest),
+    }
+}
+
+fn pooled_stage(stages: &[&StageFigures]) -> StageFigures {
+    let corr: Vec<&Correspondence> = stages.iter().filter_map(|s| s.correspondence_mm.as_ref()).collect();
+    StageFigures {
+        surface_mm: pooled(&stages.iter().map(|s| s.surface_mm).collect::<Vec<_>>()),
+        correspondence_mm: (corr.len() == stages.len() && !corr.is_empty()).then(|| pooled_correspondence(&corr)),
+    }
+}
+
+#[derive(Debug, Serialize)]
+pub struct PopulationReport {
+    pub fitted: usize,
+    pub failed: Vec<(String, String)>,
+    pub overall: Option<Overall>,
+    pub subjects: Vec<SubjectReport>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Overall {
+    pub fit: StageFigures,
+    pub feature_points_mm: Stats,
+    pub warp_only: Vec<(Kernel, StageFigures)>,
+}
+
+pub fn population_report(outcomes: &[SubjectOutcome]) -> PopulationReport {
+    let subjects: Vec<SubjectReport> = outcomes.iter().filter_map(|o| o.result.as_ref().ok().cloned()).collect();
+    let failed =
+        outcomes.iter().filter_map(|o| o.result.as_ref().err().map(|e| (o.id.clone(), format!("{e:#}")))).collect();
+    let overall = (!subjects.is_empty()).then(|| Overall {
+        fit: pooled_stage(&subjects.iter().map(|s| &s.fit).collect::<Vec<_>>()),
+        feature_points_mm: pooled(&subjects.iter().map(|s| s.feature_points_mm).collect::<Vec<_>>()),
+        warp_only: subjects[0]
+            .warp_only
+            .iter()
+            .enumerate()
+            .map(|(k, (kernel, _))| {
+                (*kernel, pooled_stage(&subjects.iter().map(|s| &s.warp_only[k].1).collect::<Vec<_>>()))
+            })
+            .collect(),
+    });
+    PopulationReport { fitted: subjects.len(), failed, overall, subjects }
+}
+
+/// The Markdown summary (`docs/fitting.md`).
+pub fn markdown(report: &PopulationReport, command: &str) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let _ = writeln!(s, "# Fitting report\n");
+    let _ = writeln!(s, "Made by `{command}`. {} subjects fitted, {} failed.\n", report.fitted, report.failed.len());
+    for (id, why) in &report.failed {
+        let _ = writeln!(s, "- {id} failed: {why}");
+    }
+    let Some(o) = &report.overall else { return s };
+    let row =
+        |name: &str, st: &Stats| format!("| {name} | {:.3} | {:.3} | {:.3} | {:.3} |", st.mean, st.rms, st.p95, st.max);
+    let _ = writeln!(s, "Distances in mm; per-subject figures pooled (mean of means, RMS of RMS, mean of 95th percentiles, max of max).\n");
+    let _ = writeln!(s, "| figure | mean | RMS | p95 | max |\n|---|---|---|---|---|");
+    let _ = writeln!(s, "{}", row("level-2 vertices → true surface", &o.fit.surface_mm));
+    let _ = writeln!(s, "{}", row("feature points → true landmarks", &o.feature_points_mm));
+    if let Some(c) = &o.fit.correspondence_mm {
+        for (name, st) in [
+            ("all", &c.all),
+            ("feature regions", &c.features),
+            ("eyes", &c.eyes),
+            ("nose", &c.nose),
+            ("mouth", &c.mouth),
+            ("chin", &c.chin),
+            ("rest", &c.rest),
+        ] {
+            let _ = writeln!(s, "{}", row(&format!("correspondence, {name} (level 0)"), st));
+        }
+    }
+    let _ = writeln!(s, "\n## The global warp alone, by kernel (Fig. 6)\n");
+    let _ = writeln!(s, "| kernel | surface mean | surface p95 | correspondence mean | correspondence, feature regions |\n|---|---|---|---|---|");
+    for (kernel, st) in &o.warp_only {
+        let (c_all, c_feat) =
+            st.correspondence_mm.as_ref().map_or((f64::NAN, f64::NAN), |c| (c.all.mean, c.features.mean));
+        let _ = writeln!(
+            s,
+            "| {kernel:?} | {:.3} | {:.3} | {c_all:.3} | {c_feat:.3} |",
+            st.surface_mm.mean, st.surface_mm.p95
+        );
+    }
+    s
+}
+
+/// `docs/fitting.png`: per subject one row — the scan (textured), the fitted level-2
+/// mesh with its cylindrical texture, and the level-0 correspondence error as a colour
+/// map (0 mm dark to 10 mm bright).
+pub fn contact_sheet(
+    fitter: &Fitter,
+    population: &Path,
+    fits: &Path,
+    ids: &[String],
+    truth_map: &TruthMap,
+) -> Result<image::RgbImage> {
+    use rayon::prelude::*;
+    let opts = crate::render::RenderOptions { height: 220, ..Default::default() };
+    let rows: Vec<Vec<image::RgbImage>> = ids
+        .par_iter()
+        .map(|id| {
+            let sub = population.join(id);
+            let scan = Mesh::read_ply(&sub.join("scan.ply"))?;
+            let scan_texture = image::open(sub.join("texture.png"))?.to_rgb8();
+            let fitted = Mesh::read_ply(&fits.join(id).join("level2.ply"))?;
+            let texture = image::open(fits.join(id).join("texture.png"))?.to_rgb8();
+            let base = Mesh::read_ply(&fits.join(id).join("base.ply"))?;
+            let fit_json: serde_json::Value = serde_json::from_slice(&std::fs::read(fits.join(id).join("fit.json"))?)?;
+            let rows: Vec<Vec<f64>> = serde_json::from_value(fit_json["pose"]["rotation"].clone())?;
+            let t: Vec<f64> = serde_json::from_value(fit_json["pose"]["translation_mm"].clone())?;
+            let r = nalgebra::Matrix3::from_fn(|i, j| rows[i][j]);
+            let pose = nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(t[0], t[1], t[2]),
+                nalgebra::UnitQuaternion::from_matrix(&r),
+            );
+            let mut truth = Mesh::read_ply(&sub.join("truth/surface.ply"))?;
+            for p in &mut truth.positions {
+                *p = pose * *p;
+            }
+            let homes = truth_map.homes_on(&truth);
+            let colors: Vec<[u8; 3]> = base
+                .positions
+                .iter()
+                .zip(&homes)
+                .map(|(p, h)| crate::render::color_ramp((p - h).norm(), 0.0, 10.0))
+                .collect();
+            let base = Mesh::new(base.positions, fitter.hierarchy.triangles[0].clone());
+            Ok(vec![
+                crate::render::render_front_and_profile(&scan, Some(&scan_texture), &opts),
+                crate::render::render_front_and_profile(&fitted, Some(&texture), &opts),
+                crate::render::render_front_and_profile_colored(&base, &colors, &opts),
+            ])
+        })
+        .collect::<Result<_>>()?;
+    let tiles: Vec<image::RgbImage> = rows.into_iter().flatten().collect();
+    Ok(crate::render::contact_sheet(&tiles, 3, 4, [255, 255, 255]))
+}
+
+/// The mean of the subjects' cylindrical textures (`docs/mean-texture.png`): sharp
+/// features here mean the correspondence holds across subjects.
+pub fn mean_texture(fits: &Path, ids: &[String]) -> Result<image::RgbImage> {
+    let (w, h) = (crate::texture::WIDTH as u32, crate::texture::HEIGHT as u32);
+    let mut sum = vec![0.0f64; (w * h * 3) as usize];
+    for id in ids {
+        let img =
+            image::open(fits.join(id).join("texture.png")).with_context(|| format!("subject {id}: texture"))?.to_rgb8();
+        for (acc, v) in sum.iter_mut().zip(img.as_raw()) {
+            *acc += *v as f64;
+        }
+    }
+    let n = ids.len().max(1) as f64;
+    let pixels: Vec<u8> = sum.iter().map(|v| (v / n).round() as u8).collect();
+    image::RgbImage::from_raw(w, h, pixels).context("texture size")
+}

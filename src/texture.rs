@@ -1,0 +1,165 @@
+//! Cylindrical full-head textures (paper §7, eq. 9): every subject's colour resampled
+//! into one 800 × 505 image parameterized by the undeformed generic head, so that pixel
+//! (u, v) shows the same skin point on every subject and textures can be averaged, put
+//! through PCA and blended region by region.
+
+use image::RgbImage;
+use nalgebra::Point3;
+
+use crate::cylinder::{CylinderGrid, Hit};
+use crate::mesh::{Hierarchy, Mesh};
+
+pub const WIDTH: usize = 800;
+pub const HEIGHT: usize = 505;
+/// Room above the crown and below the neck so no vertex sits on the image's edge.
+const MARGIN_MM: f64 = 4.0;
+
+/// Which level-2 triangle (and where in it) each texture pixel shows, found once on the
+/// undeformed generic head by the outermost-surface cylindrical projection.
+pub struct CylindricalMap {
+    pub grid: CylinderGrid,
+    pub level: usize,
+    pixels: Vec<Option<Hit>>,
+    /// Eq. 9 texture coordinates of each vertex of the flat level-`level` generic mesh.
+    pub vertex_uvs: Vec<[f64; 2]>,
+}
+
+impl CylindricalMap {
+    pub fn new(generic: &Mesh, hierarchy: &Hierarchy, level: usize) -> CylindricalMap {
+        let positions = hierarchy.midpoints(&generic.positions, level);
+        let flat = Mesh::new(positions, hierarchy.triangles[level].clone());
+        let (lo, hi) = flat.bounding_box().unwrap_or((Point3::origin(), Point3::origin()));
+        let height = hi.y - lo.y + 2.0 * MARGIN_MM;
+        let grid =
+            CylinderGrid { columns: WIDTH, rows: HEIGHT, top_y: hi.y + MARGIN_MM, row_pitch: height / HEIGHT as f64 };
+        let pixels = grid.cast(&flat);
+        let vertex_uvs = flat.positions.iter().map(|p| grid.uv(p)).collect();
+        CylindricalMap { grid, level, pixels, vertex_uvs }
+    }
+
+    /// Pixels that show the head.
+    pub fn covered(&self) -> impl Iterator<Item = usize> + '_ {
+        self.pixels.iter().enumerate().filter(|(_, h)| h.is_some()).map(|(i, _)| i)
+    }
+
+    pub fn hit(&self, pixel: usize) -> Option<&Hit> {
+        self.pixels[pixel].as_ref()
+    }
+
+    /// The cylindrical texture of a fitted subject: each covered pixel takes the scan
+    /// colour at its point of the fitted level-`level` mesh, through that mesh's scan
+    /// texture coordinates (`None` where a vertex found no scan surface). Pixels with no
+    /// data are filled from their neighbours so no hole shows black.
+    pub fn resample(&self, triangles: &[[u32; 3]], scan_uvs: &[Option<[f64; 2]>], scan_texture: &RgbImage) -> RgbImage {
+        let mut colors: Vec<Option<[f64; 3]>> = vec![None; WIDTH * HEIGHT];
+        for (pixel, hit) in self.pixels.iter().enumerate() {
+            let Some(hit) = hit else { continue };
+            let tri = triangles[hit.triangle as usize];
+            let corners: Vec<([f64; 2], f64)> =
+                tri.iter().zip(hit.barycentric).filter_map(|(&v, w)| scan_uvs[v as usize].map(|uv| (uv, w))).collect();
+            let total: f64 = corners.iter().map(|c| c.1).sum();
+            if corners.is_empty() || total <= 1e-9 {
+                continue;
+            }
+            let lo = corners.iter().map(|c| c.0[0]).fold(f64::MAX, f64::min);
+            let hi = corners.iter().map(|c| c.0[0]).fold(f64::MIN, f64::max);
+            let wrap = hi - lo > 0.5;
+            let (mut u, mut v) = (0.0, 0.0);
+            for ([cu, cv], w) in &corners {
+                u += if wrap && *cu < 0.5 { cu + 1.0 } else { *cu } * w / total;
+                v += cv * w / total;
+            }
+            colors[pixel] = sample(scan_texture, u.rem_euclid(1.0), v);
+        }
+        fill_holes(&mut colors, &self.pixels);
+        RgbImage::from_fn(WIDTH as u32, HEIGHT as u32, |x, y| {
+            let c = colors[y as usize * WIDTH + x as usize].unwrap_or([0.0; 3]);
+            image::Rgb(c.map(|v| v.round().clamp(0.0, 255.0) as u8))
+        })
+    }
+}
+
+/// Bilinear sample of a scan image, wrapping in u (the image is cylindrical) and
+/// ignoring texels the scanner left black (no range, no colour).
+fn sample(img: &RgbImage, u: f64, v: f64) -> Option<[f64; 3]> {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    let x = u * w as f64 - 0.5;
+    let y = v * h as f64 - 0.5;
+    let (x0, y0) = (x.floor() as i64, y.floor() as i64);
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    let mut acc = [0.0; 3];
+    let mut total = 0.0;
+    for (dx, dy, wgt) in
+        [(0, 0, (1.0 - fx) * (1.0 - fy)), (1, 0, fx * (1.0 - fy)), (0, 1, (1.0 - fx) * fy), (1, 1, fx * fy)]
+    {
+        let yy = (y0 + dy).clamp(0, h - 1);
+        let xx = (x0 + dx).rem_euclid(w);
+        let p = img.get_pixel(xx as u32, yy as u32).0;
+        if p == [0, 0, 0] || wgt <= 0.0 {
+            continue;
+        }
+        for c in 0..3 {
+            acc[c] += p[c] as f64 * wgt;
+        }
+        total += wgt;
+    }
+    (total > 1e-9).then(|| acc.map(|a| a / total))
+}
+
+/// Fills covered pixels that got no colour by repeatedly averaging their coloured
+/// neighbours (a simple diffusion inpainting over the head's own pixels).
+fn fill_holes(colors: &mut [Option<[f64; 3]>], covered: &[Option<Hit>]) {
+    for _ in 0..64 {
+        let missing: Vec<usize> = (0..colors.len()).filter(|&i| covered[i].is_some() && colors[i].is_none()).collect();
+        if missing.is_empty() {
+            return;
+        }
+        let updates: Vec<(usize, [f64; 3])> = missing
+            .iter()
+            .filter_map(|&i| {
+                let (x, y) = ((i % WIDTH) as i64, (i / WIDTH) as i64);
+                let mut acc = [0.0; 3];
+                let mut n = 0.0;
+                for (dx, dy) in [(-1, 0), (1, 0), (0, -1), (0, 1)] {
+                    let (nx, ny) = ((x + dx).rem_euclid(WIDTH as i64), y + dy);
+                    if !(0..HEIGHT as i64).contains(&ny) {
+                        continue;
+                    }
+                    if let Some(c) = colors[ny as usize * WIDTH + nx as usize] {
+                        for k in 0..3 {
+                            acc[k] += c[k];
+                        }
+                        n += 1.0;
+                    }
+                }
+                (n > 0.0).then(|| (i, acc.map(|a| a / n)))
+            })
+            .collect();
+        if updates.is_empty() {
+            return;
+        }
+        for (i, c) in updates {
+            colors[i] = Some(c);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sampling_wraps_across_the_seam_and_skips_black_texels() {
+        let mut img = RgbImage::from_pixel(4, 2, image::Rgb([100, 100, 100]));
+        img.put_pixel(0, 0, image::Rgb([200, 0, 0]));
+        img.put_pixel(3, 0, image::Rgb([0, 0, 200]));
+        img.put_pixel(1, 1, image::Rgb([0, 0, 0]));
+        // Exactly between the last and the first column of row 0.
+        let c = sample(&img, 1.0, 0.25).unwrap();
+        assert!((c[0] - 100.0).abs() < 1e-9 && (c[2] - 100.0).abs() < 1e-9, "{c:?}");
+        // The centre of the black texel has only black under it: no colour.
+        assert!(sample(&img, 0.375, 0.75).is_some(), "neighbours still count at a texel edge");
+        let only_black = RgbImage::new(2, 2);
+        assert!(sample(&only_black, 0.5, 0.5).is_none());
+    }
+}
