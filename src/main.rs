@@ -60,6 +60,9 @@ enum Command {
         seed: u64,
         #[arg(long, default_value = "models/generic")]
         out: PathBuf,
+        /// Also render the model (shaded, and by region with its feature points) to this PNG.
+        #[arg(long)]
+        sheet: Option<PathBuf>,
     },
     /// Fit the generic model to every scan of a population (paper §5) and report.
     Fit {
@@ -140,7 +143,7 @@ fn run(command: Command) -> Result<()> {
             img.save(&out).with_context(|| format!("writing {}", out.display()))?;
             Ok(())
         }
-        Command::Generic { count, seed, out } => {
+        Command::Generic { count, seed, out, sheet } => {
             let started = Instant::now();
             let (model, _) =
                 fit::generic::build_generic(&fit::generic::GenericOptions { count, seed, out: out.clone() })?;
@@ -151,6 +154,11 @@ fn run(command: Command) -> Result<()> {
                 out.display(),
                 started.elapsed().as_secs_f64()
             );
+            if let Some(path) = sheet {
+                fit::generic::render_sheet(&model, 480)
+                    .save(&path)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
             Ok(())
         }
         Command::Fit { population, out, generic, report, sheet, mean_texture, force } => {

@@ -52,7 +52,7 @@ mod tests {
     fn a_failed_build_leaves_nothing_and_a_good_one_lands_whole() {
         let tmp = tempfile::tempdir().unwrap();
         let out = tmp.path().join("result");
-        let err = staged_dir(&out, false, |d| {
+        let err: Result<()> = staged_dir(&out, false, |d| {
             std::fs::write(d.join("half"), "x")?;
             bail!("boom")
         });

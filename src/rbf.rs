@@ -160,7 +160,7 @@ fn nearest_distances(centres: &DMatrix<f64>) -> std::result::Result<Vec<f64>, Rb
 
 /// Whether the centres span their space affinely (d + 1 of them in general position),
 /// judged by the smallest singular value of the centred coordinates against the largest.
-fn spans_affinely(centres: &DMatrix<f64>) -> bool {
+pub fn spans_affinely(centres: &DMatrix<f64>) -> bool {
     let (n, d) = centres.shape();
     if n < d + 1 {
         return false;

@@ -134,3 +134,62 @@ fn bad_requests_are_refused_with_a_clear_message_and_leave_nothing_behind() {
         .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
 }
+
+#[test]
+fn raising_the_mustache_darkens_the_mouth_region_and_nothing_else() {
+    use facesynth::population::{sampling, Generator};
+    let mut assets = facesynth::assets::Assets::open_default().unwrap();
+    let generator = Generator::new(&mut assets).unwrap();
+    let spec = sampling::sample_population(3, 11, generator.axes())
+        .into_iter()
+        .find(|s| s.sex == sampling::Sex::Male)
+        .unwrap();
+    let base = generator.subject(&spec, None).unwrap();
+    let mut low = base.attributes.clone();
+    let mut high = base.attributes.clone();
+    assert!(low.set("mouth_mustache_upper", 0.2) && high.set("mouth_mustache_upper", 0.9));
+    let a = generator.subject(&spec, Some(low)).unwrap();
+    let b = generator.subject(&spec, Some(high)).unwrap();
+    assert_eq!(a.scan.mesh, b.scan.mesh, "texture attributes must not change the geometry");
+
+    // The mouth area in the range image: around the mouth corners, from the nose base to
+    // the labiomental sulcus, with a 10 mm margin.
+    let grid = &generator.scanner.grid;
+    let cell = |name: &str| {
+        let p = b.truth_landmarks.iter().find(|(n, _)| n == name).unwrap().1;
+        let [u, v] = grid.uv(&p);
+        (u * grid.columns as f64, v * grid.rows as f64)
+    };
+    let corners = ["ch_l", "ch_r", "sn", "sl", "al_l", "al_r"].map(cell);
+    let margin_cols = 10.0 / (2.0 * std::f64::consts::PI * 90.0 / grid.columns as f64);
+    let margin_rows = 10.0 / grid.row_pitch;
+    let (c0, c1) = (
+        corners.iter().map(|c| c.0).fold(f64::MAX, f64::min) - margin_cols,
+        corners.iter().map(|c| c.0).fold(f64::MIN, f64::max) + margin_cols,
+    );
+    let (r0, r1) = (
+        corners.iter().map(|c| c.1).fold(f64::MAX, f64::min) - margin_rows,
+        corners.iter().map(|c| c.1).fold(f64::MIN, f64::max) + margin_rows,
+    );
+    let luma = |p: &image::Rgb<u8>| 0.3 * p[0] as f64 + 0.59 * p[1] as f64 + 0.11 * p[2] as f64;
+    let mut changed = 0;
+    let mut darker = 0.0;
+    for (x, y, pa) in a.scan.texture.enumerate_pixels() {
+        let pb = b.scan.texture.get_pixel(x, y);
+        if pa != pb {
+            changed += 1;
+            darker += luma(pa) - luma(pb);
+            let (col, row) = (x as f64 + 0.5, y as f64 + 0.5);
+            assert!(
+                (c0..=c1).contains(&col) && (r0..=r1).contains(&row),
+                "pixel ({x}, {y}) outside the mouth area changed"
+            );
+        }
+    }
+    assert!(changed > 50, "only {changed} pixels changed");
+    assert!(
+        darker / changed as f64 > 5.0,
+        "the mustache did not darken its region (mean {:.1})",
+        darker / changed as f64
+    );
+}

@@ -1835,30 +1835,6 @@ mod tests {
         eprintln!("built in {:.1} s", started.elapsed().as_secs_f64());
         std::fs::create_dir_all("docs").unwrap();
         render_sheet(&model, 480).save("docs/generic.png").unwrap();
-        if std::env::var_os("GENERIC_DEBUG").is_some() {
-            let mut face = model.clone();
-            let keep: Vec<bool> = model
-                .mesh
-                .triangles
-                .iter()
-                .map(|t| t.iter().all(|&v| model.mesh.positions[v as usize].z > 25.0))
-                .collect();
-            let mut new_index = vec![u32::MAX; keep.len()];
-            let mut n = 0;
-            for (t, k) in keep.iter().enumerate() {
-                if *k {
-                    new_index[t] = n;
-                    n += 1;
-                }
-            }
-            face.mesh.triangles =
-                model.mesh.triangles.iter().zip(&keep).filter(|(_, k)| **k).map(|(t, _)| *t).collect();
-            face.feature_points.retain(|f| keep[f.triangle as usize]);
-            for f in &mut face.feature_points {
-                f.triangle = new_index[f.triangle as usize];
-            }
-            render_sheet(&face, 700).save("/tmp/generic/face.png").unwrap();
-        }
     }
 
     #[test]

@@ -146,6 +146,9 @@ pub struct Fit {
     pub id: String,
     /// Scan coordinates → standard posture.
     pub pose: Isometry3<f64>,
+    /// The point pairs of the global warp (generic → standard-posture scan).
+    pub warp_centres: Vec<Point3<f64>>,
+    pub warp_targets: Vec<Point3<f64>>,
     /// Level-0 vertices after the global warp alone.
     pub warped: Vec<Point3<f64>>,
     /// Level-0 vertices after local deformation (the base mesh).
@@ -166,17 +169,18 @@ pub struct Fitter {
     pub hierarchy: Hierarchy,
     pub texture_map: CylindricalMap,
     pub params: FitParams,
-    /// Rays (origin, direction) of the cranial anchors and where they meet the generic
-    /// (see `warp_correspondences`).
-    cranial_rays: Vec<(Point3<f64>, Vector3<f64>, Point3<f64>)>,
+    /// Directions of the cranial anchors and where each meets the generic from its
+    /// braincase centre (see `warp_correspondences`).
+    cranial_rays: Vec<(Vector3<f64>, Point3<f64>)>,
+    braincase_offset: Vector3<f64>,
 }
 
 impl Fitter {
     pub fn new(generic: GenericModel, params: FitParams) -> Fitter {
         let hierarchy = Hierarchy::new(generic.mesh.vertex_count(), &generic.mesh.triangles, LEVELS);
         let texture_map = CylindricalMap::new(&generic.mesh, &hierarchy, LEVELS);
-        let cranial_rays = cranial_rays(&generic);
-        Fitter { generic, hierarchy, texture_map, params, cranial_rays }
+        let (braincase_offset, cranial_rays) = cranial_rays(&generic);
+        Fitter { generic, hierarchy, texture_map, params, cranial_rays, braincase_offset }
     }
 
     /// Feature points of the undeformed generic model.
@@ -190,6 +194,9 @@ impl Fitter {
         let generic_points = self.generic_points();
         if scan.landmarks.len() != generic_points.len() {
             bail!("subject {id}: {} landmarks, the generic model has {}", scan.landmarks.len(), generic_points.len());
+        }
+        if !crate::rbf::spans_affinely(&crate::rbf::matrix_from_points(&scan.landmarks)) {
+            bail!("subject {id}: the feature points are degenerate (collinear or coplanar), so the scan's pose is not determined");
         }
         let pose = rigid_alignment(&scan.landmarks, &generic_points);
         let mut posed = scan.mesh.clone();
@@ -235,7 +242,19 @@ impl Fitter {
         let scan_uvs: Vec<Option<[f64; 2]>> =
             scan_points.iter().map(|h| h.as_ref().and_then(|h| surface.uv(h))).collect();
         let texture = self.texture_map.resample(&self.hierarchy.triangles[LEVELS], &scan_uvs, &scan.texture);
-        Ok(Fit { id: id.clone(), pose, warped, base, fine: positions, scan_uvs, texture, attached_base, attached_fine })
+        Ok(Fit {
+            id: id.clone(),
+            pose,
+            warp_centres: centres,
+            warp_targets: targets,
+            warped,
+            base,
+            fine: positions,
+            scan_uvs,
+            texture,
+            attached_base,
+            attached_fine,
+        })
     }
 
     /// The point pairs the global warp interpolates: the 86 feature points, plus cranial
@@ -256,8 +275,9 @@ impl Fitter {
     ) -> (Vec<Point3<f64>>, Vec<Point3<f64>>) {
         let mut centres = self.generic_points();
         let mut targets: Vec<Point3<f64>> = landmarks.iter().map(|p| pose * p).collect();
-        for (from, dir, generic_point) in &self.cranial_rays {
-            if let Some(hit) = surface.ray(from, dir, 250.0).filter(|h| !h.on_border) {
+        let origin = braincase_centre(&targets, &self.braincase_offset);
+        for (dir, generic_point) in &self.cranial_rays {
+            if let Some(hit) = surface.ray(&origin, dir, 250.0).filter(|h| !h.on_border) {
                 centres.push(*generic_point);
                 targets.push(hit.position);
             }
@@ -321,25 +341,49 @@ const CRANIAL_DIRECTIONS: [(f64, f64); 22] = [
     (135.0, -20.0),
 ];
 
-/// The braincase centre (25 mm above the tragions' midpoint) and the cranial rays from
-/// it, with the generic surface point each meets. Rays that meet the generic within
-/// 8 mm of a feature point are dropped, so no two warp centres (nearly) coincide.
-fn cranial_rays(generic: &GenericModel) -> Vec<(Point3<f64>, Vector3<f64>, Point3<f64>)> {
+/// The braincase centre of a head from its feature points, as an offset from their
+/// centroid, in units of their RMS spread. The offset is fixed once on the generic model
+/// (25 mm above its tragions' midpoint), so the centre moves and scales with each head
+/// and its anchors with it; the centroid of 86 points is steadier than any one of them
+/// (the ears, say, which MakeHuman moves on their own).
+fn braincase_centre(points: &[Point3<f64>], offset: &Vector3<f64>) -> Point3<f64> {
+    let (centroid, spread) = centroid_and_spread(points);
+    centroid + offset * spread
+}
+
+fn centroid_and_spread(points: &[Point3<f64>]) -> (Point3<f64>, f64) {
+    let n = points.len().max(1) as f64;
+    let centroid = Point3::from(points.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / n);
+    let spread = (points.iter().map(|p| (p - centroid).norm_squared()).sum::<f64>() / n).sqrt();
+    (centroid, spread.max(1e-9))
+}
+
+/// The braincase offset and the cranial rays of the generic model, with the surface
+/// point each meets. Rays that
+/// meet the generic within 8 mm of a feature point are dropped, so no two warp centres
+/// (nearly) coincide.
+fn cranial_rays(generic: &GenericModel) -> (Vector3<f64>, Vec<(Vector3<f64>, Point3<f64>)>) {
     let points = generic.feature_positions(&generic.mesh.positions);
     let names = generic.feature_names();
     let find = |n: &str| names.iter().position(|m| *m == n).map(|i| points[i]);
-    let (Some(tl), Some(tr)) = (find("t_l"), find("t_r")) else { return Vec::new() };
-    let centre = nalgebra::center(&tl, &tr) + Vector3::new(0.0, 25.0, 0.0);
-    let Ok(surface) = ScanSurface::new(&generic.mesh) else { return Vec::new() };
-    CRANIAL_DIRECTIONS
+    let (centroid, spread) = centroid_and_spread(&points);
+    let Some(centre) =
+        find("t_l").zip(find("t_r")).map(|(l, r)| nalgebra::center(&l, &r) + Vector3::new(0.0, 25.0, 0.0))
+    else {
+        return (Vector3::zeros(), Vec::new());
+    };
+    let offset = (centre - centroid) / spread;
+    let Ok(surface) = ScanSurface::new(&generic.mesh) else { return (offset, Vec::new()) };
+    let rays = CRANIAL_DIRECTIONS
         .iter()
         .filter_map(|&(azimuth, elevation)| {
             let (a, e) = (f64::to_radians(azimuth), f64::to_radians(elevation));
             let dir = Vector3::new(a.sin() * e.cos(), e.sin(), a.cos() * e.cos());
-            surface.ray(&centre, &dir, 250.0).map(|hit| (centre, dir, hit.position))
+            surface.ray(&centre, &dir, 250.0).map(|hit| (dir, hit.position))
         })
-        .filter(|(_, _, p)| points.iter().all(|f| (f - p).norm() > 8.0))
-        .collect()
+        .filter(|(_, p)| points.iter().all(|f| (f - p).norm() > 8.0))
+        .collect();
+    (offset, rays)
 }
 
 /// Vertices that found no trustworthy scan point keep the warp and take the average
@@ -412,7 +456,7 @@ pub fn fit_population(opts: &FitOptions) -> Result<Vec<SubjectOutcome>> {
                     let scan = ScanInput::load(&opts.population.join(id), id, &names)?;
                     let fit = fitter.fit(&scan)?;
                     write_fit(&fitter, &fit, &dir.join(id))?;
-                    report::evaluate(&fitter, &fit, &scan, &opts.population.join(id), truth_map.as_ref())
+                    report::evaluate(&fitter, &fit, &opts.population.join(id), truth_map.as_ref())
                 })();
                 SubjectOutcome { id: id.clone(), result }
             })

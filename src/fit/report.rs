@@ -12,7 +12,7 @@ use serde::Serialize;
 
 use super::generic::{Region, TruthMap};
 use super::surface::ScanSurface;
-use super::{global_warp, Fit, Fitter, ScanInput, SubjectOutcome};
+use super::{global_warp, Fit, Fitter, SubjectOutcome};
 use crate::mesh::Mesh;
 use crate::rbf::Kernel;
 
@@ -88,13 +88,7 @@ fn correspondence(fitted: &[Point3<f64>], homes: &[Point3<f64>], regions: &[Regi
 }
 
 /// Evaluates one fit against `subject_dir/truth/`.
-pub fn evaluate(
-    fitter: &Fitter,
-    fit: &Fit,
-    scan: &ScanInput,
-    subject_dir: &Path,
-    truth_map: Option<&TruthMap>,
-) -> Result<SubjectReport> {
+pub fn evaluate(fitter: &Fitter, fit: &Fit, subject_dir: &Path, truth_map: Option<&TruthMap>) -> Result<SubjectReport> {
     let id = &fit.id;
     let mut truth = Mesh::read_ply(&subject_dir.join("truth/surface.ply"))
         .with_context(|| format!("subject {id}: truth surface"))?;
@@ -115,18 +109,13 @@ pub fn evaluate(
     let fitted_points = fitter.generic.feature_positions(&fit.base);
     let feature_errors: Vec<f64> =
         fitted_points.iter().zip(&true_landmarks).map(|(p, t)| (p - fit.pose * t).norm()).collect();
-    let mut posed = scan.mesh.clone();
-    for p in &mut posed.positions {
-        *p = fit.pose * *p;
-    }
-    let (centres, targets) = fitter.warp_correspondences(&scan.landmarks, &fit.pose, &ScanSurface::new(&posed)?);
     let warp_only = [Kernel::Multiquadric, Kernel::Gaussian, Kernel::ThinPlate]
         .into_iter()
         .map(|kernel| {
             let warped = if kernel == fitter.params.kernel {
                 fit.warped.clone()
             } else {
-                global_warp(kernel, &centres, &targets, &fitter.generic.mesh.positions)?
+                global_warp(kernel, &fit.warp_centres, &fit.warp_targets, &fitter.generic.mesh.positions)?
             };
             Ok((
                 kernel,
