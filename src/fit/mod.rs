@@ -171,7 +171,7 @@ pub struct Fitter {
     pub params: FitParams,
     /// Directions of the cranial anchors and where each meets the generic from its
     /// braincase centre (see `warp_correspondences`).
-    cranial_rays: Vec<(Vector3<f64>, Point3<f64>)>,
+    cranial_rays: Vec<CranialRay>,
     braincase_offset: Vector3<f64>,
 }
 
@@ -313,6 +313,10 @@ impl Fitter {
     }
 }
 
+/// A cranial anchor's direction from the braincase centre and the generic surface point
+/// on it.
+type CranialRay = (Vector3<f64>, Point3<f64>);
+
 /// Directions (azimuth from the front, elevation; degrees) of the cranial anchors: the
 /// back and the top of the cap and the temples above the ears, away from the face, the
 /// ears and the neck.
@@ -362,7 +366,7 @@ fn centroid_and_spread(points: &[Point3<f64>]) -> (Point3<f64>, f64) {
 /// point each meets. Rays that
 /// meet the generic within 8 mm of a feature point are dropped, so no two warp centres
 /// (nearly) coincide.
-fn cranial_rays(generic: &GenericModel) -> (Vector3<f64>, Vec<(Vector3<f64>, Point3<f64>)>) {
+fn cranial_rays(generic: &GenericModel) -> (Vector3<f64>, Vec<CranialRay>) {
     let points = generic.feature_positions(&generic.mesh.positions);
     let names = generic.feature_names();
     let find = |n: &str| names.iter().position(|m| *m == n).map(|i| points[i]);

@@ -384,7 +384,8 @@ fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>
 /// textured, front and profile (for `docs/population.png`).
 pub fn contact_sheet(dir: &Path, count: usize, tile_height: u32) -> Result<image::RgbImage> {
     let manifest: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(dir.join("population.json")).with_context(|| format!("{} has no population.json", dir.display()))?,
+        &std::fs::read(dir.join("population.json"))
+            .with_context(|| format!("{} has no population.json", dir.display()))?,
     )?;
     let ids: Vec<String> = manifest["subjects"]
         .as_array()
@@ -404,4 +405,3 @@ pub fn contact_sheet(dir: &Path, count: usize, tile_height: u32) -> Result<image
         .collect::<Result<Vec<_>>>()?;
     Ok(crate::render::contact_sheet(&tiles, 4, 4, [255, 255, 255]))
 }
-
