@@ -81,6 +81,9 @@ enum Command {
         /// Also write the mean cylindrical texture to this PNG.
         #[arg(long)]
         mean_texture: Option<PathBuf>,
+        /// Warp on the paper's 86 feature points alone, without the cranial anchors.
+        #[arg(long)]
+        paper: bool,
         #[arg(long)]
         force: bool,
     },
@@ -161,13 +164,15 @@ fn run(command: Command) -> Result<()> {
             }
             Ok(())
         }
-        Command::Fit { population, out, generic, report, sheet, mean_texture, force } => {
+        Command::Fit { population, out, generic, report, sheet, mean_texture, paper, force } => {
+            let params = fit::FitParams { cranial_anchors: !paper, ..Default::default() };
             let started = Instant::now();
             let outcomes = fit::fit_population(&fit::FitOptions {
                 population: population.clone(),
                 out: out.clone(),
                 generic: generic.clone(),
                 force,
+                params: params.clone(),
             })?;
             let failed: Vec<&fit::SubjectOutcome> = outcomes.iter().filter(|o| o.result.is_err()).collect();
             for f in &failed {
@@ -184,7 +189,12 @@ fn run(command: Command) -> Result<()> {
             );
             if let Some(path) = report {
                 let summary = fit::report::population_report(&outcomes);
-                let command = format!("facesynth fit --population {} --out {}", population.display(), out.display());
+                let command = format!(
+                    "facesynth fit --population {} --out {}{}",
+                    population.display(),
+                    out.display(),
+                    if paper { " --paper" } else { "" }
+                );
                 std::fs::write(&path, fit::report::markdown(&summary, &command))
                     .with_context(|| format!("writing {}", path.display()))?;
             }
@@ -198,7 +208,7 @@ fn run(command: Command) -> Result<()> {
                     .with_context(|| format!("writing {}", path.display()))?;
             }
             if let Some(path) = sheet {
-                let fitter = fit::Fitter::new(fit::generic::GenericModel::load(&generic)?, fit::FitParams::default());
+                let fitter = fit::Fitter::new(fit::generic::GenericModel::load(&generic)?, params);
                 let truth_map = fit::generic::TruthMap::load(&generic)?;
                 let ids: Vec<String> = fitted.iter().take(8).cloned().collect();
                 fit::report::contact_sheet(&fitter, &population, &out, &ids, &truth_map)?

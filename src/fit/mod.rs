@@ -133,11 +133,14 @@ pub struct FitParams {
     /// …and only if the scan's normal there agrees with the vertex normal this well
     /// (cosine); this keeps vertices off the far side of an ear or a lip.
     pub min_normal_agreement: f64,
+    /// Add the cranial anchors to the warp (see `Fitter::warp_correspondences`); off,
+    /// the warp uses the paper's 86 feature points alone.
+    pub cranial_anchors: bool,
 }
 
 impl Default for FitParams {
     fn default() -> Self {
-        FitParams { kernel: Kernel::Multiquadric, max_attach_mm: 8.0, min_normal_agreement: 0.3 }
+        FitParams { kernel: Kernel::Multiquadric, max_attach_mm: 8.0, min_normal_agreement: 0.3, cranial_anchors: true }
     }
 }
 
@@ -275,6 +278,9 @@ impl Fitter {
     ) -> (Vec<Point3<f64>>, Vec<Point3<f64>>) {
         let mut centres = self.generic_points();
         let mut targets: Vec<Point3<f64>> = landmarks.iter().map(|p| pose * p).collect();
+        if !self.params.cranial_anchors {
+            return (centres, targets);
+        }
         let origin = braincase_centre(&targets, &self.braincase_offset);
         for (dir, generic_point) in &self.cranial_rays {
             if let Some(hit) = surface.ray(&origin, dir, 250.0).filter(|h| !h.on_border) {
@@ -424,6 +430,7 @@ pub struct FitOptions {
     pub out: PathBuf,
     pub generic: PathBuf,
     pub force: bool,
+    pub params: FitParams,
 }
 
 /// Outcome of one subject of a batch.
@@ -450,7 +457,7 @@ pub fn fit_population(opts: &FitOptions) -> Result<Vec<SubjectOutcome>> {
         .iter()
         .map(|s| s["id"].as_str().map(str::to_string).context("a subject without an id"))
         .collect::<Result<_>>()?;
-    let fitter = Fitter::new(generic, FitParams::default());
+    let fitter = Fitter::new(generic, opts.params.clone());
     let names = fitter.generic.feature_names();
     crate::output::staged_dir(&opts.out, opts.force, |dir| {
         let outcomes: Vec<SubjectOutcome> = ids

@@ -244,6 +244,28 @@ pub fn markdown(report: &PopulationReport, command: &str) -> String {
             st.surface_mm.mean, st.surface_mm.p95
         );
     }
+    let corr_mean = |k: &(Kernel, StageFigures)| k.1.correspondence_mm.as_ref().map_or(f64::NAN, |c| c.all.mean);
+    for (what, key) in [
+        (
+            "closest to the true surface",
+            &(|k: &(Kernel, StageFigures)| k.1.surface_mm.mean) as &dyn Fn(&(Kernel, StageFigures)) -> f64,
+        ),
+        ("best correspondence", &corr_mean),
+    ] {
+        let mut ranked: Vec<&(Kernel, StageFigures)> = o.warp_only.iter().collect();
+        ranked.sort_by(|a, b| key(a).total_cmp(&key(b)));
+        if let [best, second, ..] = ranked.as_slice() {
+            let _ = writeln!(
+                s,
+                "\nThe warp alone with {:?} gives the {what}: {:.3} mm mean, against {:.3} mm with {:?} ({:.1} % less).",
+                best.0,
+                key(best),
+                key(second),
+                second.0,
+                100.0 * (1.0 - key(best) / key(second))
+            );
+        }
+    }
     s
 }
 
