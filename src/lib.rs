@@ -5,6 +5,7 @@
 //! make the example database, `fit` brings it into correspondence with the generic
 //! head, `mesh` is the shared geometry, `render` draws any mesh.
 
+pub mod anthropometry;
 pub mod assets;
 pub mod cylinder;
 pub mod fit;

@@ -157,8 +157,11 @@ mod tests {
         // Exactly between the last and the first column of row 0.
         let c = sample(&img, 1.0, 0.25).unwrap();
         assert!((c[0] - 100.0).abs() < 1e-9 && (c[2] - 100.0).abs() < 1e-9, "{c:?}");
-        // The centre of the black texel has only black under it: no colour.
-        assert!(sample(&img, 0.375, 0.75).is_some(), "neighbours still count at a texel edge");
+        // At the centre of the black texel only it has weight: no colour; a little off
+        // centre its coloured neighbours count, and the black one is left out.
+        assert!(sample(&img, 0.375, 0.75).is_none());
+        let near = sample(&img, 0.45, 0.75).unwrap();
+        assert!((near[0] - 100.0).abs() < 1e-9, "{near:?}");
         let only_black = RgbImage::new(2, 2);
         assert!(sample(&only_black, 0.5, 0.5).is_none());
     }

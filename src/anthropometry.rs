@@ -1,0 +1,1 @@
+//! Anthropometric measurements (being written).
