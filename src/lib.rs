@@ -14,4 +14,5 @@ pub mod output;
 pub mod population;
 pub mod rbf;
 pub mod render;
+pub mod stats;
 pub mod texture;

@@ -1,0 +1,260 @@
+//! The statistics of the examples (paper §6.1, §6.3): per-feature PCA of shapes
+//! (eigenmeshes, eq. 3) and textures, Gaussian statistics of the measurements with the
+//! conditional completion of unspecified ones, and the multiquadric RBF control maps from
+//! normalized measurements to eigen-coefficients (eq. 4–8).
+
+use anyhow::{bail, Result};
+use nalgebra::{DMatrix, DVector};
+
+use crate::rbf::{Kernel, Rbf};
+
+/// A principal-component model: x ≈ mean + basis · a (eq. 3).
+#[derive(Debug, Clone)]
+pub struct Pca {
+    pub mean: DVector<f64>,
+    /// Orthonormal columns, the eigenmeshes (or eigentextures), most important first.
+    pub basis: DMatrix<f64>,
+    /// Singular values of the centred data, one per kept mode.
+    pub singular_values: Vec<f64>,
+    /// The fraction of the variance the kept modes explain.
+    pub explained: f64,
+}
+
+impl Pca {
+    /// PCA of the columns of `samples` (one example per column, as the paper's A_F),
+    /// keeping the fewest modes that explain at least `fraction` of the variance.
+    ///
+    /// The paper's criterion sums singular values λ_j; we sum their squares, the
+    /// variances, which is what "98 % of the variance" means and is invariant to how
+    /// the data are scaled per mode.
+    pub fn fit(samples: &DMatrix<f64>, fraction: f64) -> Result<Pca> {
+        let (d, m) = samples.shape();
+        if m < 2 {
+            bail!("PCA needs at least two examples, got {m}");
+        }
+        if !(0.0..=1.0).contains(&fraction) {
+            bail!("the variance fraction must be in [0, 1], got {fraction}");
+        }
+        if samples.iter().any(|v| !v.is_finite()) {
+            bail!("the examples contain NaN or infinite values");
+        }
+        let mean = samples.column_mean();
+        let mut centred = samples.clone();
+        for mut col in centred.column_iter_mut() {
+            col -= &mean;
+        }
+        // Thin SVD through the small M × M Gram matrix: AᵀA = V Λ² Vᵀ, U = A V Λ⁻¹.
+        let gram = centred.transpose() * &centred;
+        let eigen = gram.symmetric_eigen();
+        let mut order: Vec<usize> = (0..m).collect();
+        order.sort_by(|&a, &b| eigen.eigenvalues[b].total_cmp(&eigen.eigenvalues[a]));
+        let variances: Vec<f64> = order.iter().map(|&i| eigen.eigenvalues[i].max(0.0)).collect();
+        let total: f64 = variances.iter().sum();
+        let mut kept = 0;
+        let mut acc = 0.0;
+        while kept < variances.len() && (total <= 0.0 || acc < fraction * total) {
+            if variances[kept] <= total * 1e-14 {
+                break;
+            }
+            acc += variances[kept];
+            kept += 1;
+        }
+        let kept = kept.max(1).min(d);
+        let mut basis = DMatrix::zeros(d, kept);
+        let mut singular_values = Vec::with_capacity(kept);
+        for (j, &i) in order.iter().take(kept).enumerate() {
+            let s = variances[j].sqrt();
+            singular_values.push(s);
+            if s > 0.0 {
+                let u = &centred * eigen.eigenvectors.column(i) / s;
+                basis.set_column(j, &u);
+            }
+        }
+        let explained = if total > 0.0 { acc / total } else { 1.0 };
+        Ok(Pca { mean, basis, singular_values, explained })
+    }
+
+    pub fn modes(&self) -> usize {
+        self.basis.ncols()
+    }
+
+    /// Coefficients of `x` in the kept basis.
+    pub fn project(&self, x: &DVector<f64>) -> DVector<f64> {
+        self.basis.transpose() * (x - &self.mean)
+    }
+
+    pub fn reconstruct(&self, coefficients: &DVector<f64>) -> DVector<f64> {
+        &self.mean + &self.basis * coefficients
+    }
+}
+
+/// The multivariate Gaussian of the examples' measurements (the paper assumes normal
+/// measurements for random faces, §6.3); its covariance keeps random and completed faces
+/// plausible, since features are correlated (shared/anthropometry.md).
+#[derive(Debug, Clone)]
+pub struct Gaussian {
+    pub mean: DVector<f64>,
+    pub covariance: DMatrix<f64>,
+}
+
+impl Gaussian {
+    /// Mean and (unbiased) covariance of the rows of `samples` (one example per row).
+    pub fn fit(samples: &DMatrix<f64>) -> Result<Gaussian> {
+        let (m, _) = samples.shape();
+        if m < 2 {
+            bail!("a covariance needs at least two examples, got {m}");
+        }
+        let mean = samples.row_mean().transpose();
+        let mut centred = samples.clone();
+        for mut row in centred.row_iter_mut() {
+            row -= mean.transpose();
+        }
+        let covariance = centred.transpose() * &centred / (m as f64 - 1.0);
+        Ok(Gaussian { mean, covariance })
+    }
+
+    pub fn sd(&self, i: usize) -> f64 {
+        self.covariance[(i, i)].max(0.0).sqrt()
+    }
+
+    /// The conditional mean of every dimension given the values of `known` (index,
+    /// value) pairs: μ_U + Σ_UK Σ_KK⁻¹ (x_K − μ_K), with the known values returned as
+    /// given. With nothing known it is the mean. A small ridge on Σ_KK keeps nearly
+    /// dependent measurements (a width and the same width's half) solvable.
+    pub fn complete(&self, known: &[(usize, f64)]) -> Result<DVector<f64>> {
+        let n = self.mean.len();
+        if let Some(&(i, _)) = known.iter().find(|(i, _)| *i >= n) {
+            bail!("dimension {i} does not exist (there are {n})");
+        }
+        if let Some(&(i, _)) = known.iter().find(|(_, v)| !v.is_finite()) {
+            bail!("the value of dimension {i} is not finite");
+        }
+        let mut out = self.mean.clone();
+        if known.is_empty() {
+            return Ok(out);
+        }
+        let k = known.len();
+        let ridge = 1e-9 * (0..n).map(|i| self.covariance[(i, i)]).fold(0.0, f64::max).max(1e-300);
+        let s_kk = DMatrix::from_fn(k, k, |a, b| self.covariance[(known[a].0, known[b].0)] + if a == b { ridge } else { 0.0 });
+        let delta = DVector::from_fn(k, |a, _| known[a].1 - self.mean[known[a].0]);
+        let Some(weights) = s_kk.cholesky().map(|c| c.solve(&delta)) else {
+            bail!("the specified measurements are inconsistent (their covariance is singular)");
+        };
+        for u in 0..n {
+            out[u] += (0..k).map(|a| self.covariance[(u, known[a].0)] * weights[a]).sum::<f64>();
+        }
+        for &(i, v) in known {
+            out[i] = v;
+        }
+        Ok(out)
+    }
+}
+
+/// Eq. 4: each measurement divided by its maximum over the examples, so every example
+/// lies in (0, 1] on every axis. Returns the normalized rows and the maxima.
+pub fn normalize_by_maximum(samples: &DMatrix<f64>) -> Result<(DMatrix<f64>, Vec<f64>)> {
+    let maxima: Vec<f64> = samples.column_iter().map(|c| c.max()).collect();
+    if let Some(j) = maxima.iter().position(|&m| !(m > 0.0 && m.is_finite())) {
+        bail!("measurement {j} is not positive for every example, so eq. 4 cannot normalize it");
+    }
+    Ok((DMatrix::from_fn(samples.nrows(), samples.ncols(), |i, j| samples[(i, j)] / maxima[j]), maxima))
+}
+
+/// The control map of one feature (eq. 5–8): normalized control values (measurements
+/// or texture attributes) to eigen-coefficients, a multiquadric RBF through the examples
+/// with ρ_i the distance to the nearest other example, solved by LU.
+pub fn control_map(controls: &DMatrix<f64>, coefficients: &DMatrix<f64>) -> Result<Rbf> {
+    Rbf::fit(Kernel::Multiquadric, controls.clone(), coefficients, false).map_err(|e| anyhow::anyhow!("control map: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_distr::{Distribution, Normal};
+
+    fn low_rank_data(d: usize, m: usize, rank: usize, seed: u64) -> DMatrix<f64> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let factors = DMatrix::from_fn(d, rank, |_, _| rng.gen_range(-1.0..1.0));
+        let weights = DMatrix::from_fn(rank, m, |r, _| rng.gen_range(-1.0..1.0) * (rank - r) as f64);
+        let offset = DVector::from_fn(d, |_, _| rng.gen_range(-10.0..10.0));
+        let mut x = factors * weights;
+        for mut col in x.column_iter_mut() {
+            col += &offset;
+        }
+        x
+    }
+
+    #[test]
+    fn pca_with_all_modes_reconstructs_every_training_shape() {
+        let x = low_rank_data(300, 40, 40, 1);
+        let pca = Pca::fit(&x, 1.0).unwrap();
+        assert_eq!(pca.modes(), 39, "centred data of 40 examples has rank 39");
+        for c in 0..40 {
+            let col = x.column(c).into_owned();
+            let back = pca.reconstruct(&pca.project(&col));
+            assert!((back - &col).amax() < 1e-8 * col.amax());
+        }
+        // Orthonormal basis.
+        let gram = pca.basis.transpose() * &pca.basis;
+        assert!((gram - DMatrix::identity(39, 39)).amax() < 1e-9);
+    }
+
+    #[test]
+    fn pca_keeps_the_fewest_modes_for_the_fraction() {
+        let x = low_rank_data(200, 60, 5, 2);
+        let pca = Pca::fit(&x, 0.98).unwrap();
+        assert!(pca.modes() <= 5 && pca.explained >= 0.98, "{} modes explain {}", pca.modes(), pca.explained);
+        let fewer = Pca::fit(&x, 0.5).unwrap();
+        assert!(fewer.modes() < pca.modes());
+        assert!(pca.singular_values.windows(2).all(|w| w[0] >= w[1]));
+    }
+
+    #[test]
+    fn completion_with_nothing_known_is_the_mean_and_honours_what_is_known() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let n = Normal::new(0.0, 1.0).unwrap();
+        // Two correlated measurements and an independent one.
+        let rows: Vec<[f64; 3]> = (0..2000)
+            .map(|_| {
+                let a: f64 = n.sample(&mut rng);
+                [50.0 + 3.0 * a, 30.0 + 2.0 * (0.8 * a + 0.6 * n.sample(&mut rng)), 10.0 + n.sample(&mut rng)]
+            })
+            .collect();
+        let x = DMatrix::from_fn(rows.len(), 3, |i, j| rows[i][j]);
+        let g = Gaussian::fit(&x).unwrap();
+        assert_eq!(g.complete(&[]).unwrap(), g.mean);
+        let c = g.complete(&[(0, 56.0)]).unwrap();
+        assert_eq!(c[0], 56.0);
+        // Two SDs up on the first → about 0.8 × 2 SDs up on the second, nothing on the third.
+        assert!((c[1] - (g.mean[1] + 0.8 * 2.0 * g.sd(1))).abs() < 0.3, "{}", c[1]);
+        assert!((c[2] - g.mean[2]).abs() < 0.2, "{}", c[2]);
+        assert!(g.complete(&[(5, 1.0)]).is_err());
+        assert!(g.complete(&[(1, f64::NAN)]).is_err());
+    }
+
+    #[test]
+    fn eq4_normalizes_into_the_unit_interval_with_one_at_the_maximum() {
+        let x = DMatrix::from_row_slice(3, 2, &[10.0, 2.0, 20.0, 4.0, 5.0, 8.0]);
+        let (q, max) = normalize_by_maximum(&x).unwrap();
+        assert_eq!(max, vec![20.0, 8.0]);
+        assert!(q.iter().all(|&v| v > 0.0 && v <= 1.0));
+        assert_eq!((q[(1, 0)], q[(2, 1)]), (1.0, 1.0));
+        assert!(normalize_by_maximum(&DMatrix::from_row_slice(2, 1, &[0.0, -1.0])).is_err());
+    }
+
+    #[test]
+    fn the_control_map_interpolates_the_examples_coefficients() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let controls = DMatrix::from_fn(50, 6, |_, _| rng.gen_range(0.5..1.0));
+        let coefficients = DMatrix::from_fn(50, 4, |_, _| rng.gen_range(-30.0..30.0));
+        let map = control_map(&controls, &coefficients).unwrap();
+        for i in 0..50 {
+            let x: Vec<f64> = controls.row(i).iter().copied().collect();
+            let got = map.eval(&x);
+            for j in 0..4 {
+                assert!((got[j] - coefficients[(i, j)]).abs() < 1e-6 * 30.0);
+            }
+        }
+    }
+}
