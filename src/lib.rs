@@ -7,6 +7,8 @@
 
 pub mod anthropometry;
 pub mod assets;
+pub mod blend;
+pub mod bundle;
 pub mod cylinder;
 pub mod fit;
 pub mod mesh;
@@ -15,4 +17,5 @@ pub mod population;
 pub mod rbf;
 pub mod render;
 pub mod stats;
+pub mod synth;
 pub mod texture;

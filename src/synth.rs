@@ -1,0 +1,180 @@
+//! The synthesis core (paper §6.3): per feature, measurements (any subset, completed by
+//! their conditional mean) → eq. 4 normalization → the multiquadric control map → eigen-
+//! coefficients (× η for caricature) → the feature's shape (eq. 3), set into a base head.
+//! Plain synchronous Rust: the service calls it off its async executor.
+//!
+//! This file holds the shape side; texture synthesis, the blending of appendices B–C and
+//! the bundle come next (see the issue).
+
+use anyhow::{bail, Context, Result};
+use nalgebra::{DMatrix, DVector, Point3};
+
+use crate::anthropometry::{self, MEASUREMENTS};
+use crate::fit::generic::{GenericModel, Region};
+use crate::mesh::{Hierarchy, Mesh};
+use crate::rbf::Rbf;
+use crate::stats::{control_map, normalize_by_maximum, Gaussian, Pca};
+
+/// Fraction of the shape variance each feature's PCA keeps (§6.1: 98 %).
+pub const SHAPE_VARIANCE: f64 = 0.98;
+
+/// One feature's shape space and its control.
+pub struct FeatureShape {
+    pub region: Region,
+    /// Level-2 vertices of the region.
+    pub vertices: Vec<u32>,
+    pub pca: Pca,
+    /// Indices into `anthropometry::MEASUREMENTS` of this feature's controls.
+    pub measurements: Vec<usize>,
+    /// Eq. 4 maxima, per control.
+    pub maxima: Vec<f64>,
+    /// The examples' measurements (raw units) as a Gaussian.
+    pub gaussian: Gaussian,
+    /// Normalized measurements → eigen-coefficients (eq. 5–8).
+    pub map: Rbf,
+    /// Each example's normalized measurements (one row per example).
+    pub controls: DMatrix<f64>,
+}
+
+pub struct ShapeModel {
+    /// The average head (level 2): the mean of the examples (§8).
+    pub mean: Vec<Point3<f64>>,
+    pub features: Vec<FeatureShape>,
+    /// Every example's 52 measurements (one row per example).
+    pub measurements: DMatrix<f64>,
+}
+
+/// Region labels of level-`level` vertices: a new vertex takes its edge's region when
+/// both ends share it.
+pub fn regions_at_level(regions: &[Region], hierarchy: &Hierarchy, level: usize) -> Vec<Region> {
+    let mut out = regions.to_vec();
+    for edges in &hierarchy.split_edges[1..=level] {
+        let added: Vec<Region> = edges
+            .iter()
+            .map(|&[a, b]| if out[a as usize] == out[b as usize] { out[a as usize] } else { Region::Rest })
+            .collect();
+        out.extend(added);
+    }
+    out
+}
+
+/// Measures a level-2 head (52 values, `MEASUREMENTS` order).
+pub fn measure(generic: &GenericModel, hierarchy: &Hierarchy, positions: &[Point3<f64>]) -> Result<Vec<f64>> {
+    let level = hierarchy.levels();
+    let landmarks = anthropometry::landmarks_on_level(generic, hierarchy, level, positions);
+    let mesh = Mesh::new(positions.to_vec(), hierarchy.triangles[level].clone());
+    anthropometry::measure_all(&generic.feature_names(), &landmarks, &mesh)
+}
+
+/// Builds the shape model from fitted level-2 examples (same topology, standard posture).
+pub fn build_shape_model(
+    generic: &GenericModel,
+    hierarchy: &Hierarchy,
+    examples: &[Vec<Point3<f64>>],
+) -> Result<ShapeModel> {
+    let m = examples.len();
+    if m < 3 {
+        bail!("a shape model needs at least 3 examples, got {m}");
+    }
+    let n = hierarchy.vertex_counts[hierarchy.levels()];
+    if let Some(i) = examples.iter().position(|e| e.len() != n) {
+        bail!("example {i} has {} vertices, the level-2 generic mesh {n}", examples[i].len());
+    }
+    let mut mean = vec![Point3::origin(); n];
+    for e in examples {
+        for (acc, p) in mean.iter_mut().zip(e) {
+            acc.coords += p.coords / m as f64;
+        }
+    }
+    let rows: Vec<Vec<f64>> = examples
+        .iter()
+        .enumerate()
+        .map(|(i, e)| measure(generic, hierarchy, e).with_context(|| format!("measuring example {i}")))
+        .collect::<Result<_>>()?;
+    let measurements = DMatrix::from_fn(m, MEASUREMENTS.len(), |i, j| rows[i][j]);
+    let regions = regions_at_level(&generic.regions, hierarchy, hierarchy.levels());
+    let features = Region::FEATURES
+        .iter()
+        .map(|&region| {
+            let vertices: Vec<u32> = (0..n as u32).filter(|&v| regions[v as usize] == region).collect();
+            let samples = DMatrix::from_fn(vertices.len() * 3, m, |r, c| examples[c][vertices[r / 3] as usize][r % 3]);
+            let pca = Pca::fit(&samples, SHAPE_VARIANCE).with_context(|| format!("{} shape PCA", region.name()))?;
+            let indices: Vec<usize> = (0..MEASUREMENTS.len()).filter(|&j| MEASUREMENTS[j].feature == region).collect();
+            let raw = DMatrix::from_fn(m, indices.len(), |i, j| measurements[(i, indices[j])]);
+            let (controls, maxima) =
+                normalize_by_maximum(&raw).with_context(|| format!("{} measurements", region.name()))?;
+            let coefficients =
+                DMatrix::from_fn(m, pca.modes(), |i, k| pca.basis.column(k).dot(&(samples.column(i) - &pca.mean)));
+            let map =
+                control_map(&controls, &coefficients).with_context(|| format!("{} control map", region.name()))?;
+            Ok(FeatureShape {
+                region,
+                vertices,
+                pca,
+                measurements: indices,
+                maxima,
+                gaussian: Gaussian::fit(&raw)?,
+                map,
+                controls,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(ShapeModel { mean, features, measurements })
+}
+
+/// What to do with one feature's shape.
+#[derive(Debug, Clone, Default)]
+pub struct FeatureEdit {
+    /// (index into the feature's measurements, value in real units); the rest are
+    /// completed by their conditional mean.
+    pub measurements: Vec<(usize, f64)>,
+    /// Caricature factor η (§6.3); 1 leaves the feature as synthesized.
+    pub eta: Option<f64>,
+}
+
+impl FeatureShape {
+    /// The feature's resolved measurements (real units): the given ones plus the
+    /// conditional mean of the rest.
+    pub fn resolve(&self, edit: &FeatureEdit) -> Result<DVector<f64>> {
+        if let Some(&(i, _)) = edit.measurements.iter().find(|(i, _)| *i >= self.measurements.len()) {
+            bail!("{} has {} measurements, index {i} is out of range", self.region.name(), self.measurements.len());
+        }
+        self.gaussian.complete(&edit.measurements)
+    }
+
+    /// Eigen-coefficients for resolved measurements (eq. 4–5), scaled by η.
+    pub fn coefficients(&self, resolved: &DVector<f64>, eta: f64) -> DVector<f64> {
+        let q: Vec<f64> = resolved.iter().zip(&self.maxima).map(|(v, m)| v / m).collect();
+        self.map.eval(&q) * eta
+    }
+
+    /// The feature's vertices for coefficients (eq. 3).
+    pub fn shape(&self, coefficients: &DVector<f64>) -> Vec<Point3<f64>> {
+        let x = self.pca.reconstruct(coefficients);
+        (0..self.vertices.len()).map(|i| Point3::new(x[3 * i], x[3 * i + 1], x[3 * i + 2])).collect()
+    }
+}
+
+impl ShapeModel {
+    /// A head: `base` (the average or an example) with each edited feature re-synthesized.
+    pub fn synthesize(&self, base: &[Point3<f64>], edits: &[(Region, FeatureEdit)]) -> Result<Vec<Point3<f64>>> {
+        let mut out = base.to_vec();
+        for (region, edit) in edits {
+            let feature = self
+                .features
+                .iter()
+                .find(|f| f.region == *region)
+                .with_context(|| format!("no feature model for {}", region.name()))?;
+            let eta = edit.eta.unwrap_or(1.0);
+            if !(eta > 0.0 && eta.is_finite()) {
+                bail!("{}: the caricature factor η must be a positive number, got {eta}", region.name());
+            }
+            let resolved = feature.resolve(edit)?;
+            let shape = feature.shape(&feature.coefficients(&resolved, eta));
+            for (&v, p) in feature.vertices.iter().zip(shape) {
+                out[v as usize] = p;
+            }
+        }
+        Ok(out)
+    }
+}
