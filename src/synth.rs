@@ -34,6 +34,10 @@ pub struct FeatureShape {
     pub map: Rbf,
     /// Each example's normalized measurements (one row per example).
     pub controls: DMatrix<f64>,
+    /// ∂(measurement)/∂(coefficient) at the average head, for the correction step.
+    pub jacobian: DMatrix<f64>,
+    /// The examples' standard deviation along each mode (the PCA prior).
+    pub mode_sd: Vec<f64>,
 }
 
 pub struct ShapeModel {
@@ -107,7 +111,8 @@ pub fn build_shape_model(
                 DMatrix::from_fn(m, pca.modes(), |i, k| pca.basis.column(k).dot(&(samples.column(i) - &pca.mean)));
             let map =
                 control_map(&controls, &coefficients).with_context(|| format!("{} control map", region.name()))?;
-            Ok(FeatureShape {
+            let mode_sd: Vec<f64> = pca.singular_values.iter().map(|s| s / ((m - 1) as f64).sqrt()).collect();
+            let mut feature = FeatureShape {
                 region,
                 vertices,
                 pca,
@@ -116,7 +121,11 @@ pub fn build_shape_model(
                 gaussian: Gaussian::fit(&raw)?,
                 map,
                 controls,
-            })
+                jacobian: DMatrix::zeros(0, 0),
+                mode_sd,
+            };
+            feature.jacobian = feature.jacobian_at(generic, hierarchy, &mean)?;
+            Ok(feature)
         })
         .collect::<Result<Vec<_>>>()?;
     Ok(ShapeModel { mean, features, measurements })
@@ -132,7 +141,90 @@ pub struct FeatureEdit {
     pub eta: Option<f64>,
 }
 
+/// Gauss–Newton rounds of the correction step.
+pub const CORRECTION_ROUNDS: usize = 4;
+/// Weight of the PCA prior against the measurement residuals (per mm² or degree²).
+const PRIOR_WEIGHT: f64 = 0.05;
+
 impl FeatureShape {
+    /// This feature's measurements of a head with the feature set to `coefficients`.
+    fn measure_with(
+        &self,
+        generic: &GenericModel,
+        hierarchy: &Hierarchy,
+        base: &[Point3<f64>],
+        coefficients: &DVector<f64>,
+    ) -> Result<DVector<f64>> {
+        let mut head = base.to_vec();
+        for (&v, p) in self.vertices.iter().zip(self.shape(coefficients)) {
+            head[v as usize] = p;
+        }
+        let all = measure(generic, hierarchy, &head)?;
+        Ok(DVector::from_iterator(self.measurements.len(), self.measurements.iter().map(|&j| all[j])))
+    }
+
+    /// Central differences of the measurements along each mode, half an SD each way.
+    fn jacobian_at(&self, generic: &GenericModel, hierarchy: &Hierarchy, base: &[Point3<f64>]) -> Result<DMatrix<f64>> {
+        let k = self.pca.modes();
+        let mut j = DMatrix::zeros(self.measurements.len(), k);
+        for mode in 0..k {
+            let h = 0.5 * self.mode_sd[mode].max(1e-9);
+            let mut a = DVector::zeros(k);
+            a[mode] = h;
+            let plus = self.measure_with(generic, hierarchy, base, &a)?;
+            a[mode] = -h;
+            let minus = self.measure_with(generic, hierarchy, base, &a)?;
+            j.set_column(mode, &((plus - minus) / (2.0 * h)));
+        }
+        Ok(j)
+    }
+
+    /// The correction step: the RBF only interpolates the examples, so a requested
+    /// measurement is met only approximately. A few Gauss–Newton rounds on the
+    /// coefficients pull the specified measurements onto their targets, with a PCA prior
+    /// (Σ (δ_k / sd_k)²) keeping the shape plausible; unspecified measurements are free.
+    pub fn correct(
+        &self,
+        generic: &GenericModel,
+        hierarchy: &Hierarchy,
+        base: &[Point3<f64>],
+        specified: &[(usize, f64)],
+        mut coefficients: DVector<f64>,
+    ) -> Result<DVector<f64>> {
+        if specified.is_empty() {
+            return Ok(coefficients);
+        }
+        let k = coefficients.len();
+        let rows: Vec<usize> = specified.iter().map(|&(i, _)| i).collect();
+        let js = DMatrix::from_fn(rows.len(), k, |r, c| self.jacobian[(rows[r], c)]);
+        let prior = DMatrix::from_diagonal(&DVector::from_iterator(
+            k,
+            self.mode_sd.iter().map(|s| PRIOR_WEIGHT / (s * s).max(1e-12)),
+        ));
+        let normal = js.transpose() * &js + prior;
+        let Some(solver) = normal.cholesky() else { return Ok(coefficients) };
+        let residual_at = |a: &DVector<f64>| -> Result<DVector<f64>> {
+            let now = self.measure_with(generic, hierarchy, base, a)?;
+            Ok(DVector::from_iterator(rows.len(), specified.iter().map(|&(i, target)| target - now[i])))
+        };
+        let mut residual = residual_at(&coefficients)?;
+        let mut step_scale = 1.0;
+        for _ in 0..CORRECTION_ROUNDS {
+            let step = solver.solve(&(js.transpose() * &residual)) * step_scale;
+            let trial = &coefficients + step;
+            let trial_residual = residual_at(&trial)?;
+            // Accept only improvements: a measurement that is not smooth in the
+            // coefficients (a path along the surface) must not throw the shape away.
+            if trial_residual.norm() < residual.norm() {
+                coefficients = trial;
+                residual = trial_residual;
+            } else {
+                step_scale *= 0.5;
+            }
+        }
+        Ok(coefficients)
+    }
+
     /// The feature's resolved measurements (real units): the given ones plus the
     /// conditional mean of the rest.
     pub fn resolve(&self, edit: &FeatureEdit) -> Result<DVector<f64>> {
@@ -156,6 +248,28 @@ impl FeatureShape {
 }
 
 impl ShapeModel {
+    /// Like [`ShapeModel::synthesize`], then the correction step on each feature's
+    /// specified measurements.
+    pub fn synthesize_corrected(
+        &self,
+        generic: &GenericModel,
+        hierarchy: &Hierarchy,
+        base: &[Point3<f64>],
+        edits: &[(Region, FeatureEdit)],
+    ) -> Result<Vec<Point3<f64>>> {
+        let mut out = self.synthesize(base, edits)?;
+        for (region, edit) in edits {
+            let feature = self.features.iter().find(|f| f.region == *region).expect("checked by synthesize");
+            let eta = edit.eta.unwrap_or(1.0);
+            let a = feature.coefficients(&feature.resolve(edit)?, eta);
+            let a = feature.correct(generic, hierarchy, &out, &edit.measurements, a)?;
+            for (&v, p) in feature.vertices.iter().zip(feature.shape(&a)) {
+                out[v as usize] = p;
+            }
+        }
+        Ok(out)
+    }
+
     /// A head: `base` (the average or an example) with each edited feature re-synthesized.
     pub fn synthesize(&self, base: &[Point3<f64>], edits: &[(Region, FeatureEdit)]) -> Result<Vec<Point3<f64>>> {
         let mut out = base.to_vec();

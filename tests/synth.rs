@@ -68,6 +68,23 @@ fn shape_synthesis_interpolates_examples_completes_and_refuses_bad_input() {
     assert_eq!(values.len(), MEASUREMENTS.len());
     assert!(values.iter().all(|v| v.is_finite()));
 
+    // Control accuracy: ask for a nose width of mean + 1 SD; the RBF alone only
+    // interpolates the examples, the correction step must land within 5 % of the range.
+    let (k, j) = nose
+        .measurements
+        .iter()
+        .enumerate()
+        .find(|(_, &j)| MEASUREMENTS[j].id == "nose_width")
+        .map(|(k, &j)| (k, j))
+        .unwrap();
+    let column: Vec<f64> = (0..examples.len()).map(|i| model.measurements[(i, j)]).collect();
+    let range = column.iter().cloned().fold(f64::MIN, f64::max) - column.iter().cloned().fold(f64::MAX, f64::min);
+    let target = nose.gaussian.mean[k] + nose.gaussian.sd(k);
+    let edit = FeatureEdit { measurements: vec![(k, target)], eta: None };
+    let corrected = model.synthesize_corrected(&generic, &hierarchy, &model.mean, &[(Region::Nose, edit)]).unwrap();
+    let got = measure(&generic, &hierarchy, &corrected).unwrap()[j];
+    assert!((got - target).abs() <= 0.05 * range, "asked {target:.2} mm, got {got:.2} (range {range:.2})");
+
     // Bad input is refused, naming what is wrong.
     let bad_eta =
         model.synthesize(&model.mean, &[(Region::Nose, FeatureEdit { measurements: vec![], eta: Some(0.0) })]);
