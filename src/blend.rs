@@ -1,0 +1,731 @@
+//! Blending a synthesized feature into the rest of the head (paper §6.3 last paragraphs,
+//! §7, Fig. 12 and 15, appendices B and C).
+//!
+//! Everything here is split into an offline part, computed once from the undeformed
+//! generic model when the bundle is built, and a cheap runtime part:
+//!
+//! * [`regions_at_level`]: region labels of the subdivided generic mesh.
+//! * [`ShapeBlend`] (appendix B, eq. 10–11): each non-feature vertex follows the
+//!   displacement *vector* of its nearest feature vertex (nearest in the cylindrical image
+//!   plane of the undeformed generic mesh), weighted by `exp(−d/α)`. Eq. 11 prints the
+//!   displacement's norm; that is a typo (a norm cannot be added to a position).
+//! * [`TextureBlend`] (appendix C, eq. 12–13): the colour change of a feature's boundary
+//!   pixels propagated ring by ring over `N` rings of the cylindrical texture, with the
+//!   static ratios `W^j / s_k^j` precomputed (the paper keeps them in the mask's alpha
+//!   channel); [`apply_texture_blends`] averages the contributions where two features'
+//!   rings overlap (the green zones of Fig. 15).
+//!
+//! Locality contract (stricter than the paper, whose exponential reaches into the
+//! neighbouring features): editing one feature moves no vertex and changes no pixel of
+//! another feature's region, and the blend falls to exactly zero smoothly, so no seam
+//! appears at the edge of the blend zone nor at the other feature's boundary.
+//!
+//! * Shape: the weight of feature F at a non-feature vertex is
+//!   `w = exp(−d_F/α) · h(d_F / c)`, where `d_F` is the cylindrical distance to the nearest
+//!   vertex of F, `d_O` the one to the nearest vertex of any *other* feature,
+//!   `c = min(2.5 α, d_F + d_O)` the cutoff, and `h(t) = 1 − 3t² + 2t³` a C¹ taper
+//!   (h(0) = 1, h(1) = 0, h'(0) = h'(1) = 0). `d_F + d_O` is, by the triangle inequality,
+//!   the place where another region begins on the way from F, so the weight reaches 0
+//!   with zero slope exactly at the other region and at 2.5 α elsewhere. Vertices of other
+//!   features get no entry at all (weight exactly 0).
+//! * Texture: a pixel belongs to F's region when all three vertices of its level-2
+//!   triangle are labelled F (strict rule, so the pixel region is exactly the union of the
+//!   generic mesh's all-F triangles, the surface the feature's shape PCA owns). Rings only
+//!   grow over covered `Rest` pixels, so no pixel of another feature is ever touched; in
+//!   overlaps the contributions are combined by a compactly supported inverse-ring-distance
+//!   average that tends to the nearer feature's own change next to its region.
+
+use anyhow::{bail, ensure, Result};
+use nalgebra::Point3;
+use rayon::prelude::*;
+
+use crate::fit::generic::Region;
+use crate::mesh::Hierarchy;
+use crate::texture::CylindricalMap;
+
+// ---------------------------------------------------------------------------------------
+// Region labels
+// ---------------------------------------------------------------------------------------
+
+/// Region labels of the level-`level` vertices of the normal-mesh hierarchy: level-0
+/// vertices keep the generic model's label; a vertex added on an edge takes the edge's
+/// region when both ends share it, and is `Rest` otherwise.
+pub fn regions_at_level(generic_regions: &[Region], hierarchy: &Hierarchy, level: usize) -> Vec<Region> {
+    assert!(level <= hierarchy.levels(), "level {level} > hierarchy depth {}", hierarchy.levels());
+    assert_eq!(generic_regions.len(), hierarchy.vertex_counts[0], "one region per level-0 vertex");
+    let mut regions = generic_regions.to_vec();
+    for edges in &hierarchy.split_edges[1..=level] {
+        let added: Vec<Region> = edges
+            .iter()
+            .map(|&[a, b]| {
+                let (ra, rb) = (regions[a as usize], regions[b as usize]);
+                if ra == rb {
+                    ra
+                } else {
+                    Region::Rest
+                }
+            })
+            .collect();
+        regions.extend(added);
+    }
+    regions
+}
+
+// ---------------------------------------------------------------------------------------
+// Shape blending (appendix B)
+// ---------------------------------------------------------------------------------------
+
+/// Radius (mm) that turns the eq. 9 angle into a length along the circumference, so that
+/// distances in the cylindrical image plane are roughly isotropic on the face.
+pub const CYLINDER_RADIUS_MM: f64 = 95.0;
+/// Length (mm) of the cylindrical image plane's u axis: u wraps with this period.
+pub const CYLINDER_PERIOD_MM: f64 = std::f64::consts::TAU * CYLINDER_RADIUS_MM;
+/// Farthest reach of a feature's blend zone, in units of α.
+pub const SHAPE_CUTOFF_ALPHAS: f64 = 2.5;
+
+/// Eq. 9 cylindrical coordinates in millimetres: `[atan2(x, z) · R, y]` with
+/// R = [`CYLINDER_RADIUS_MM`]; the first coordinate wraps with [`CYLINDER_PERIOD_MM`]
+/// (the seam is at the back of the head).
+pub fn cylinder_coords(positions: &[Point3<f64>]) -> Vec<[f64; 2]> {
+    positions.iter().map(|p| [p.x.atan2(p.z) * CYLINDER_RADIUS_MM, p.y]).collect()
+}
+
+/// α of eq. 11: a tenth of the diagonal of the head's bounding box.
+pub fn shape_alpha(positions: &[Point3<f64>]) -> f64 {
+    let Some(first) = positions.first() else { return 0.0 };
+    let (lo, hi) = positions.iter().fold((*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+    (hi - lo).norm() / 10.0
+}
+
+/// Distance of eq. 10 between two points of the cylindrical image plane, across the seam
+/// when that is shorter.
+pub fn cylinder_distance(a: [f64; 2], b: [f64; 2]) -> f64 {
+    let du = (a[0] - b[0]).abs().rem_euclid(CYLINDER_PERIOD_MM);
+    let du = du.min(CYLINDER_PERIOD_MM - du);
+    du.hypot(a[1] - b[1])
+}
+
+/// The C¹ taper `1 − 3t² + 2t³` on [0, 1] (1 at 0, 0 at 1, flat at both ends).
+fn taper(t: f64) -> f64 {
+    if t <= 0.0 {
+        1.0
+    } else if t >= 1.0 {
+        0.0
+    } else {
+        1.0 - t * t * (3.0 - 2.0 * t)
+    }
+}
+
+/// The blend weight of a feature at a non-feature vertex whose cylindrical distances to
+/// the feature and to the nearest other feature are `d_f` and `d_other` (see the module
+/// documentation).
+pub fn shape_weight(d_f: f64, d_other: f64, alpha: f64) -> f64 {
+    let cutoff = (SHAPE_CUTOFF_ALPHAS * alpha).min(d_f + d_other);
+    if cutoff <= 0.0 {
+        return 0.0;
+    }
+    (-d_f / alpha).exp() * taper(d_f / cutoff)
+}
+
+/// Precomputed shape blending of one feature: for every non-feature vertex inside the
+/// feature's blend zone, the feature vertex it follows and its weight.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShapeBlend {
+    pub feature: Region,
+    /// (non-feature vertex j, nearest feature vertex k, weight w_jF), sorted by j.
+    pub entries: Vec<(u32 /*vertex*/, u32 /*feature vertex*/, f32 /*weight*/)>,
+}
+
+/// [`ShapeBlend`] as the plain arrays a bundle stores.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShapeBlendArrays {
+    pub vertices: Vec<u32>,
+    pub feature_vertices: Vec<u32>,
+    pub weights: Vec<f32>,
+}
+
+impl ShapeBlend {
+    /// Offline: `regions` and `cylinder_coords` (from [`cylinder_coords`], mm) per vertex
+    /// of the undeformed generic mesh at the level being blended; `alpha` from
+    /// [`shape_alpha`].
+    pub fn new(feature: Region, regions: &[Region], cylinder_coords: &[[f64; 2]], alpha: f64) -> ShapeBlend {
+        assert_ne!(feature, Region::Rest, "blending is per feature");
+        assert_eq!(regions.len(), cylinder_coords.len(), "one region per vertex");
+        assert!(alpha > 0.0, "alpha must be positive");
+        let inside: Vec<u32> = (0..regions.len() as u32).filter(|&i| regions[i as usize] == feature).collect();
+        let others: Vec<u32> =
+            (0..regions.len() as u32).filter(|&i| !matches!(regions[i as usize], Region::Rest) && regions[i as usize] != feature).collect();
+        if inside.is_empty() {
+            return ShapeBlend { feature, entries: Vec::new() };
+        }
+        let reach = SHAPE_CUTOFF_ALPHAS * alpha;
+        let entries: Vec<(u32, u32, f32)> = (0..regions.len() as u32)
+            .into_par_iter()
+            .filter(|&j| regions[j as usize] == Region::Rest)
+            .filter_map(|j| {
+                let x = cylinder_coords[j as usize];
+                let (d_f, k) = inside
+                    .iter()
+                    .map(|&i| (cylinder_distance(x, cylinder_coords[i as usize]), i))
+                    .fold((f64::INFINITY, u32::MAX), |a, b| if b.0 < a.0 { b } else { a });
+                if d_f >= reach {
+                    return None;
+                }
+                let d_other =
+                    others.iter().map(|&i| cylinder_distance(x, cylinder_coords[i as usize])).fold(f64::INFINITY, f64::min);
+                let w = shape_weight(d_f, d_other, alpha);
+                (w > 0.0).then_some((j, k, w as f32))
+            })
+            .collect();
+        ShapeBlend { feature, entries }
+    }
+
+    /// Runtime: `rest` are the positions before the edit, `edited` the same mesh with the
+    /// feature's vertices already edited; each non-feature vertex of the blend zone gets
+    /// `w · (edited_k − rest_k)` added. Blends of several features can be applied one
+    /// after the other (they never write a feature vertex, so they sum as in eq. 11).
+    pub fn apply(&self, rest: &[Point3<f64>], edited: &mut [Point3<f64>]) {
+        for &(j, k, w) in &self.entries {
+            let d = edited[k as usize] - rest[k as usize];
+            edited[j as usize] += d * w as f64;
+        }
+    }
+
+    /// Checks the table against a mesh of `vertex_count` vertices.
+    pub fn check(&self, vertex_count: usize) -> Result<()> {
+        for &(j, k, w) in &self.entries {
+            ensure!((j as usize) < vertex_count && (k as usize) < vertex_count, "blend entry ({j}, {k}) out of range");
+            ensure!(j != k, "blend entry moves feature vertex {k} by itself");
+            ensure!(w.is_finite() && (0.0..=1.0).contains(&w), "blend weight {w} outside [0, 1]");
+        }
+        Ok(())
+    }
+
+    pub fn to_arrays(&self) -> ShapeBlendArrays {
+        ShapeBlendArrays {
+            vertices: self.entries.iter().map(|e| e.0).collect(),
+            feature_vertices: self.entries.iter().map(|e| e.1).collect(),
+            weights: self.entries.iter().map(|e| e.2).collect(),
+        }
+    }
+
+    pub fn from_arrays(feature: Region, vertices: &[u32], feature_vertices: &[u32], weights: &[f32]) -> Result<Self> {
+        if vertices.len() != feature_vertices.len() || vertices.len() != weights.len() {
+            bail!(
+                "shape blend arrays of {}: {} vertices, {} feature vertices, {} weights",
+                feature.name(),
+                vertices.len(),
+                feature_vertices.len(),
+                weights.len()
+            );
+        }
+        let entries = vertices.iter().zip(feature_vertices).zip(weights).map(|((&j, &k), &w)| (j, k, w)).collect();
+        let blend = ShapeBlend { feature, entries };
+        blend.check(usize::MAX)?;
+        Ok(blend)
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Texture blending (appendix C)
+// ---------------------------------------------------------------------------------------
+
+/// Number of blending rings (appendix C).
+pub const TEXTURE_RINGS: usize = 10;
+/// κ of eq. 13.
+pub const TEXTURE_KAPPA: f64 = 0.2;
+
+/// Eq. 13's attenuation profile `f(x) = (e^{−κx} − e^{−κN}) / (1 − e^{−κN})`:
+/// 1 at the region boundary (x = 0), 0 at ring N.
+pub fn ring_profile(x: f64, n: usize, kappa: f64) -> f64 {
+    let floor = (-kappa * n as f64).exp();
+    ((-kappa * x).exp() - floor) / (1.0 - floor)
+}
+
+/// `W^j = f(j) / f(j − 1)` of eq. 13.
+pub fn ring_weight(j: usize, n: usize, kappa: f64) -> f64 {
+    ring_profile(j as f64, n, kappa) / ring_profile(j as f64 - 1.0, n, kappa)
+}
+
+/// The region of each pixel of the cylindrical texture: `None` where the head is not
+/// seen, else the region of the level-`map.level` triangle it shows when all three of its
+/// vertices share it, `Rest` otherwise. `triangles` are the level-`map.level` triangles
+/// (`Hierarchy::triangles[map.level]`), `regions` the labels from [`regions_at_level`].
+pub fn pixel_regions(map: &CylindricalMap, triangles: &[[u32; 3]], regions: &[Region]) -> Vec<Option<Region>> {
+    let count = map.grid.columns * map.grid.rows;
+    (0..count)
+        .map(|p| {
+            map.hit(p).map(|hit| {
+                let [a, b, c] = triangles[hit.triangle as usize].map(|v| regions[v as usize]);
+                if a == b && b == c {
+                    a
+                } else {
+                    Region::Rest
+                }
+            })
+        })
+        .collect()
+}
+
+/// The 8-neighbours of pixel `p` of a `width × height` image that wraps in u (columns)
+/// and not in v (rows).
+fn neighbours8(p: usize, width: usize, height: usize) -> impl Iterator<Item = usize> {
+    let (col, row) = ((p % width) as i64, (p / width) as i64);
+    let (w, h) = (width as i64, height as i64);
+    (-1i64..=1)
+        .flat_map(|dr| (-1i64..=1).map(move |dc| (dr, dc)))
+        .filter(|&(dr, dc)| dr != 0 || dc != 0)
+        .filter_map(move |(dr, dc)| {
+            let r = row + dr;
+            // A one-column image has no distinct horizontal neighbours.
+            ((0..h).contains(&r) && (dc == 0 || w > 1)).then(|| (r * w + (col + dc).rem_euclid(w)) as usize)
+        })
+}
+
+/// Precomputed texture blending of one feature (appendix C).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TextureBlend {
+    pub feature: Region,
+    pub width: usize,
+    pub height: usize,
+    /// N, the number of rings.
+    pub rings: usize,
+    pub kappa: f64,
+    /// Pixel indices (row · width + column) in wave order: the boundary set P⁰ (the
+    /// region's outermost ring, inside the region), then rings P¹ … P^N.
+    pub pixels: Vec<u32>,
+    /// Where each ring starts in `pixels` (N + 2 entries, the last = `pixels.len()`).
+    pub ring_starts: Vec<u32>,
+    /// For the ring pixels (from `ring_starts[1]` on), CSR offsets into `neighbors`
+    /// (one more entry than there are ring pixels).
+    pub neighbor_starts: Vec<u32>,
+    /// Positions in `pixels` of each ring pixel's 8-neighbours in the previous ring.
+    pub neighbors: Vec<u32>,
+    /// `W^j / s_k^j` per ring pixel: the values the paper codes into the mask's alpha.
+    pub factors: Vec<f32>,
+}
+
+/// [`TextureBlend`] as plain arrays for the bundle (the scalars go in the manifest).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TextureBlendArrays {
+    pub pixels: Vec<u32>,
+    pub ring_starts: Vec<u32>,
+    pub neighbor_starts: Vec<u32>,
+    pub neighbors: Vec<u32>,
+    pub factors: Vec<f32>,
+}
+
+impl TextureBlend {
+    /// Offline: `pixel_region` per pixel (from [`pixel_regions`]), `n` rings, `kappa` of
+    /// eq. 13. Rings grow by 8-adjacency with the u wrap, over covered `Rest` pixels only.
+    pub fn new(
+        feature: Region,
+        pixel_region: &[Option<Region>],
+        width: usize,
+        height: usize,
+        n: usize,
+        kappa: f64,
+    ) -> TextureBlend {
+        assert_ne!(feature, Region::Rest, "blending is per feature");
+        assert_eq!(pixel_region.len(), width * height, "one region per pixel");
+        assert!(n >= 1 && kappa > 0.0, "need at least one ring and κ > 0");
+        const UNSET: u32 = u32::MAX;
+        // ring_of[p]: 0 for P⁰, j for ring j, UNSET otherwise.
+        let mut ring_of = vec![UNSET; pixel_region.len()];
+        let in_region = |p: usize| pixel_region[p] == Some(feature);
+        let mut pixels: Vec<u32> = (0..pixel_region.len())
+            .filter(|&p| in_region(p) && neighbours8(p, width, height).any(|q| !in_region(q)))
+            .map(|p| p as u32)
+            .collect();
+        for &p in &pixels {
+            ring_of[p as usize] = 0;
+        }
+        let mut ring_starts = vec![0u32, pixels.len() as u32];
+        let mut neighbor_starts = vec![0u32];
+        let mut neighbors = Vec::new();
+        let mut factors = Vec::new();
+        let mut position = vec![UNSET; pixel_region.len()];
+        for (i, &p) in pixels.iter().enumerate() {
+            position[p as usize] = i as u32;
+        }
+        for j in 1..=n {
+            let (start, end) = (ring_starts[j - 1] as usize, ring_starts[j] as usize);
+            let mut ring: Vec<u32> = Vec::new();
+            for &p in &pixels[start..end] {
+                for q in neighbours8(p as usize, width, height) {
+                    if ring_of[q] == UNSET && pixel_region[q] == Some(Region::Rest) {
+                        ring_of[q] = j as u32;
+                        ring.push(q as u32);
+                    }
+                }
+            }
+            ring.sort_unstable();
+            let w = ring_weight(j, n, kappa);
+            for &q in &ring {
+                position[q as usize] = pixels.len() as u32;
+                pixels.push(q);
+                let before = neighbors.len();
+                neighbors.extend(
+                    neighbours8(q as usize, width, height)
+                        .filter(|&r| ring_of[r] == (j - 1) as u32)
+                        .map(|r| position[r]),
+                );
+                let s = neighbors.len() - before;
+                debug_assert!(s > 0, "a ring pixel touches the previous ring");
+                neighbor_starts.push(neighbors.len() as u32);
+                factors.push((w / s as f64) as f32);
+            }
+            ring_starts.push(pixels.len() as u32);
+        }
+        TextureBlend { feature, width, height, rings: n, kappa, pixels, ring_starts, neighbor_starts, neighbors, factors }
+    }
+
+    /// Number of pixels of P⁰ (j = 0) or of ring j.
+    pub fn ring_len(&self, j: usize) -> usize {
+        (self.ring_starts[j + 1] - self.ring_starts[j]) as usize
+    }
+
+    /// The pixels of P⁰ (j = 0) or of ring j.
+    pub fn ring(&self, j: usize) -> &[u32] {
+        &self.pixels[self.ring_starts[j] as usize..self.ring_starts[j + 1] as usize]
+    }
+
+    /// Eq. 12 in wave order: the colour change of every pixel of `pixels`, P⁰ read from
+    /// `delta`, rings computed from the ring before.
+    pub fn propagate(&self, delta: &[[f32; 3]]) -> Vec<[f32; 3]> {
+        let first_ring = self.ring_starts[1] as usize;
+        let mut values: Vec<[f32; 3]> = self.pixels[..first_ring].iter().map(|&p| delta[p as usize]).collect();
+        values.reserve(self.pixels.len() - first_ring);
+        for (i, &factor) in self.factors.iter().enumerate() {
+            let (a, b) = (self.neighbor_starts[i] as usize, self.neighbor_starts[i + 1] as usize);
+            let mut sum = [0.0f32; 3];
+            for &l in &self.neighbors[a..b] {
+                let v = values[l as usize];
+                for c in 0..3 {
+                    sum[c] += v[c];
+                }
+            }
+            values.push(sum.map(|s| s * factor));
+        }
+        values
+    }
+
+    /// Runtime, one feature alone: `delta` is the per-pixel colour change (C' − C), set on
+    /// the region's pixels and zero elsewhere; the ring pixels are overwritten with their
+    /// eq. 12 change. For several features use [`apply_texture_blends`], which averages
+    /// the overlaps.
+    pub fn apply(&self, delta: &mut [[f32; 3]]) {
+        let values = self.propagate(delta);
+        let first_ring = self.ring_starts[1] as usize;
+        for (&p, v) in self.pixels[first_ring..].iter().zip(&values[first_ring..]) {
+            delta[p as usize] = *v;
+        }
+    }
+
+    pub fn to_arrays(&self) -> TextureBlendArrays {
+        TextureBlendArrays {
+            pixels: self.pixels.clone(),
+            ring_starts: self.ring_starts.clone(),
+            neighbor_starts: self.neighbor_starts.clone(),
+            neighbors: self.neighbors.clone(),
+            factors: self.factors.clone(),
+        }
+    }
+
+    /// Rebuilds a blend from bundle arrays, checking that they are consistent (so a
+    /// corrupt bundle is refused instead of panicking in `apply`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_arrays(
+        feature: Region,
+        width: usize,
+        height: usize,
+        rings: usize,
+        kappa: f64,
+        pixels: &[u32],
+        ring_starts: &[u32],
+        neighbor_starts: &[u32],
+        neighbors: &[u32],
+        factors: &[f32],
+    ) -> Result<TextureBlend> {
+        let name = feature.name();
+        ensure!(ring_starts.len() == rings + 2, "{name} texture blend: {} ring starts for {rings} rings", ring_starts.len());
+        ensure!(
+            ring_starts[0] == 0
+                && ring_starts.windows(2).all(|w| w[0] <= w[1])
+                && *ring_starts.last().unwrap() as usize == pixels.len(),
+            "{name} texture blend: ring starts do not partition the pixels"
+        );
+        ensure!(pixels.iter().all(|&p| (p as usize) < width * height), "{name} texture blend: pixel out of the image");
+        let ring_pixels = pixels.len() - ring_starts[1] as usize;
+        ensure!(
+            factors.len() == ring_pixels && neighbor_starts.len() == ring_pixels + 1,
+            "{name} texture blend: {} factors and {} neighbour offsets for {ring_pixels} ring pixels",
+            factors.len(),
+            neighbor_starts.len()
+        );
+        ensure!(
+            neighbor_starts[0] == 0
+                && neighbor_starts.windows(2).all(|w| w[0] <= w[1])
+                && *neighbor_starts.last().unwrap() as usize == neighbors.len(),
+            "{name} texture blend: neighbour offsets do not partition the neighbours"
+        );
+        // Every neighbour must come earlier in wave order (the previous ring).
+        for i in 0..ring_pixels {
+            let here = ring_starts[1] as usize + i;
+            let (a, b) = (neighbor_starts[i] as usize, neighbor_starts[i + 1] as usize);
+            ensure!(
+                neighbors[a..b].iter().all(|&l| (l as usize) < here),
+                "{name} texture blend: ring pixel {here} refers forwards"
+            );
+        }
+        ensure!(factors.iter().all(|f| f.is_finite()), "{name} texture blend: non-finite factor");
+        Ok(TextureBlend {
+            feature,
+            width,
+            height,
+            rings,
+            kappa,
+            pixels: pixels.to_vec(),
+            ring_starts: ring_starts.to_vec(),
+            neighbor_starts: neighbor_starts.to_vec(),
+            neighbors: neighbors.to_vec(),
+            factors: factors.to_vec(),
+        })
+    }
+}
+
+/// Runtime, all features together: `delta` holds the colour change of every feature's
+/// region pixels (zero elsewhere); each feature's change is propagated by eq. 12 and the
+/// ring pixels get the combination below, written in place.
+///
+/// A pixel in the rings of one feature only gets exactly eq. 12's value. Where rings of
+/// several features overlap (Fig. 15's green zones) the contributions are averaged: with
+/// `B_F = Δ_F / f(j_F)` the boundary change feature F carried to the pixel, the result
+/// is `A · Σ ω_F B_F / Σ ω_F` with weights `ω_F = 1/j_F − 1/N` (largest next to F, 0 at
+/// its last ring, so no step at the edge of the overlap) and amplitude
+/// `A = 1 − Π (1 − f(j_F))` (= f(j_F) for one feature, never above 1). Next to another
+/// feature's region its own change dominates, so nothing steps there either.
+pub fn apply_texture_blends(blends: &[TextureBlend], delta: &mut [[f32; 3]]) {
+    #[derive(Clone, Copy)]
+    struct Acc {
+        weighted: [f64; 3],
+        weight: f64,
+        keep: f64,
+        count: u32,
+        single: [f32; 3],
+    }
+    let empty = Acc { weighted: [0.0; 3], weight: 0.0, keep: 1.0, count: 0, single: [0.0; 3] };
+    let propagated: Vec<Vec<[f32; 3]>> = blends.par_iter().map(|b| b.propagate(delta)).collect();
+    let mut acc: std::collections::HashMap<u32, Acc> = std::collections::HashMap::new();
+    for (blend, values) in blends.iter().zip(&propagated) {
+        let n = blend.rings;
+        for j in 1..=n {
+            let f = ring_profile(j as f64, n, blend.kappa);
+            let omega = 1.0 / j as f64 - 1.0 / n as f64;
+            let (a, b) = (blend.ring_starts[j] as usize, blend.ring_starts[j + 1] as usize);
+            for (&p, v) in blend.pixels[a..b].iter().zip(&values[a..b]) {
+                let e = acc.entry(p).or_insert(empty);
+                e.count += 1;
+                e.single = *v;
+                e.keep *= 1.0 - f;
+                if f > 0.0 && omega > 0.0 {
+                    for c in 0..3 {
+                        e.weighted[c] += omega * v[c] as f64 / f;
+                    }
+                    e.weight += omega;
+                }
+            }
+        }
+    }
+    for (p, e) in acc {
+        delta[p as usize] = if e.count == 1 {
+            e.single
+        } else if e.weight > 0.0 {
+            let amplitude = 1.0 - e.keep;
+            e.weighted.map(|w| (amplitude * w / e.weight) as f32)
+        } else {
+            [0.0; 3]
+        };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fit::generic::GenericModel;
+    use std::path::Path;
+
+    struct Level2 {
+        hierarchy: Hierarchy,
+        positions: Vec<Point3<f64>>,
+        regions: Vec<Region>,
+        coords: Vec<[f64; 2]>,
+        alpha: f64,
+        generic: GenericModel,
+    }
+
+    fn level2() -> Level2 {
+        let generic = GenericModel::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("models/generic")).unwrap();
+        let hierarchy = Hierarchy::new(generic.mesh.vertex_count(), &generic.mesh.triangles, 2);
+        let positions = hierarchy.midpoints(&generic.mesh.positions, 2);
+        let regions = regions_at_level(&generic.regions, &hierarchy, 2);
+        let coords = cylinder_coords(&positions);
+        let alpha = shape_alpha(&generic.mesh.positions);
+        Level2 { hierarchy, positions, regions, coords, alpha, generic }
+    }
+
+    fn edges(triangles: &[[u32; 3]]) -> Vec<[u32; 2]> {
+        let mut e: Vec<[u32; 2]> =
+            triangles.iter().flat_map(|t| (0..3).map(move |k| [t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3])])).collect();
+        e.sort_unstable();
+        e.dedup();
+        e
+    }
+
+    #[test]
+    fn new_vertices_take_their_edges_region_only_when_both_ends_agree() {
+        let h = Hierarchy::new(3, &[[0, 1, 2]], 2);
+        let r = regions_at_level(&[Region::Nose, Region::Nose, Region::Rest], &h, 1);
+        assert_eq!(&r[..3], &[Region::Nose, Region::Nose, Region::Rest]);
+        for (k, &[a, b]) in h.split_edges[1].iter().enumerate() {
+            let want = if [a, b] == [0, 1] { Region::Nose } else { Region::Rest };
+            assert_eq!(r[3 + k], want, "edge {a}-{b}");
+        }
+        assert_eq!(regions_at_level(&[Region::Eyes; 3], &h, 2), vec![Region::Eyes; h.vertex_counts[2]]);
+    }
+
+    #[test]
+    fn every_level2_vertex_of_the_generic_is_labelled_and_every_feature_present() {
+        let l = level2();
+        assert_eq!(regions_at_level(&l.generic.regions, &l.hierarchy, 0), l.generic.regions);
+        assert_eq!(l.regions.len(), l.hierarchy.vertex_counts[2]);
+        for level in 1..=2 {
+            let r = regions_at_level(&l.generic.regions, &l.hierarchy, level);
+            let counts: Vec<(Region, usize)> =
+                Region::ALL.iter().map(|&g| (g, r.iter().filter(|&&x| x == g).count())).collect();
+            eprintln!("level {level}: {counts:?}");
+            for (g, n) in counts {
+                assert!(n > 0, "{g:?} empty at level {level}");
+                // A region at least keeps its level-0 vertices.
+                assert!(n >= l.generic.regions.iter().filter(|&&x| x == g).count());
+            }
+        }
+        // Feature regions that touch at level 0 are separated by Rest at level 2.
+        for [a, b] in edges(&l.hierarchy.triangles[2]) {
+            let (ra, rb) = (l.regions[a as usize], l.regions[b as usize]);
+            assert!(ra == rb || ra == Region::Rest || rb == Region::Rest, "{ra:?} next to {rb:?}");
+        }
+    }
+
+    #[test]
+    fn seam_distance_wraps_and_weight_tapers_to_zero() {
+        let back = CYLINDER_PERIOD_MM / 2.0;
+        assert!((cylinder_distance([back - 1.0, 0.0], [-back + 1.0, 0.0]) - 2.0).abs() < 1e-9);
+        assert!((cylinder_distance([0.0, 0.0], [3.0, 4.0]) - 5.0).abs() < 1e-12);
+        let alpha = 40.0;
+        assert!((shape_weight(0.0, 50.0, alpha) - 1.0).abs() < 1e-12);
+        assert_eq!(shape_weight(2.5 * alpha, f64::INFINITY, alpha), 0.0);
+        assert_eq!(shape_weight(10.0, 0.0, alpha), 0.0, "zero at another region");
+        // Continuous (and flat) at both ends of the taper.
+        assert!(shape_weight(2.5 * alpha - 1e-3, f64::INFINITY, alpha) < 1e-9);
+        assert!(shape_weight(10.0, 1e-3, alpha) < 1e-6);
+    }
+
+    #[test]
+    fn nose_edit_blends_into_its_surroundings_and_leaves_other_features_alone() {
+        let l = level2();
+        eprintln!("alpha = {:.2} mm, level-2 vertices {}", l.alpha, l.positions.len());
+        let blends: Vec<ShapeBlend> =
+            Region::FEATURES.iter().map(|&f| ShapeBlend::new(f, &l.regions, &l.coords, l.alpha)).collect();
+        for b in &blends {
+            b.check(l.positions.len()).unwrap();
+            let reach = b
+                .entries
+                .iter()
+                .map(|&(j, k, _)| cylinder_distance(l.coords[j as usize], l.coords[k as usize]))
+                .fold(0.0, f64::max);
+            eprintln!("{:?}: {} entries, blend zone reaches {reach:.1} mm", b.feature, b.entries.len());
+            assert!(b.entries.iter().all(|&(j, k, _)| l.regions[j as usize] == Region::Rest
+                && l.regions[k as usize] == b.feature));
+            assert!(reach < SHAPE_CUTOFF_ALPHAS * l.alpha);
+            let back = ShapeBlend::from_arrays(b.feature, &b.to_arrays().vertices, &b.to_arrays().feature_vertices, &b.to_arrays().weights).unwrap();
+            assert_eq!(&back, b);
+        }
+        let nose = &blends[1];
+        assert_eq!(nose.feature, Region::Nose);
+        let shift = nalgebra::Vector3::new(0.0, 0.0, 2.0);
+        let rest = l.positions.clone();
+        let mut edited = rest.clone();
+        for (p, r) in edited.iter_mut().zip(&l.regions) {
+            if *r == Region::Nose {
+                *p += shift;
+            }
+        }
+        let unblended = edited.clone();
+        for b in &blends {
+            b.apply(&rest, &mut edited);
+        }
+        let disp: Vec<f64> = edited.iter().zip(&rest).map(|(a, b)| (a - b).norm()).collect();
+        // Other features: exactly still.
+        let cross = (0..disp.len()).filter(|&i| !matches!(l.regions[i], Region::Nose | Region::Rest)).map(|i| disp[i]).fold(0.0, f64::max);
+        eprintln!("max displacement of an eyes/mouth/chin vertex: {cross} mm");
+        assert_eq!(cross, 0.0);
+        // All motion is along the edit.
+        assert!(edited.iter().zip(&rest).all(|(a, b)| (a - b).xy().norm() < 1e-12));
+        let all_edges = edges(&l.hierarchy.triangles[2]);
+        // Next to the nose: nearly the full 2 mm.
+        let next: Vec<f64> = all_edges
+            .iter()
+            .filter_map(|&[a, b]| match (l.regions[a as usize], l.regions[b as usize]) {
+                (Region::Nose, Region::Rest) => Some(disp[b as usize]),
+                (Region::Rest, Region::Nose) => Some(disp[a as usize]),
+                _ => None,
+            })
+            .collect();
+        let (next_min, next_max) = next.iter().fold((f64::MAX, 0.0f64), |(lo, hi), &d| (lo.min(d), hi.max(d)));
+        let next_mean = next.iter().sum::<f64>() / next.len() as f64;
+        eprintln!("rest vertices next to the nose: {} moved {next_min:.3}..{next_max:.3} mm, mean {next_mean:.3}", next.len());
+        assert!(next_max > 1.8 && next_mean > 1.5, "{next_mean}");
+        // Decay with distance from the nose (mean displacement per 10 mm band).
+        let nose_vertices: Vec<usize> = (0..disp.len()).filter(|&i| l.regions[i] == Region::Nose).collect();
+        let mut bands = vec![(0.0, 0usize); 12];
+        for i in (0..disp.len()).filter(|&i| l.regions[i] == Region::Rest) {
+            let d = nose_vertices.iter().map(|&k| cylinder_distance(l.coords[i], l.coords[k])).fold(f64::MAX, f64::min);
+            let band = ((d / 10.0) as usize).min(bands.len() - 1);
+            bands[band].0 += disp[i];
+            bands[band].1 += 1;
+            if d >= SHAPE_CUTOFF_ALPHAS * l.alpha {
+                assert_eq!(disp[i], 0.0);
+            }
+        }
+        let means: Vec<f64> = bands.iter().map(|(s, n)| if *n > 0 { s / *n as f64 } else { 0.0 }).collect();
+        eprintln!("mean displacement per 10 mm band: {:?}", means.iter().map(|m| (m * 1000.0).round() / 1000.0).collect::<Vec<_>>());
+        assert!(means.windows(2).all(|w| w[1] <= w[0] + 1e-9), "{means:?}");
+        assert!(means[0] > 1.0 && *means.last().unwrap() < 1e-3);
+        // No seam: the largest displacement difference across an edge, against the
+        // unblended edit's 2 mm step at the nose boundary (Fig. 12 a).
+        let jump = |d: &[f64]| all_edges.iter().map(|&[a, b]| (d[a as usize] - d[b as usize]).abs()).fold(0.0, f64::max);
+        let raw: Vec<f64> = unblended.iter().zip(&rest).map(|(a, b)| (a - b).norm()).collect();
+        let (blended_jump, raw_jump) = (jump(&disp), jump(&raw));
+        let slope = all_edges
+            .iter()
+            .map(|&[a, b]| (disp[a as usize] - disp[b as usize]).abs() / cylinder_distance(l.coords[a as usize], l.coords[b as usize]).max(1e-6))
+            .fold(0.0, f64::max);
+        eprintln!("largest step across an edge: {blended_jump:.3} mm blended, {raw_jump:.3} mm unblended; steepest {slope:.3} mm/mm");
+        // Where no other feature is near, the blend is gentle; squeezed between the nose and
+        // another feature (a ~6 mm gap on the generic) the 2 mm must be absorbed within
+        // about 2.5 edges, which no field that keeps the other feature still can do in
+        // less than ~0.75 mm per edge.
+        let others: Vec<usize> = (0..disp.len()).filter(|&i| !matches!(l.regions[i], Region::Nose | Region::Rest)).collect();
+        let far = |v: u32| others.iter().all(|&k| cylinder_distance(l.coords[v as usize], l.coords[k]) > 15.0);
+        let free_jump = all_edges
+            .iter()
+            .filter(|&&[a, b]| l.regions[a as usize] == Region::Rest && l.regions[b as usize] == Region::Rest && far(a) && far(b))
+            .map(|&[a, b]| (disp[a as usize] - disp[b as usize]).abs())
+            .fold(0.0, f64::max);
+        eprintln!("largest step between rest vertices 15 mm or more from another feature: {free_jump:.3} mm");
+        assert!(free_jump < 0.25, "{free_jump}");
+        assert!(raw_jump > 1.99);
+        assert!(blended_jump < 0.5 * raw_jump && slope < 0.6, "{blended_jump} {slope}");
+    }
+}
