@@ -167,7 +167,7 @@ fn run(command: Command) -> Result<()> {
         Command::Fit { population, out, generic, report, sheet, mean_texture, paper, force } => {
             let params = fit::FitParams { cranial_anchors: !paper, ..Default::default() };
             let started = Instant::now();
-            let outcomes = fit::fit_population(&fit::FitOptions {
+            let (outcomes, summary) = fit::fit_population(&fit::FitOptions {
                 population: population.clone(),
                 out: out.clone(),
                 generic: generic.clone(),
@@ -188,7 +188,6 @@ fn run(command: Command) -> Result<()> {
                 started.elapsed().as_secs_f64()
             );
             if let Some(path) = report {
-                let summary = fit::report::population_report(&outcomes);
                 let command = format!(
                     "facesynth fit --population {} --out {}{}",
                     population.display(),

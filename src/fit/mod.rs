@@ -443,7 +443,7 @@ pub struct SubjectOutcome {
 /// `level2.ply`, `texture.png`, `fit.json`; and `report.json`). A subject that fails is
 /// reported by name and does not stop the others. Like `population`, the output goes to
 /// a staging folder that is renamed into place when complete.
-pub fn fit_population(opts: &FitOptions) -> Result<Vec<SubjectOutcome>> {
+pub fn fit_population(opts: &FitOptions) -> Result<(Vec<SubjectOutcome>, report::PopulationReport)> {
     let generic = GenericModel::load(&opts.generic)?;
     let truth_map = generic::TruthMap::load(&opts.generic).ok();
     let manifest: serde_json::Value = serde_json::from_slice(
@@ -474,7 +474,7 @@ pub fn fit_population(opts: &FitOptions) -> Result<Vec<SubjectOutcome>> {
             .collect();
         let report = report::population_report(&outcomes);
         std::fs::write(dir.join("report.json"), serde_json::to_vec_pretty(&report)?)?;
-        Ok(outcomes)
+        Ok((outcomes, report))
     })
 }
 
