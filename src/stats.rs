@@ -135,7 +135,8 @@ impl Gaussian {
         }
         let k = known.len();
         let ridge = 1e-9 * (0..n).map(|i| self.covariance[(i, i)]).fold(0.0, f64::max).max(1e-300);
-        let s_kk = DMatrix::from_fn(k, k, |a, b| self.covariance[(known[a].0, known[b].0)] + if a == b { ridge } else { 0.0 });
+        let s_kk =
+            DMatrix::from_fn(k, k, |a, b| self.covariance[(known[a].0, known[b].0)] + if a == b { ridge } else { 0.0 });
         let delta = DVector::from_fn(k, |a, _| known[a].1 - self.mean[known[a].0]);
         let Some(weights) = s_kk.cholesky().map(|c| c.solve(&delta)) else {
             bail!("the specified measurements are inconsistent (their covariance is singular)");
@@ -164,7 +165,8 @@ pub fn normalize_by_maximum(samples: &DMatrix<f64>) -> Result<(DMatrix<f64>, Vec
 /// or texture attributes) to eigen-coefficients, a multiquadric RBF through the examples
 /// with ρ_i the distance to the nearest other example, solved by LU.
 pub fn control_map(controls: &DMatrix<f64>, coefficients: &DMatrix<f64>) -> Result<Rbf> {
-    Rbf::fit(Kernel::Multiquadric, controls.clone(), coefficients, false).map_err(|e| anyhow::anyhow!("control map: {e}"))
+    Rbf::fit(Kernel::Multiquadric, controls.clone(), coefficients, false)
+        .map_err(|e| anyhow::anyhow!("control map: {e}"))
 }
 
 #[cfg(test)]
