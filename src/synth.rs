@@ -34,6 +34,8 @@ pub struct FeatureShape {
     pub map: Rbf,
     /// Each example's normalized measurements (one row per example).
     pub controls: DMatrix<f64>,
+    /// How the edit of this feature carries into the surrounding head (appendix B).
+    pub blend: crate::blend::ShapeBlend,
     /// ∂(measurement)/∂(coefficient) at the average head, for the correction step.
     pub jacobian: DMatrix<f64>,
     /// The examples' standard deviation along each mode (the PCA prior).
@@ -46,20 +48,6 @@ pub struct ShapeModel {
     pub features: Vec<FeatureShape>,
     /// Every example's 52 measurements (one row per example).
     pub measurements: DMatrix<f64>,
-}
-
-/// Region labels of level-`level` vertices: a new vertex takes its edge's region when
-/// both ends share it.
-pub fn regions_at_level(regions: &[Region], hierarchy: &Hierarchy, level: usize) -> Vec<Region> {
-    let mut out = regions.to_vec();
-    for edges in &hierarchy.split_edges[1..=level] {
-        let added: Vec<Region> = edges
-            .iter()
-            .map(|&[a, b]| if out[a as usize] == out[b as usize] { out[a as usize] } else { Region::Rest })
-            .collect();
-        out.extend(added);
-    }
-    out
 }
 
 /// Measures a level-2 head (52 values, `MEASUREMENTS` order).
@@ -96,7 +84,11 @@ pub fn build_shape_model(
         .map(|(i, e)| measure(generic, hierarchy, e).with_context(|| format!("measuring example {i}")))
         .collect::<Result<_>>()?;
     let measurements = DMatrix::from_fn(m, MEASUREMENTS.len(), |i, j| rows[i][j]);
-    let regions = regions_at_level(&generic.regions, hierarchy, hierarchy.levels());
+    let regions = crate::blend::regions_at_level(&generic.regions, hierarchy, hierarchy.levels());
+    // Appendix B's distances are taken offline on the undeformed generic mesh.
+    let flat = hierarchy.midpoints(&generic.mesh.positions, hierarchy.levels());
+    let cylinder = crate::blend::cylinder_coords(&flat);
+    let alpha = crate::blend::shape_alpha(&flat);
     let features = Region::FEATURES
         .iter()
         .map(|&region| {
@@ -123,6 +115,7 @@ pub fn build_shape_model(
                 controls,
                 jacobian: DMatrix::zeros(0, 0),
                 mode_sd,
+                blend: crate::blend::ShapeBlend::new(region, &regions, &cylinder, alpha),
             };
             feature.jacobian = feature.jacobian_at(generic, hierarchy, &mean)?;
             Ok(feature)
@@ -155,11 +148,7 @@ impl FeatureShape {
         base: &[Point3<f64>],
         coefficients: &DVector<f64>,
     ) -> Result<DVector<f64>> {
-        let mut head = base.to_vec();
-        for (&v, p) in self.vertices.iter().zip(self.shape(coefficients)) {
-            head[v as usize] = p;
-        }
-        let all = measure(generic, hierarchy, &head)?;
+        let all = measure(generic, hierarchy, &self.place(base, coefficients))?;
         Ok(DVector::from_iterator(self.measurements.len(), self.measurements.iter().map(|&j| all[j])))
     }
 
@@ -240,6 +229,17 @@ impl FeatureShape {
         self.map.eval(&q) * eta
     }
 
+    /// `head` with this feature set to `coefficients` and the change blended into the
+    /// surrounding skin (appendix B); other features' vertices are never touched.
+    pub fn place(&self, head: &[Point3<f64>], coefficients: &DVector<f64>) -> Vec<Point3<f64>> {
+        let mut out = head.to_vec();
+        for (&v, p) in self.vertices.iter().zip(self.shape(coefficients)) {
+            out[v as usize] = p;
+        }
+        self.blend.apply(head, &mut out);
+        out
+    }
+
     /// The feature's vertices for coefficients (eq. 3).
     pub fn shape(&self, coefficients: &DVector<f64>) -> Vec<Point3<f64>> {
         let x = self.pca.reconstruct(coefficients);
@@ -263,9 +263,9 @@ impl ShapeModel {
             let eta = edit.eta.unwrap_or(1.0);
             let a = feature.coefficients(&feature.resolve(edit)?, eta);
             let a = feature.correct(generic, hierarchy, &out, &edit.measurements, a)?;
-            for (&v, p) in feature.vertices.iter().zip(feature.shape(&a)) {
-                out[v as usize] = p;
-            }
+            // The blend is linear in the feature's displacement, so blending the
+            // correction on top of the first synthesis equals blending the whole edit.
+            out = feature.place(&out, &a);
         }
         Ok(out)
     }
@@ -284,10 +284,7 @@ impl ShapeModel {
                 bail!("{}: the caricature factor η must be a positive number, got {eta}", region.name());
             }
             let resolved = feature.resolve(edit)?;
-            let shape = feature.shape(&feature.coefficients(&resolved, eta));
-            for (&v, p) in feature.vertices.iter().zip(shape) {
-                out[v as usize] = p;
-            }
+            out = feature.place(&out, &feature.coefficients(&resolved, eta));
         }
         Ok(out)
     }

@@ -51,9 +51,22 @@ fn shape_synthesis_interpolates_examples_completes_and_refuses_bad_input() {
             ((p.x - kept[3 * k]).powi(2) + (p.y - kept[3 * k + 1]).powi(2) + (p.z - kept[3 * k + 2]).powi(2)).sqrt();
         assert!(d < 1e-6, "vertex {v} is {d} mm from the example's nose");
     }
-    // Vertices outside the edited feature are the base's.
-    let eyes = model.features.iter().find(|f| f.region == Region::Eyes).unwrap();
-    assert!(eyes.vertices.iter().all(|&v| out[v as usize] == model.mean[v as usize]));
+    // Locality: no vertex of another feature moves; the skin around the nose follows it
+    // (appendix B), falling off with distance.
+    for other in model.features.iter().filter(|f| f.region != Region::Nose) {
+        assert!(
+            other.vertices.iter().all(|&v| out[v as usize] == model.mean[v as usize]),
+            "{} moved",
+            other.region.name()
+        );
+    }
+    let moved: Vec<f64> =
+        nose.blend.entries.iter().map(|&(j, _, _)| (out[j as usize] - model.mean[j as usize]).norm()).collect();
+    assert!(moved.iter().any(|&d| d > 0.05), "the blend zone did not follow the nose");
+    let untouched = (0..out.len())
+        .filter(|&v| !nose.vertices.contains(&(v as u32)) && !nose.blend.entries.iter().any(|e| e.0 as usize == v))
+        .all(|v| out[v] == model.mean[v]);
+    assert!(untouched, "a vertex outside the nose and its blend zone moved");
 
     // Nothing specified: the measurements are completed to their mean.
     let resolved = nose.resolve(&FeatureEdit::default()).unwrap();
