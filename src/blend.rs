@@ -523,7 +523,7 @@ impl TextureBlend {
 /// its last ring, so no step at the edge of the overlap) and amplitude
 /// `A = 1 − Π (1 − f(j_F))` (= f(j_F) for one feature, never above 1). Next to another
 /// feature's region its own change dominates, so nothing steps there either.
-pub fn apply_texture_blends(blends: &[TextureBlend], delta: &mut [[f32; 3]]) {
+pub fn apply_texture_blends(blends: &[&TextureBlend], delta: &mut [[f32; 3]]) {
     #[derive(Clone, Copy)]
     struct Acc {
         weighted: [f64; 3],
@@ -838,7 +838,7 @@ mod tests {
         }
         assert!(nose.ring(n).iter().all(|&p| single[p as usize] == [0.0; 3]));
         let mut both = delta.clone();
-        apply_texture_blends(&[nose.clone(), eyes.clone()], &mut both);
+        apply_texture_blends(&[&nose, &eyes], &mut both);
         for p in 0..w * h {
             match regions[p] {
                 Some(Region::Eyes) => assert_eq!(both[p], [0.0; 3], "eyes pixel {p} changed"),
@@ -924,7 +924,7 @@ mod tests {
         }
         let mut single = delta.clone();
         nose.apply(&mut single);
-        apply_texture_blends(&blends, &mut delta);
+        apply_texture_blends(&blends.iter().collect::<Vec<_>>(), &mut delta);
         for (p, r) in regions.iter().enumerate() {
             if matches!(r, Some(Region::Eyes | Region::Mouth | Region::Chin) | None) {
                 assert_eq!(delta[p], [0.0; 3], "pixel {p} of {r:?} changed");

@@ -289,3 +289,143 @@ impl ShapeModel {
         Ok(out)
     }
 }
+
+/// Fraction of the texture variance each feature's PCA keeps.
+pub const TEXTURE_VARIANCE: f64 = 0.98;
+
+/// One feature's texture space (§7) and its control by texture attributes.
+pub struct FeatureTexture {
+    pub region: Region,
+    /// Pixels (row · width + column) of the region in the cylindrical texture.
+    pub pixels: Vec<u32>,
+    /// PCA over the region's RGB values (3 per pixel, 0–255).
+    pub pca: Pca,
+    /// Indices into `population::paint::ATTRIBUTES` of this feature's attributes.
+    pub attributes: Vec<usize>,
+    pub gaussian: Gaussian,
+    /// Attribute values (already in (0, 1], so eq. 4 is the identity) → coefficients.
+    pub map: Rbf,
+    /// How the change spreads into the surrounding skin (appendix C).
+    pub blend: crate::blend::TextureBlend,
+}
+
+pub struct TextureModel {
+    /// The mean cylindrical texture, RGB per pixel.
+    pub mean: Vec<[f32; 3]>,
+    pub features: Vec<FeatureTexture>,
+}
+
+fn same_feature(region: Region, feature: crate::population::paint::Feature) -> bool {
+    use crate::population::paint::Feature;
+    matches!(
+        (region, feature),
+        (Region::Eyes, Feature::Eyes)
+            | (Region::Nose, Feature::Nose)
+            | (Region::Mouth, Feature::Mouth)
+            | (Region::Chin, Feature::Chin)
+    )
+}
+
+/// Builds the texture model from the examples' cylindrical textures (800 × 505) and
+/// their attribute values (one row per example, `ATTRIBUTES` order).
+pub fn build_texture_model(
+    pixel_regions: &[Option<Region>],
+    textures: &[image::RgbImage],
+    attributes: &DMatrix<f64>,
+) -> Result<TextureModel> {
+    use crate::population::paint::ATTRIBUTES;
+    let m = textures.len();
+    if m < 3 || attributes.nrows() != m || attributes.ncols() != ATTRIBUTES.len() {
+        bail!("need at least 3 textures and one row of {} attributes per texture", ATTRIBUTES.len());
+    }
+    let (w, h) = (crate::texture::WIDTH, crate::texture::HEIGHT);
+    if let Some(i) = textures.iter().position(|t| t.width() as usize != w || t.height() as usize != h) {
+        bail!("texture {i} is not {w} × {h}");
+    }
+    let mut mean = vec![[0.0f32; 3]; w * h];
+    for t in textures {
+        for (acc, p) in mean.iter_mut().zip(t.pixels()) {
+            for c in 0..3 {
+                acc[c] += p[c] as f32 / m as f32;
+            }
+        }
+    }
+    let features = Region::FEATURES
+        .iter()
+        .map(|&region| {
+            let pixels: Vec<u32> = (0..w * h).filter(|&p| pixel_regions[p] == Some(region)).map(|p| p as u32).collect();
+            let samples = DMatrix::from_fn(pixels.len() * 3, m, |r, c| {
+                let p = pixels[r / 3] as usize;
+                textures[c].as_raw()[3 * p + r % 3] as f64
+            });
+            let pca = Pca::fit(&samples, TEXTURE_VARIANCE).with_context(|| format!("{} texture PCA", region.name()))?;
+            let indices: Vec<usize> =
+                (0..ATTRIBUTES.len()).filter(|&j| same_feature(region, ATTRIBUTES[j].feature)).collect();
+            let controls = DMatrix::from_fn(m, indices.len(), |i, j| attributes[(i, indices[j])]);
+            let coefficients =
+                DMatrix::from_fn(m, pca.modes(), |i, k| pca.basis.column(k).dot(&(samples.column(i) - &pca.mean)));
+            let map =
+                control_map(&controls, &coefficients).with_context(|| format!("{} texture map", region.name()))?;
+            let blend = crate::blend::TextureBlend::new(
+                region,
+                pixel_regions,
+                w,
+                h,
+                crate::blend::TEXTURE_RINGS,
+                crate::blend::TEXTURE_KAPPA,
+            );
+            Ok(FeatureTexture {
+                region,
+                pixels,
+                pca,
+                attributes: indices,
+                gaussian: Gaussian::fit(&controls)?,
+                map,
+                blend,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(TextureModel { mean, features })
+}
+
+/// Texture attributes for one feature: (index into the feature's attributes, value in
+/// (0, 1]); the rest are completed by their conditional mean.
+#[derive(Debug, Clone, Default)]
+pub struct TextureEdit {
+    pub attributes: Vec<(usize, f64)>,
+}
+
+impl TextureModel {
+    /// A texture: `base` with each edited feature's region re-synthesized from its
+    /// attributes and the change blended into the skin around it (appendix C).
+    pub fn synthesize(&self, base: &[[f32; 3]], edits: &[(Region, TextureEdit)]) -> Result<Vec<[f32; 3]>> {
+        let mut delta = vec![[0.0f32; 3]; base.len()];
+        let mut blends = Vec::new();
+        for (region, edit) in edits {
+            let feature = self
+                .features
+                .iter()
+                .find(|f| f.region == *region)
+                .with_context(|| format!("no texture model for {}", region.name()))?;
+            if let Some(&(i, v)) =
+                edit.attributes.iter().find(|(i, v)| *i >= feature.attributes.len() || !(*v > 0.0 && *v <= 1.0))
+            {
+                bail!(
+                    "{}: texture attribute {i} = {v} is not an attribute of the feature with a value in (0, 1]",
+                    region.name()
+                );
+            }
+            let resolved = feature.gaussian.complete(&edit.attributes)?;
+            let q: Vec<f64> = resolved.iter().copied().collect();
+            let colours = feature.pca.reconstruct(&feature.map.eval(&q));
+            for (k, &p) in feature.pixels.iter().enumerate() {
+                for c in 0..3 {
+                    delta[p as usize][c] = colours[3 * k + c] as f32 - base[p as usize][c];
+                }
+            }
+            blends.push(&feature.blend);
+        }
+        crate::blend::apply_texture_blends(&blends, &mut delta);
+        Ok(base.iter().zip(&delta).map(|(b, d)| [0, 1, 2].map(|c| (b[c] + d[c]).clamp(0.0, 255.0))).collect())
+    }
+}

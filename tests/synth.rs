@@ -8,7 +8,16 @@ use facesynth::fit::generic::{GenericModel, Region};
 use facesynth::mesh::{Hierarchy, Mesh};
 use facesynth::synth::{build_shape_model, measure, FeatureEdit, ShapeModel};
 
-fn model() -> (GenericModel, Hierarchy, Vec<Vec<nalgebra::Point3<f64>>>, ShapeModel) {
+struct Built {
+    generic: GenericModel,
+    hierarchy: Hierarchy,
+    examples: Vec<Vec<nalgebra::Point3<f64>>>,
+    model: ShapeModel,
+    textures: Vec<image::RgbImage>,
+    attributes: nalgebra::DMatrix<f64>,
+}
+
+fn build() -> Built {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let tmp = tempfile::tempdir().unwrap();
     let (pop, fits) = (tmp.path().join("pop"), tmp.path().join("fit"));
@@ -24,12 +33,21 @@ fn model() -> (GenericModel, Hierarchy, Vec<Vec<nalgebra::Point3<f64>>>, ShapeMo
         .map(|i| Mesh::read_ply(&fits.join(format!("S{i:03}")).join("level2.ply")).unwrap().positions)
         .collect();
     let model = build_shape_model(&generic, &hierarchy, &examples).unwrap();
-    (generic, hierarchy, examples, model)
+    let textures: Vec<image::RgbImage> =
+        (1..=24).map(|i| image::open(fits.join(format!("S{i:03}")).join("texture.png")).unwrap().to_rgb8()).collect();
+    let ids: Vec<&str> = facesynth::population::paint::ATTRIBUTES.iter().map(|a| a.id).collect();
+    let attributes = nalgebra::DMatrix::from_fn(24, ids.len(), |i, j| {
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(pop.join(format!("S{:03}", i + 1)).join("attributes.json")).unwrap())
+                .unwrap();
+        v["attributes"][ids[j]].as_f64().unwrap()
+    });
+    Built { generic, hierarchy, examples, model, textures, attributes }
 }
 
 #[test]
-fn shape_synthesis_interpolates_examples_completes_and_refuses_bad_input() {
-    let (generic, hierarchy, examples, model) = model();
+fn shape_and_texture_synthesis_interpolate_examples_complete_and_refuse_bad_input() {
+    let Built { generic, hierarchy, examples, model, textures, attributes } = build();
     assert_eq!(model.features.len(), 4);
 
     // Feeding an example's own measurements gives back its feature as the PCA keeps it.
@@ -108,4 +126,72 @@ fn shape_synthesis_interpolates_examples_completes_and_refuses_bad_input() {
     let nan =
         model.synthesize(&model.mean, &[(Region::Nose, FeatureEdit { measurements: vec![(0, f64::NAN)], eta: None })]);
     assert!(nan.is_err());
+
+    // Texture: an example's own attributes give back its mouth texture as the PCA keeps
+    // it; a darker upper mustache darkens the mouth; other features' pixels never change.
+    let fitter = facesynth::fit::Fitter::new(generic.clone(), facesynth::fit::FitParams::default());
+    let regions = facesynth::blend::regions_at_level(&generic.regions, &hierarchy, 2);
+    let pixel_regions = facesynth::blend::pixel_regions(&fitter.texture_map, &hierarchy.triangles[2], &regions);
+    let texture_model = facesynth::synth::build_texture_model(&pixel_regions, &textures, &attributes).unwrap();
+    let mouth = texture_model.features.iter().find(|f| f.region == Region::Mouth).unwrap();
+    let own = facesynth::synth::TextureEdit {
+        attributes: mouth.attributes.iter().enumerate().map(|(k, &j)| (k, attributes[(i, j)])).collect(),
+    };
+    let out = texture_model.synthesize(&texture_model.mean, &[(Region::Mouth, own)]).unwrap();
+    let x = nalgebra::DVector::from_iterator(
+        mouth.pixels.len() * 3,
+        mouth
+            .pixels
+            .iter()
+            .flat_map(|&p| (0..3).map(move |c| (p, c)))
+            .map(|(p, c)| textures[i].as_raw()[3 * p as usize + c] as f64),
+    );
+    let kept = mouth.pca.reconstruct(&mouth.pca.project(&x));
+    let worst = mouth
+        .pixels
+        .iter()
+        .enumerate()
+        .flat_map(|(k, &p)| (0..3).map(move |c| (k, p, c)))
+        .map(|(k, p, c)| (out[p as usize][c] as f64 - kept[3 * k + c].clamp(0.0, 255.0)).abs())
+        .fold(0.0, f64::max);
+    assert!(worst < 0.01, "the example's mouth texture came back {worst} off");
+    let mustache = mouth
+        .attributes
+        .iter()
+        .position(|&j| facesynth::population::paint::ATTRIBUTES[j].id == "mouth_mustache_upper")
+        .unwrap();
+    let luminance = |t: &[[f32; 3]]| {
+        mouth
+            .pixels
+            .iter()
+            .map(|&p| {
+                let c = t[p as usize];
+                0.3 * c[0] + 0.59 * c[1] + 0.11 * c[2]
+            })
+            .sum::<f32>()
+    };
+    let light = texture_model
+        .synthesize(
+            &texture_model.mean,
+            &[(Region::Mouth, facesynth::synth::TextureEdit { attributes: vec![(mustache, 0.05)] })],
+        )
+        .unwrap();
+    let dark = texture_model
+        .synthesize(
+            &texture_model.mean,
+            &[(Region::Mouth, facesynth::synth::TextureEdit { attributes: vec![(mustache, 0.95)] })],
+        )
+        .unwrap();
+    assert!(luminance(&dark) < luminance(&light), "a darker mustache must darken the mouth");
+    for (p, r) in pixel_regions.iter().enumerate() {
+        if matches!(r, Some(Region::Eyes | Region::Nose | Region::Chin)) {
+            assert_eq!(dark[p], texture_model.mean[p], "pixel {p} of another feature changed");
+        }
+    }
+    assert!(texture_model
+        .synthesize(
+            &texture_model.mean,
+            &[(Region::Mouth, facesynth::synth::TextureEdit { attributes: vec![(0, 0.0)] })]
+        )
+        .is_err());
 }
