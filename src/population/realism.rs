@@ -312,12 +312,11 @@ pub fn load_true_heads(dir: &Path, eye_vertices: &[Vec<u32>; 2], skin_vertices: 
             let pose: Pose = serde_json::from_value(spec["pose"].clone())?;
             let sex: Sex = serde_json::from_value(spec["sex"].clone())?;
             let unpose = pose.isometry().inverse();
-            let lm: serde_json::Value = serde_json::from_slice(&std::fs::read(sub.join("truth/landmarks.json"))?)?;
-            let mut landmarks = HashMap::new();
-            for l in lm["landmarks"].as_array().context("no landmarks")? {
-                let p: [f64; 3] = serde_json::from_value(l["position"].clone())?;
-                landmarks.insert(l["name"].as_str().unwrap_or("").to_string(), unpose * Point3::from(p));
-            }
+            let names: Vec<&str> = super::landmarks::FEATURE_POINTS.iter().map(|d| d.name).collect();
+            let points = crate::fit::parse_landmarks(&std::fs::read(sub.join("truth/landmarks.json"))?, &names)
+                .with_context(|| format!("subject {id}: truth/landmarks.json"))?;
+            let landmarks: HashMap<String, Point3<f64>> =
+                names.iter().zip(points).map(|(n, p)| (n.to_string(), unpose * p)).collect();
             let surface = crate::mesh::Mesh::read_ply(&sub.join("truth/surface.ply"))?;
             let at = |i: u32| unpose * surface.positions[i as usize];
             let skin = skin_vertices.iter().map(|&i| at(i)).collect();
