@@ -11,6 +11,8 @@ pub mod blend;
 pub mod bundle;
 pub mod cylinder;
 pub mod fit;
+pub mod gltf;
+pub mod http;
 pub mod mesh;
 pub mod output;
 pub mod population;

@@ -1,0 +1,1 @@
+//! The HTTP service (design §5): placeholder, being written.
