@@ -160,6 +160,11 @@ impl BundleWriter {
         self.add(name, Dtype::U32, shape, data.len(), bytemuck::cast_slice(data));
     }
 
+    /// Adds a u8 array (8-bit images). Panics if `shape` does not hold `data.len()` elements or the name is taken.
+    pub fn add_u8(&mut self, name: &str, shape: &[usize], data: &[u8]) {
+        self.add(name, Dtype::U8, shape, data.len(), data);
+    }
+
     fn add(&mut self, name: &str, dtype: Dtype, shape: &[usize], len: usize, bytes: &[u8]) {
         let elements = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
         assert_eq!(
@@ -468,6 +473,11 @@ impl Bundle {
         self.view(name, Dtype::U32)
     }
 
+    /// Zero-copy view of a u8 array: its shape and its elements (C order).
+    pub fn u8(&self, name: &str) -> Result<(&[usize], &[u8]), BundleError> {
+        self.view(name, Dtype::U8)
+    }
+
     fn view<T: bytemuck::Pod>(&self, name: &str, dtype: Dtype) -> Result<(&[usize], &[T]), BundleError> {
         let e = self
             .arrays
@@ -516,6 +526,7 @@ mod tests {
         w.add_f32("texture", &[2, 2, 1], &[0.0, 1.0, f32::EPSILON, -0.0]);
         w.add_u32("faces", &[2, 3], &[0, 1, 2, 2, 3, u32::MAX]);
         w.add_u32("empty", &[0, 3], &[]);
+        w.add_u8("image", &[1, 3], &[0, 128, 255]);
         w
     }
 
@@ -537,7 +548,7 @@ mod tests {
         assert_eq!(b.id(), id);
         assert_eq!(id.len(), 64);
         assert_eq!(b.manifest(), &sample_manifest());
-        assert_eq!(b.names(), vec!["basis", "empty", "faces", "mean", "scalar", "texture"]);
+        assert_eq!(b.names(), vec!["basis", "empty", "faces", "image", "mean", "scalar", "texture"]);
         let (s, v) = b.f64("mean").unwrap();
         assert_eq!((s, v), (&[2usize, 3][..], &[1.0, -2.5, 3.25, f64::MAX, f64::MIN_POSITIVE, 0.1][..]));
         assert_eq!(b.f64("scalar").unwrap(), (&[][..], &[std::f64::consts::PI][..]));
@@ -550,6 +561,7 @@ mod tests {
         );
         assert_eq!(b.u32("faces").unwrap(), (&[2usize, 3][..], &[0u32, 1, 2, 2, 3, u32::MAX][..]));
         assert_eq!(b.u32("empty").unwrap(), (&[0usize, 3][..], &[][..]));
+        assert_eq!(b.u8("image").unwrap(), (&[1usize, 3][..], &[0u8, 128, 255][..]));
         // The unverified open sees the same thing.
         let u = Bundle::open_unverified(&path).unwrap();
         assert_eq!((u.id(), u.manifest(), u.names()), (b.id(), b.manifest(), b.names()));
@@ -557,7 +569,7 @@ mod tests {
         let bytes = fs::read(&path).unwrap();
         assert!(bytes[8..].starts_with(HEADER_PREFIX.as_bytes()), "{}", String::from_utf8_lossy(&bytes[8..120]));
         let st = SafeTensors::deserialize(&bytes).unwrap();
-        assert_eq!(st.len(), 6);
+        assert_eq!(st.len(), 7);
         assert_eq!(st.tensor("faces").unwrap().dtype(), Dtype::U32);
     }
 
@@ -618,6 +630,7 @@ mod tests {
         // Same content added in another order, manifest keys in another order.
         let mut w = BundleWriter::new(json!({"nested": {"a": {"b": true, "y": null}, "z": 1},
             "sd": [1.5, 0.1, 1e-300], "features": ["eyes", "nose", "mouth"], "name": "test model"}));
+        w.add_u8("image", &[1, 3], &[0, 128, 255]);
         w.add_u32("empty", &[0, 3], &[]);
         w.add_u32("faces", &[2, 3], &[0, 1, 2, 2, 3, u32::MAX]);
         w.add_f32("texture", &[2, 2, 1], &[0.0, 1.0, f32::EPSILON, -0.0]);

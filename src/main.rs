@@ -89,6 +89,31 @@ enum Command {
     },
     /// Fetch and verify the MakeHuman assets now (other commands do it when needed).
     Assets,
+    /// Build the model bundle (paper §6–7): from a population and its fits, fitting or even
+    /// generating the population first when they are not given.
+    Build {
+        /// A population folder (default: generate one with --count and --seed).
+        #[arg(long)]
+        population: Option<PathBuf>,
+        /// The population's fits (default: fit it first).
+        #[arg(long)]
+        fits: Option<PathBuf>,
+        #[arg(long, default_value_t = 186)]
+        count: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value = "models/generic")]
+        generic: PathBuf,
+        #[arg(long, default_value = facesynth::synth::DEFAULT_BUNDLE)]
+        out: PathBuf,
+        /// Leave these example ids out of the model (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        exclude: Vec<String>,
+    },
+    /// Print a bundle's manifest summary (verifying its checksum).
+    Inspect { bundle: PathBuf },
+    /// Serve the HTTP API and the web page from a model bundle (building the default one when it is missing).
+    Serve(facesynth::http::ServeArgs),
 }
 
 fn main() -> ExitCode {
@@ -221,5 +246,42 @@ fn run(command: Command) -> Result<()> {
             println!("{} (SHA-256 verified)", path.display());
             Ok(())
         }
+        Command::Build { population, fits, count, seed, generic, out, exclude } => {
+            if fits.is_some() && population.is_none() {
+                anyhow::bail!("--fits needs --population (the fits' subjects' attributes and demographics)");
+            }
+            let started = Instant::now();
+            let opts = facesynth::synth::compile::BuildOptions {
+                population,
+                fits,
+                count,
+                seed,
+                generic,
+                out: out.clone(),
+                exclude,
+            };
+            let report = facesynth::synth::compile::build(&opts, &mut |stage| {
+                eprintln!("[{:>6.1} s] {stage}", started.elapsed().as_secs_f64())
+            })?;
+            eprintln!(
+                "wrote {} ({:.1} MB, {} examples, id {}) in {:.1} s",
+                out.display(),
+                report.bytes as f64 / 1e6,
+                report.examples,
+                report.id,
+                started.elapsed().as_secs_f64()
+            );
+            for (region, shape, texture) in &report.modes {
+                eprintln!("  {:<6} {shape:>3} shape modes, {texture:>3} texture modes", region.name());
+            }
+            Ok(())
+        }
+        Command::Inspect { bundle } => {
+            let started = Instant::now();
+            let b = facesynth::bundle::Bundle::open(&bundle)?;
+            print!("{}", facesynth::synth::compile::summary(&b, started.elapsed().as_secs_f64()));
+            Ok(())
+        }
+        Command::Serve(args) => facesynth::http::run(args),
     }
 }

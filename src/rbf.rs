@@ -103,6 +103,45 @@ impl Rbf {
         Ok(Rbf { kernel, centres, rho, weights, affine })
     }
 
+    /// Reassembles an interpolant from its stored parts (a bundle), checking the shapes
+    /// so that a damaged model is refused instead of panicking in [`Rbf::eval`].
+    pub fn from_parts(
+        kernel: Kernel,
+        centres: DMatrix<f64>,
+        rho: Vec<f64>,
+        weights: DMatrix<f64>,
+        affine: Option<DMatrix<f64>>,
+    ) -> Result<Rbf, String> {
+        let (n, d) = centres.shape();
+        if rho.len() != n || weights.nrows() != n {
+            return Err(format!("{n} centres but {} radii and {} weight rows", rho.len(), weights.nrows()));
+        }
+        if let Some(a) = &affine {
+            if a.nrows() != d + 1 || a.ncols() != weights.ncols() {
+                return Err(format!(
+                    "affine part is {}×{}, expected {}×{}",
+                    a.nrows(),
+                    a.ncols(),
+                    d + 1,
+                    weights.ncols()
+                ));
+            }
+        }
+        let finite = centres.iter().chain(&rho).chain(weights.iter()).chain(affine.iter().flat_map(|a| a.iter()));
+        if finite.into_iter().any(|v| !v.is_finite()) {
+            return Err("non-finite parameter".into());
+        }
+        Ok(Rbf { kernel, centres, rho, weights, affine })
+    }
+
+    pub fn centres(&self) -> &DMatrix<f64> {
+        &self.centres
+    }
+
+    pub fn affine(&self) -> Option<&DMatrix<f64>> {
+        self.affine.as_ref()
+    }
+
     pub fn dimension(&self) -> usize {
         self.centres.ncols()
     }

@@ -151,6 +151,49 @@ impl Gaussian {
     }
 }
 
+impl Gaussian {
+    /// A draw from the conditional distribution of the dimensions `unknown` given the
+    /// values of `known`: mean μ_U + Σ_UK Σ_KK⁻¹ (x_K − μ_K), covariance
+    /// Σ_UU − Σ_UK Σ_KK⁻¹ Σ_KU, sampled as μ + L z with L its Cholesky factor and z the
+    /// standard normals that `normal` yields (in `unknown` order). Returns the values of
+    /// `unknown`, in order. The same ridge as [`Gaussian::complete`] keeps it solvable.
+    pub fn sample_conditional(
+        &self,
+        known: &[(usize, f64)],
+        unknown: &[usize],
+        mut normal: impl FnMut() -> f64,
+    ) -> Result<Vec<f64>> {
+        let n = self.mean.len();
+        if let Some(&i) = unknown.iter().chain(known.iter().map(|(i, _)| i)).find(|&&i| i >= n) {
+            bail!("dimension {i} does not exist (there are {n})");
+        }
+        let (k, u) = (known.len(), unknown.len());
+        let ridge = 1e-9 * (0..n).map(|i| self.covariance[(i, i)]).fold(0.0, f64::max).max(1e-300);
+        let cov = |a: usize, b: usize| self.covariance[(a, b)];
+        let s_uk = DMatrix::from_fn(u, k, |a, b| cov(unknown[a], known[b].0));
+        let s_uu = DMatrix::from_fn(u, u, |a, b| cov(unknown[a], unknown[b]) + if a == b { ridge } else { 0.0 });
+        let (mean, covariance) = if k == 0 {
+            (DVector::from_fn(u, |a, _| self.mean[unknown[a]]), s_uu)
+        } else {
+            let s_kk = DMatrix::from_fn(k, k, |a, b| cov(known[a].0, known[b].0) + if a == b { ridge } else { 0.0 });
+            let Some(chol) = s_kk.cholesky() else {
+                bail!("the specified values are inconsistent (their covariance is singular)");
+            };
+            let delta = DVector::from_fn(k, |a, _| known[a].1 - self.mean[known[a].0]);
+            let mean = DVector::from_fn(u, |a, _| self.mean[unknown[a]]) + &s_uk * chol.solve(&delta);
+            let covariance = &s_uu - &s_uk * chol.solve(&s_uk.transpose());
+            (mean, covariance)
+        };
+        // Symmetrize and add the ridge again: the subtraction can leave it a hair indefinite.
+        let covariance = (&covariance + covariance.transpose()) * 0.5 + DMatrix::identity(u, u) * ridge;
+        let Some(l) = covariance.cholesky().map(|c| c.l()) else {
+            bail!("the conditional covariance is not positive definite");
+        };
+        let z = DVector::from_fn(u, |_, _| normal());
+        Ok((mean + l * z).iter().copied().collect())
+    }
+}
+
 /// Eq. 4: each measurement divided by its maximum over the examples, so every example
 /// lies in (0, 1] on every axis. Returns the normalized rows and the maxima.
 pub fn normalize_by_maximum(samples: &DMatrix<f64>) -> Result<(DMatrix<f64>, Vec<f64>)> {
@@ -185,6 +228,29 @@ mod tests {
             col += &offset;
         }
         x
+    }
+
+    #[test]
+    fn conditional_draws_honour_the_known_values_and_the_covariance() {
+        // x1 = 2 x0 + small noise: knowing x0 pins x1 down; x2 independent stays spread.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let normal = Normal::new(0.0, 1.0).unwrap();
+        let rows: Vec<[f64; 3]> = (0..400)
+            .map(|_| {
+                let a: f64 = normal.sample(&mut rng);
+                [a, 2.0 * a + 0.01 * normal.sample(&mut rng), 5.0 + 3.0 * normal.sample(&mut rng)]
+            })
+            .collect();
+        let g = Gaussian::fit(&DMatrix::from_fn(400, 3, |i, j| rows[i][j])).unwrap();
+        let draws: Vec<Vec<f64>> =
+            (0..300).map(|_| g.sample_conditional(&[(0, 1.5)], &[1, 2], || normal.sample(&mut rng)).unwrap()).collect();
+        let mean = |j: usize| draws.iter().map(|d| d[j]).sum::<f64>() / draws.len() as f64;
+        let sd = |j: usize| (draws.iter().map(|d| (d[j] - mean(j)).powi(2)).sum::<f64>() / draws.len() as f64).sqrt();
+        assert!((mean(0) - 3.0).abs() < 0.05 && sd(0) < 0.05, "x1 | x0 = 1.5: {} ± {}", mean(0), sd(0));
+        assert!((mean(1) - 5.0).abs() < 0.6 && (sd(1) - 3.0).abs() < 0.5, "x2: {} ± {}", mean(1), sd(1));
+        // Nothing known: the marginal.
+        let free = g.sample_conditional(&[], &[0], || 0.0).unwrap();
+        assert!((free[0] - g.mean[0]).abs() < 1e-12);
     }
 
     #[test]

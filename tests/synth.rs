@@ -1,197 +1,349 @@
-//! The shape side of the synthesis core on a real (small) fitted population.
+//! The synthesis core on a real (small) model: a 24-subject population generated,
+//! fitted and built into a bundle by the CLI, then served by `Model`.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::OnceLock;
 
 use facesynth::anthropometry::MEASUREMENTS;
-use facesynth::fit::generic::{GenericModel, Region};
-use facesynth::mesh::{Hierarchy, Mesh};
-use facesynth::synth::{build_shape_model, measure, FeatureEdit, ShapeModel};
+use facesynth::synth::{
+    FeatureRequest, Model, RequestErrorKind, SynthesizeRequest, TransferFrom, TransferItem, TransferMode,
+    TransferRequest,
+};
+use serde_json::json;
 
-struct Built {
-    generic: GenericModel,
-    hierarchy: Hierarchy,
-    examples: Vec<Vec<nalgebra::Point3<f64>>>,
-    model: ShapeModel,
-    textures: Vec<image::RgbImage>,
-    attributes: nalgebra::DMatrix<f64>,
+struct Fixture {
+    _dir: tempfile::TempDir,
+    bundle: PathBuf,
 }
 
-fn build() -> Built {
+fn run(args: &[&str]) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let tmp = tempfile::tempdir().unwrap();
-    let (pop, fits) = (tmp.path().join("pop"), tmp.path().join("fit"));
-    let run = |args: &[&str]| {
-        let out = Command::new(env!("CARGO_BIN_EXE_facesynth")).current_dir(root).args(args).output().unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    };
-    run(&["population", "--count", "24", "--seed", "5", "--out", pop.to_str().unwrap()]);
-    run(&["fit", "--population", pop.to_str().unwrap(), "--out", fits.to_str().unwrap()]);
-    let generic = GenericModel::load(&root.join("models/generic")).unwrap();
-    let hierarchy = Hierarchy::new(generic.mesh.vertex_count(), &generic.mesh.triangles, 2);
-    let examples: Vec<Vec<nalgebra::Point3<f64>>> = (1..=24)
-        .map(|i| Mesh::read_ply(&fits.join(format!("S{i:03}")).join("level2.ply")).unwrap().positions)
-        .collect();
-    let model = build_shape_model(&generic, &hierarchy, &examples).unwrap();
-    let textures: Vec<image::RgbImage> =
-        (1..=24).map(|i| image::open(fits.join(format!("S{i:03}")).join("texture.png")).unwrap().to_rgb8()).collect();
-    let ids: Vec<&str> = facesynth::population::paint::ATTRIBUTES.iter().map(|a| a.id).collect();
-    let attributes = nalgebra::DMatrix::from_fn(24, ids.len(), |i, j| {
-        let v: serde_json::Value =
-            serde_json::from_slice(&std::fs::read(pop.join(format!("S{:03}", i + 1)).join("attributes.json")).unwrap())
-                .unwrap();
-        v["attributes"][ids[j]].as_f64().unwrap()
-    });
-    Built { generic, hierarchy, examples, model, textures, attributes }
+    let out = Command::new(env!("CARGO_BIN_EXE_facesynth")).current_dir(root).args(args).output().unwrap();
+    assert!(out.status.success(), "facesynth {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+fn fixture() -> &'static Fixture {
+    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let bundle = dir.path().join("small.facesynth");
+        run(&["build", "--count", "24", "--seed", "5", "--out", bundle.to_str().unwrap()]);
+        Fixture { _dir: dir, bundle }
+    })
+}
+
+fn model() -> Model {
+    Model::open(&fixture().bundle).unwrap()
+}
+
+fn request(value: serde_json::Value) -> SynthesizeRequest {
+    serde_json::from_value(value).unwrap()
+}
+
+fn stat(model: &Model, feature: &str, id: &str, key: &str) -> f64 {
+    let f = model.description()["features"].as_array().unwrap().iter().find(|f| f["id"] == feature).unwrap();
+    let m = f["measurements"].as_array().unwrap().iter().find(|m| m["id"] == id).unwrap();
+    m[key].as_f64().unwrap()
+}
+
+fn distance(a: [f32; 3], b: [f32; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt() as f64
 }
 
 #[test]
-fn shape_and_texture_synthesis_interpolate_examples_complete_and_refuse_bad_input() {
-    let Built { generic, hierarchy, examples, model, textures, attributes } = build();
-    assert_eq!(model.features.len(), 4);
-
-    // Feeding an example's own measurements gives back its feature as the PCA keeps it.
-    let nose = model.features.iter().find(|f| f.region == Region::Nose).unwrap();
-    let i = 7;
-    let edit = FeatureEdit {
-        measurements: nose.measurements.iter().enumerate().map(|(k, &j)| (k, model.measurements[(i, j)])).collect(),
-        eta: None,
-    };
-    let out = model.synthesize(&model.mean, &[(Region::Nose, edit)]).unwrap();
-    let x = nalgebra::DVector::from_iterator(
-        nose.vertices.len() * 3,
-        nose.vertices.iter().flat_map(|&v| examples[i][v as usize].coords.iter().copied().collect::<Vec<_>>()),
-    );
-    let kept = nose.pca.reconstruct(&nose.pca.project(&x));
-    for (k, &v) in nose.vertices.iter().enumerate() {
-        let p = out[v as usize];
-        let d =
-            ((p.x - kept[3 * k]).powi(2) + (p.y - kept[3 * k + 1]).powi(2) + (p.z - kept[3 * k + 2]).powi(2)).sqrt();
-        assert!(d < 1e-6, "vertex {v} is {d} mm from the example's nose");
+fn the_average_head_at_every_level_and_its_provenance() {
+    let model = model();
+    for level in 0..=2u8 {
+        let face = model.synthesize(&request(json!({"output": {"level": level}}))).unwrap();
+        let info = &model.description()["levels"][level as usize];
+        assert_eq!(face.positions.len() as u64, info["vertices"].as_u64().unwrap());
+        assert_eq!(model.level(level).triangles.len() as u64, info["triangles"].as_u64().unwrap());
+        assert_eq!(face.texture.dimensions(), (800, 505));
     }
-    // Locality: no vertex of another feature moves; the skin around the nose follows it
-    // (appendix B), falling off with distance.
-    for other in model.features.iter().filter(|f| f.region != Region::Nose) {
-        assert!(
-            other.vertices.iter().all(|&v| out[v as usize] == model.mean[v as usize]),
-            "{} moved",
-            other.region.name()
-        );
+    let face = model.synthesize(&SynthesizeRequest::default()).unwrap();
+    assert_eq!(face.provenance["bundle"], model.bundle_id());
+    let nose = &face.provenance["resolved"]["features"]["nose"];
+    assert_eq!(nose["shape"], "base");
+    assert_eq!(nose["measurements"].as_object().unwrap().len(), 20);
+}
+
+#[test]
+fn an_example_measurements_give_back_its_feature_and_nothing_else_moves() {
+    let model = model();
+    let id = model.example_ids()[7].to_string();
+    let example = model.example(&id).unwrap();
+    let nose_ids: Vec<&str> = MEASUREMENTS.iter().filter(|m| m.feature.name() == "nose").map(|m| m.id).collect();
+    let measurements: serde_json::Map<String, serde_json::Value> =
+        nose_ids.iter().map(|&k| (k.to_string(), example["measurements"][k].clone())).collect();
+    let average = model.synthesize(&SynthesizeRequest::default()).unwrap();
+    let face = model.synthesize(&request(json!({"features": {"nose": {"measurements": measurements}}}))).unwrap();
+    let own = model.synthesize(&request(json!({"base": id}))).unwrap();
+    // The nose comes back as the example's (the PCA keeps 98 % of the variance; the
+    // correction pulls every measurement onto the example's).
+    let nose = model.region_vertices(2, "nose").unwrap();
+    let mean_err: f64 =
+        nose.iter().map(|&v| distance(face.positions[v as usize], own.positions[v as usize])).sum::<f64>()
+            / nose.len() as f64;
+    assert!(mean_err < 1.0, "the example's nose came back {mean_err:.2} mm off on average");
+    // Locality (appendix B, bounded): no vertex of another feature moves at all; outside
+    // the nose and its blend zone nothing moves.
+    let zone = model.blend_zone(2, "nose").unwrap();
+    for v in 0..face.positions.len() as u32 {
+        if nose.contains(&v) || zone.contains(&v) {
+            continue;
+        }
+        assert_eq!(face.positions[v as usize], average.positions[v as usize], "vertex {v} moved");
     }
-    let moved: Vec<f64> =
-        nose.blend.entries.iter().map(|&(j, _, _)| (out[j as usize] - model.mean[j as usize]).norm()).collect();
-    assert!(moved.iter().any(|&d| d > 0.05), "the blend zone did not follow the nose");
-    let untouched = (0..out.len())
-        .filter(|&v| !nose.vertices.contains(&(v as u32)) && !nose.blend.entries.iter().any(|e| e.0 as usize == v))
-        .all(|v| out[v] == model.mean[v]);
-    assert!(untouched, "a vertex outside the nose and its blend zone moved");
+    for other in ["eyes", "mouth", "chin"] {
+        assert!(model.region_vertices(2, other).unwrap().iter().all(|v| !zone.contains(v)));
+    }
+    // The texture is the base's: only shape was asked.
+    assert_eq!(face.texture, average.texture);
+}
 
-    // Nothing specified: the measurements are completed to their mean.
-    let resolved = nose.resolve(&FeatureEdit::default()).unwrap();
-    assert!((resolved - &nose.gaussian.mean).amax() < 1e-12);
-    // One specified: kept exactly, the others move with it.
-    let sd = nose.gaussian.sd(0);
-    let one = nose.resolve(&FeatureEdit { measurements: vec![(0, nose.gaussian.mean[0] + sd)], eta: None }).unwrap();
-    assert_eq!(one[0], nose.gaussian.mean[0] + sd);
+#[test]
+fn a_requested_nose_width_is_met_within_five_percent_of_the_range() {
+    let model = model();
+    let j = MEASUREMENTS.iter().position(|m| m.id == "nose_width").unwrap();
+    let (mean, sd) = (stat(&model, "nose", "nose_width", "mean"), stat(&model, "nose", "nose_width", "sd"));
+    let range = stat(&model, "nose", "nose_width", "max") - stat(&model, "nose", "nose_width", "min");
+    for target in [mean - sd, mean + sd] {
+        let face = model
+            .synthesize(&request(json!({"features": {"nose": {"measurements": {"nose_width": target}}}})))
+            .unwrap();
+        let got = model.measure_positions(&face.positions).unwrap()[j];
+        assert!((got - target).abs() <= 0.05 * range, "asked {target:.2} mm, got {got:.2} (range {range:.2})");
+        let resolved = &face.provenance["resolved"]["features"]["nose"];
+        assert_eq!(resolved["measurements"]["nose_width"].as_f64().unwrap(), target);
+        assert_eq!(resolved["specified"], json!(["nose_width"]));
+    }
+    // Normalized (eq. 4) means the same thing.
+    let maximum = stat(&model, "nose", "nose_width", "maximum");
+    let a = model.synthesize(&request(json!({"features": {"nose": {"measurements": {"nose_width": mean + sd}}}})));
+    let b = model
+        .synthesize(&request(json!({"features": {"nose": {"normalized": {"nose_width": (mean + sd) / maximum}}}})));
+    let (a, b) = (a.unwrap(), b.unwrap());
+    let worst = a.positions.iter().zip(&b.positions).map(|(p, q)| distance(*p, *q)).fold(0.0, f64::max);
+    assert!(worst < 1e-3, "normalized and real units differ by {worst} mm");
+}
 
-    // The synthesized head measures like a head.
-    let values = measure(&generic, &hierarchy, &out).unwrap();
-    assert_eq!(values.len(), MEASUREMENTS.len());
-    assert!(values.iter().all(|v| v.is_finite()));
-
-    // Control accuracy: ask for a nose width of mean + 1 SD; the RBF alone only
-    // interpolates the examples, the correction step must land within 5 % of the range.
-    let (k, j) = nose
-        .measurements
-        .iter()
-        .enumerate()
-        .find(|(_, &j)| MEASUREMENTS[j].id == "nose_width")
-        .map(|(k, &j)| (k, j))
-        .unwrap();
-    let column: Vec<f64> = (0..examples.len()).map(|i| model.measurements[(i, j)]).collect();
-    let range = column.iter().cloned().fold(f64::MIN, f64::max) - column.iter().cloned().fold(f64::MAX, f64::min);
-    let target = nose.gaussian.mean[k] + nose.gaussian.sd(k);
-    let edit = FeatureEdit { measurements: vec![(k, target)], eta: None };
-    let corrected = model.synthesize_corrected(&generic, &hierarchy, &model.mean, &[(Region::Nose, edit)]).unwrap();
-    let got = measure(&generic, &hierarchy, &corrected).unwrap()[j];
-    assert!((got - target).abs() <= 0.05 * range, "asked {target:.2} mm, got {got:.2} (range {range:.2})");
-
-    // Bad input is refused, naming what is wrong.
-    let bad_eta =
-        model.synthesize(&model.mean, &[(Region::Nose, FeatureEdit { measurements: vec![], eta: Some(0.0) })]);
-    assert!(bad_eta.unwrap_err().to_string().contains("η"));
-    let bad_index =
-        model.synthesize(&model.mean, &[(Region::Nose, FeatureEdit { measurements: vec![(99, 1.0)], eta: None })]);
-    assert!(bad_index.unwrap_err().to_string().contains("out of range"));
-    let nan =
-        model.synthesize(&model.mean, &[(Region::Nose, FeatureEdit { measurements: vec![(0, f64::NAN)], eta: None })]);
-    assert!(nan.is_err());
-
-    // Texture: an example's own attributes give back its mouth texture as the PCA keeps
-    // it; a darker upper mustache darkens the mouth; other features' pixels never change.
-    let fitter = facesynth::fit::Fitter::new(generic.clone(), facesynth::fit::FitParams::default());
-    let regions = facesynth::blend::regions_at_level(&generic.regions, &hierarchy, 2);
-    let pixel_regions = facesynth::blend::pixel_regions(&fitter.texture_map, &hierarchy.triangles[2], &regions);
-    let texture_model = facesynth::synth::build_texture_model(&pixel_regions, &textures, &attributes).unwrap();
-    let mouth = texture_model.features.iter().find(|f| f.region == Region::Mouth).unwrap();
-    let own = facesynth::synth::TextureEdit {
-        attributes: mouth.attributes.iter().enumerate().map(|(k, &j)| (k, attributes[(i, j)])).collect(),
-    };
-    let out = texture_model.synthesize(&texture_model.mean, &[(Region::Mouth, own)]).unwrap();
-    let x = nalgebra::DVector::from_iterator(
-        mouth.pixels.len() * 3,
-        mouth
-            .pixels
-            .iter()
-            .flat_map(|&p| (0..3).map(move |c| (p, c)))
-            .map(|(p, c)| textures[i].as_raw()[3 * p as usize + c] as f64),
-    );
-    let kept = mouth.pca.reconstruct(&mouth.pca.project(&x));
-    let worst = mouth
-        .pixels
-        .iter()
-        .enumerate()
-        .flat_map(|(k, &p)| (0..3).map(move |c| (k, p, c)))
-        .map(|(k, p, c)| (out[p as usize][c] as f64 - kept[3 * k + c].clamp(0.0, 255.0)).abs())
-        .fold(0.0, f64::max);
-    assert!(worst < 0.01, "the example's mouth texture came back {worst} off");
-    let mustache = mouth
-        .attributes
-        .iter()
-        .position(|&j| facesynth::population::paint::ATTRIBUTES[j].id == "mouth_mustache_upper")
-        .unwrap();
-    let luminance = |t: &[[f32; 3]]| {
-        mouth
-            .pixels
-            .iter()
-            .map(|&p| {
-                let c = t[p as usize];
-                0.3 * c[0] + 0.59 * c[1] + 0.11 * c[2]
-            })
-            .sum::<f32>()
-    };
-    let light = texture_model
-        .synthesize(
-            &texture_model.mean,
-            &[(Region::Mouth, facesynth::synth::TextureEdit { attributes: vec![(mustache, 0.05)] })],
-        )
-        .unwrap();
-    let dark = texture_model
-        .synthesize(
-            &texture_model.mean,
-            &[(Region::Mouth, facesynth::synth::TextureEdit { attributes: vec![(mustache, 0.95)] })],
-        )
-        .unwrap();
-    assert!(luminance(&dark) < luminance(&light), "a darker mustache must darken the mouth");
-    for (p, r) in pixel_regions.iter().enumerate() {
-        if matches!(r, Some(Region::Eyes | Region::Nose | Region::Chin)) {
-            assert_eq!(dark[p], texture_model.mean[p], "pixel {p} of another feature changed");
+#[test]
+fn random_faces_are_seeded_plausible_and_differ_by_seed() {
+    let model = model();
+    let one = model.synthesize(&request(json!({"random": {"seed": 11}}))).unwrap();
+    let again = model.synthesize(&request(json!({"random": {"seed": 11}}))).unwrap();
+    let other = model.synthesize(&request(json!({"random": {"seed": 12}}))).unwrap();
+    assert_eq!(one.positions, again.positions);
+    assert_eq!(one.texture, again.texture);
+    assert_ne!(one.positions, other.positions);
+    // Drawn with the covariance: every drawn measurement within 4 SD of its mean.
+    for (feature, resolved) in one.provenance["resolved"]["features"].as_object().unwrap() {
+        assert_eq!(resolved["shape"], "random");
+        for (id, v) in resolved["measurements"].as_object().unwrap() {
+            let (mean, sd) = (stat(&model, feature, id, "mean"), stat(&model, feature, id, "sd"));
+            assert!((v.as_f64().unwrap() - mean).abs() <= 4.0 * sd, "{id} = {v} is implausible");
         }
     }
-    assert!(texture_model
-        .synthesize(
-            &texture_model.mean,
-            &[(Region::Mouth, facesynth::synth::TextureEdit { attributes: vec![(0, 0.0)] })]
-        )
-        .is_err());
+    // Only the chosen features are random; a specified value is honoured.
+    let some = model
+        .synthesize(&request(json!({"random": {"seed": 3, "features": ["mouth"]},
+            "features": {"mouth": {"measurements": {"mouth_width": stat(&model, "mouth", "mouth_width", "mean")}}}})))
+        .unwrap();
+    let r = &some.provenance["resolved"]["features"];
+    assert_eq!(r["eyes"]["shape"], "base");
+    assert_eq!(r["mouth"]["shape"], "random");
+    assert_eq!(
+        r["mouth"]["measurements"]["mouth_width"].as_f64().unwrap(),
+        stat(&model, "mouth", "mouth_width", "mean")
+    );
+}
+
+#[test]
+fn texture_attributes_caricature_and_transfer() {
+    let model = model();
+    let average = model.synthesize(&SynthesizeRequest::default()).unwrap();
+    let luminance = |face: &facesynth::synth::Face| {
+        let pixels = model.texture_pixels("mouth").unwrap();
+        pixels
+            .iter()
+            .map(|&p| {
+                let c = face.texture.as_raw();
+                0.3 * c[3 * p as usize] as f64
+                    + 0.59 * c[3 * p as usize + 1] as f64
+                    + 0.11 * c[3 * p as usize + 2] as f64
+            })
+            .sum::<f64>()
+    };
+    let light = model.synthesize(&request(json!({"features": {"mouth": {"texture": {"mouth_mustache_upper": 0.05}}}})));
+    let dark = model.synthesize(&request(json!({"features": {"mouth": {"texture": {"mouth_mustache_upper": 0.95}}}})));
+    let (light, dark) = (light.unwrap(), dark.unwrap());
+    assert!(luminance(&dark) < luminance(&light), "a darker mustache must darken the mouth");
+    for feature in ["eyes", "nose", "chin"] {
+        for &p in model.texture_pixels(feature).unwrap() {
+            let p = p as usize;
+            assert_eq!(dark.texture.as_raw()[3 * p..3 * p + 3], average.texture.as_raw()[3 * p..3 * p + 3]);
+        }
+    }
+    assert_eq!(dark.positions, average.positions, "a texture edit moved the shape");
+
+    // Caricature of an example exaggerates its nose away from the mean nose.
+    let id = model.example_ids()[3].to_string();
+    let own = model.synthesize(&request(json!({"base": id}))).unwrap();
+    let more = model.synthesize(&request(json!({"base": id, "features": {"nose": {"caricature": 1.5}}}))).unwrap();
+    let nose = model.region_vertices(2, "nose").unwrap();
+    let spread = |f: &facesynth::synth::Face| {
+        nose.iter().map(|&v| distance(f.positions[v as usize], average.positions[v as usize])).sum::<f64>()
+    };
+    assert!((spread(&more) / spread(&own) - 1.5).abs() < 0.01, "η = 1.5 scales the difference from the mean");
+
+    // Exact transfer: the nose region is the example's; the rest of the source stays.
+    let donor = model.example_ids()[5].to_string();
+    let transfer = TransferRequest {
+        features: vec![TransferItem {
+            feature: "nose".into(),
+            from: TransferFrom { example: Some(donor.clone()), preset: None },
+            shape: true,
+            texture: true,
+            mode: TransferMode::Exact,
+        }],
+        ..Default::default()
+    };
+    let moved = model.transfer(&transfer).unwrap();
+    let donor_face = model.synthesize(&request(json!({"base": donor}))).unwrap();
+    for &v in nose {
+        assert!(distance(moved.positions[v as usize], donor_face.positions[v as usize]) < 0.1);
+    }
+    let zone = model.blend_zone(2, "nose").unwrap();
+    for v in 0..moved.positions.len() as u32 {
+        if !nose.contains(&v) && !zone.contains(&v) {
+            assert_eq!(moved.positions[v as usize], average.positions[v as usize]);
+        }
+    }
+    for &p in model.texture_pixels("nose").unwrap() {
+        let p = p as usize;
+        assert_eq!(moved.texture.as_raw()[3 * p..3 * p + 3], donor_face.texture.as_raw()[3 * p..3 * p + 3]);
+    }
+    // A preset in the paper's mode re-synthesizes through the model.
+    let preset = model.description()["features"][1]["presets"][0]["id"].as_str().unwrap().to_string();
+    let t = TransferRequest {
+        features: vec![TransferItem {
+            feature: "nose".into(),
+            from: TransferFrom { example: None, preset: Some(preset) },
+            shape: true,
+            texture: false,
+            mode: TransferMode::Measurements,
+        }],
+        ..Default::default()
+    };
+    let with_preset = model.transfer(&t).unwrap();
+    assert_ne!(with_preset.positions, average.positions);
+}
+
+#[test]
+fn bad_input_is_refused_with_the_field_named() {
+    let model = model();
+    let mean = stat(&model, "nose", "nose_width", "mean");
+    let cases: Vec<(serde_json::Value, RequestErrorKind, &str)> = vec![
+        (json!({"features": {"ears": {}}}), RequestErrorKind::InvalidField, "/features/ears"),
+        (
+            json!({"features": {"nose": {"measurements": {"nose_widht": 30.0}}}}),
+            RequestErrorKind::InvalidField,
+            "/features/nose/measurements/nose_widht",
+        ),
+        (
+            json!({"features": {"eyes": {"measurements": {"nose_width": 30.0}}}}),
+            RequestErrorKind::InvalidField,
+            "/features/eyes/measurements/nose_width",
+        ),
+        (
+            json!({"features": {"nose": {"measurements": {"nose_width": 400.0}}}}),
+            RequestErrorKind::OutOfRange,
+            "/features/nose/measurements/nose_width",
+        ),
+        (json!({"features": {"nose": {"caricature": 0.0}}}), RequestErrorKind::OutOfRange, "/features/nose/caricature"),
+        (
+            json!({"features": {"nose": {"caricature": -1.0}}}),
+            RequestErrorKind::OutOfRange,
+            "/features/nose/caricature",
+        ),
+        (
+            json!({"features": {"nose": {"texture": {"nose_redness": 1.5}}}}),
+            RequestErrorKind::OutOfRange,
+            "/features/nose/texture/nose_redness",
+        ),
+        (
+            json!({"features": {"nose": {"measurements": {"nose_width": mean}, "normalized": {"nose_width": 0.9}}}}),
+            RequestErrorKind::InvalidField,
+            "/features/nose/normalized/nose_width",
+        ),
+        (json!({"base": "S999"}), RequestErrorKind::NotFound, "/base"),
+        (
+            json!({"random": {"seed": 1, "features": ["nose", "ear"]}}),
+            RequestErrorKind::InvalidField,
+            "/random/features/1",
+        ),
+        (json!({"output": {"level": 3}}), RequestErrorKind::OutOfRange, "/output/level"),
+    ];
+    for (body, kind, pointer) in cases {
+        let err = model.synthesize(&request(body.clone())).err().unwrap_or_else(|| panic!("{body} was accepted"));
+        assert_eq!((err.kind, err.pointer.as_str()), (kind, pointer), "{body}: {}", err.detail);
+        assert!(!err.detail.is_empty());
+    }
+    // Non-finite numbers cannot come through JSON but can through the library.
+    let mut r = SynthesizeRequest::default();
+    for v in [f64::NAN, f64::INFINITY] {
+        let mut f = FeatureRequest::default();
+        f.measurements.insert("nose_width".into(), v);
+        r.features.insert("nose".into(), f);
+        let err = model.synthesize(&r).err().unwrap();
+        assert_eq!(err.kind, RequestErrorKind::OutOfRange);
+        assert_eq!(err.pointer, "/features/nose/measurements/nose_width");
+    }
+    // Transfer: an unknown example is a 404-kind error at its pointer; a preset of
+    // another feature is refused.
+    let t = |from: TransferFrom, feature: &str| TransferRequest {
+        features: vec![TransferItem {
+            feature: feature.into(),
+            from,
+            shape: true,
+            texture: true,
+            mode: TransferMode::Exact,
+        }],
+        ..Default::default()
+    };
+    let e = model.transfer(&t(TransferFrom { example: Some("nobody".into()), preset: None }, "nose")).err().unwrap();
+    assert_eq!((e.kind, e.pointer.as_str()), (RequestErrorKind::NotFound, "/features/0/from/example"));
+    let e = model.transfer(&t(TransferFrom { example: None, preset: Some("eyes-1".into()) }, "nose")).err().unwrap();
+    assert_eq!((e.kind, e.pointer.as_str()), (RequestErrorKind::InvalidField, "/features/0/from/preset"));
+    let e = model.transfer(&t(TransferFrom::default(), "nose")).err().unwrap();
+    assert_eq!(e.pointer, "/features/0/from");
+}
+
+#[test]
+fn the_bundle_is_deterministic_and_damage_is_refused() {
+    let fx = fixture();
+    let dir = tempfile::tempdir().unwrap();
+    let again = dir.path().join("again.facesynth");
+    run(&["build", "--count", "24", "--seed", "5", "--out", again.to_str().unwrap()]);
+    assert!(std::fs::read(&fx.bundle).unwrap() == std::fs::read(&again).unwrap(), "same inputs, different bundle");
+    // Truncated and corrupted copies are refused at open with a clear message.
+    let bytes = std::fs::read(&again).unwrap();
+    let cut = dir.path().join("cut.facesynth");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let err = Model::open(&cut).err().unwrap().to_string();
+    assert!(err.contains("truncated"), "{err}");
+    let mut flipped = bytes.clone();
+    let at = bytes.len() - 1000;
+    flipped[at] ^= 0x40;
+    let bad = dir.path().join("bad.facesynth");
+    std::fs::write(&bad, &flipped).unwrap();
+    let err = Model::open(&bad).err().unwrap().to_string();
+    assert!(err.contains("corrupt"), "{err}");
+    // `inspect` prints the summary.
+    let out =
+        Command::new(env!("CARGO_BIN_EXE_facesynth")).args(["inspect", again.to_str().unwrap()]).output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("24") && text.contains("nose") && text.contains("preset"), "{text}");
 }

@@ -42,6 +42,16 @@ pub enum Feature {
 
 impl Feature {
     pub const ALL: [Feature; 4] = [Feature::Eyes, Feature::Nose, Feature::Mouth, Feature::Chin];
+
+    /// The feature's id, as the fitting's `Region` names it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Feature::Eyes => "eyes",
+            Feature::Nose => "nose",
+            Feature::Mouth => "mouth",
+            Feature::Chin => "chin",
+        }
+    }
 }
 
 /// One texture attribute: a separate axis of its feature's texture attribute space.

@@ -1,10 +1,7 @@
-//! The synthesis core (paper §6.3): per feature, measurements (any subset, completed by
-//! their conditional mean) → eq. 4 normalization → the multiquadric control map → eigen-
-//! coefficients (× η for caricature) → the feature's shape (eq. 3), set into a base head.
-//! Plain synchronous Rust: the service calls it off its async executor.
-//!
-//! This file holds the shape side; texture synthesis, the blending of appendices B–C and
-//! the bundle come next (see the issue).
+//! Building the statistical model offline (paper §6.1–6.3, §7): per feature the shape
+//! PCA (eq. 3), the Gaussian of its measurements, the eq. 4 normalization, the
+//! multiquadric control map (eq. 5–8) and the appendix B blend; the same for textures
+//! with appendix C; then everything written into one bundle (design §4).
 
 use anyhow::{bail, Context, Result};
 use nalgebra::{DMatrix, DVector, Point3};
@@ -124,20 +121,10 @@ pub fn build_shape_model(
     Ok(ShapeModel { mean, features, measurements })
 }
 
-/// What to do with one feature's shape.
-#[derive(Debug, Clone, Default)]
-pub struct FeatureEdit {
-    /// (index into the feature's measurements, value in real units); the rest are
-    /// completed by their conditional mean.
-    pub measurements: Vec<(usize, f64)>,
-    /// Caricature factor η (§6.3); 1 leaves the feature as synthesized.
-    pub eta: Option<f64>,
-}
-
-/// Gauss–Newton rounds of the correction step.
-pub const CORRECTION_ROUNDS: usize = 4;
-/// Weight of the PCA prior against the measurement residuals (per mm² or degree²).
-const PRIOR_WEIGHT: f64 = 0.05;
+/// Gauss–Newton is not run at request time: the runtime correction is one linear step
+/// on [`FeatureShape::jacobian`] (see `model.rs`). The weight of the PCA prior against
+/// the measurement residuals (per mm² or degree²) is shared by both.
+pub const PRIOR_WEIGHT: f64 = 0.05;
 
 impl FeatureShape {
     /// This feature's measurements of a head with the feature set to `coefficients`.
@@ -168,67 +155,6 @@ impl FeatureShape {
         Ok(j)
     }
 
-    /// The correction step: the RBF only interpolates the examples, so a requested
-    /// measurement is met only approximately. A few Gauss–Newton rounds on the
-    /// coefficients pull the specified measurements onto their targets, with a PCA prior
-    /// (Σ (δ_k / sd_k)²) keeping the shape plausible; unspecified measurements are free.
-    pub fn correct(
-        &self,
-        generic: &GenericModel,
-        hierarchy: &Hierarchy,
-        base: &[Point3<f64>],
-        specified: &[(usize, f64)],
-        mut coefficients: DVector<f64>,
-    ) -> Result<DVector<f64>> {
-        if specified.is_empty() {
-            return Ok(coefficients);
-        }
-        let k = coefficients.len();
-        let rows: Vec<usize> = specified.iter().map(|&(i, _)| i).collect();
-        let js = DMatrix::from_fn(rows.len(), k, |r, c| self.jacobian[(rows[r], c)]);
-        let prior = DMatrix::from_diagonal(&DVector::from_iterator(
-            k,
-            self.mode_sd.iter().map(|s| PRIOR_WEIGHT / (s * s).max(1e-12)),
-        ));
-        let normal = js.transpose() * &js + prior;
-        let Some(solver) = normal.cholesky() else { return Ok(coefficients) };
-        let residual_at = |a: &DVector<f64>| -> Result<DVector<f64>> {
-            let now = self.measure_with(generic, hierarchy, base, a)?;
-            Ok(DVector::from_iterator(rows.len(), specified.iter().map(|&(i, target)| target - now[i])))
-        };
-        let mut residual = residual_at(&coefficients)?;
-        let mut step_scale = 1.0;
-        for _ in 0..CORRECTION_ROUNDS {
-            let step = solver.solve(&(js.transpose() * &residual)) * step_scale;
-            let trial = &coefficients + step;
-            let trial_residual = residual_at(&trial)?;
-            // Accept only improvements: a measurement that is not smooth in the
-            // coefficients (a path along the surface) must not throw the shape away.
-            if trial_residual.norm() < residual.norm() {
-                coefficients = trial;
-                residual = trial_residual;
-            } else {
-                step_scale *= 0.5;
-            }
-        }
-        Ok(coefficients)
-    }
-
-    /// The feature's resolved measurements (real units): the given ones plus the
-    /// conditional mean of the rest.
-    pub fn resolve(&self, edit: &FeatureEdit) -> Result<DVector<f64>> {
-        if let Some(&(i, _)) = edit.measurements.iter().find(|(i, _)| *i >= self.measurements.len()) {
-            bail!("{} has {} measurements, index {i} is out of range", self.region.name(), self.measurements.len());
-        }
-        self.gaussian.complete(&edit.measurements)
-    }
-
-    /// Eigen-coefficients for resolved measurements (eq. 4–5), scaled by η.
-    pub fn coefficients(&self, resolved: &DVector<f64>, eta: f64) -> DVector<f64> {
-        let q: Vec<f64> = resolved.iter().zip(&self.maxima).map(|(v, m)| v / m).collect();
-        self.map.eval(&q) * eta
-    }
-
     /// `head` with this feature set to `coefficients` and the change blended into the
     /// surrounding skin (appendix B); other features' vertices are never touched.
     pub fn place(&self, head: &[Point3<f64>], coefficients: &DVector<f64>) -> Vec<Point3<f64>> {
@@ -244,49 +170,6 @@ impl FeatureShape {
     pub fn shape(&self, coefficients: &DVector<f64>) -> Vec<Point3<f64>> {
         let x = self.pca.reconstruct(coefficients);
         (0..self.vertices.len()).map(|i| Point3::new(x[3 * i], x[3 * i + 1], x[3 * i + 2])).collect()
-    }
-}
-
-impl ShapeModel {
-    /// Like [`ShapeModel::synthesize`], then the correction step on each feature's
-    /// specified measurements.
-    pub fn synthesize_corrected(
-        &self,
-        generic: &GenericModel,
-        hierarchy: &Hierarchy,
-        base: &[Point3<f64>],
-        edits: &[(Region, FeatureEdit)],
-    ) -> Result<Vec<Point3<f64>>> {
-        let mut out = self.synthesize(base, edits)?;
-        for (region, edit) in edits {
-            let feature = self.features.iter().find(|f| f.region == *region).expect("checked by synthesize");
-            let eta = edit.eta.unwrap_or(1.0);
-            let a = feature.coefficients(&feature.resolve(edit)?, eta);
-            let a = feature.correct(generic, hierarchy, &out, &edit.measurements, a)?;
-            // The blend is linear in the feature's displacement, so blending the
-            // correction on top of the first synthesis equals blending the whole edit.
-            out = feature.place(&out, &a);
-        }
-        Ok(out)
-    }
-
-    /// A head: `base` (the average or an example) with each edited feature re-synthesized.
-    pub fn synthesize(&self, base: &[Point3<f64>], edits: &[(Region, FeatureEdit)]) -> Result<Vec<Point3<f64>>> {
-        let mut out = base.to_vec();
-        for (region, edit) in edits {
-            let feature = self
-                .features
-                .iter()
-                .find(|f| f.region == *region)
-                .with_context(|| format!("no feature model for {}", region.name()))?;
-            let eta = edit.eta.unwrap_or(1.0);
-            if !(eta > 0.0 && eta.is_finite()) {
-                bail!("{}: the caricature factor η must be a positive number, got {eta}", region.name());
-            }
-            let resolved = feature.resolve(edit)?;
-            out = feature.place(&out, &feature.coefficients(&resolved, eta));
-        }
-        Ok(out)
     }
 }
 
@@ -386,46 +269,4 @@ pub fn build_texture_model(
         })
         .collect::<Result<Vec<_>>>()?;
     Ok(TextureModel { mean, features })
-}
-
-/// Texture attributes for one feature: (index into the feature's attributes, value in
-/// (0, 1]); the rest are completed by their conditional mean.
-#[derive(Debug, Clone, Default)]
-pub struct TextureEdit {
-    pub attributes: Vec<(usize, f64)>,
-}
-
-impl TextureModel {
-    /// A texture: `base` with each edited feature's region re-synthesized from its
-    /// attributes and the change blended into the skin around it (appendix C).
-    pub fn synthesize(&self, base: &[[f32; 3]], edits: &[(Region, TextureEdit)]) -> Result<Vec<[f32; 3]>> {
-        let mut delta = vec![[0.0f32; 3]; base.len()];
-        let mut blends = Vec::new();
-        for (region, edit) in edits {
-            let feature = self
-                .features
-                .iter()
-                .find(|f| f.region == *region)
-                .with_context(|| format!("no texture model for {}", region.name()))?;
-            if let Some(&(i, v)) =
-                edit.attributes.iter().find(|(i, v)| *i >= feature.attributes.len() || !(*v > 0.0 && *v <= 1.0))
-            {
-                bail!(
-                    "{}: texture attribute {i} = {v} is not an attribute of the feature with a value in (0, 1]",
-                    region.name()
-                );
-            }
-            let resolved = feature.gaussian.complete(&edit.attributes)?;
-            let q: Vec<f64> = resolved.iter().copied().collect();
-            let colours = feature.pca.reconstruct(&feature.map.eval(&q));
-            for (k, &p) in feature.pixels.iter().enumerate() {
-                for c in 0..3 {
-                    delta[p as usize][c] = colours[3 * k + c] as f32 - base[p as usize][c];
-                }
-            }
-            blends.push(&feature.blend);
-        }
-        crate::blend::apply_texture_blends(&blends, &mut delta);
-        Ok(base.iter().zip(&delta).map(|(b, d)| [0, 1, 2].map(|c| (b[c] + d[c]).clamp(0.0, 255.0))).collect())
-    }
 }

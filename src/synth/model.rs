@@ -1,18 +1,57 @@
 //! A statistical face model served from a memory-mapped bundle (design §4): the runtime
-//! side of the synthesis core. Being written; the public API below is fixed.
+//! side of the synthesis core (paper §6.3, §7, appendices B–C).
+//!
+//! Opening maps the file and parses its manifest; the large arrays (the average head, the
+//! examples' meshes and textures, every eigenmesh and eigentexture) stay in the mapping
+//! and are read in place on every request. Only the small tables are decoded once at
+//! load: the RBF weights, the Gaussians, the blend tables (a few MB in all).
+//!
+//! A request is first *compiled* into a plan per feature (what its shape and texture
+//! become), checking every name and number and naming the offending field by JSON
+//! pointer; then the plan is *executed*: eq. 3 reconstructions in the feature regions,
+//! appendix B blending of the shape into the surrounding skin, appendix C blending of
+//! the texture. Everything is deterministic: same bundle and request → same bytes.
 
+use std::collections::HashMap;
 use std::path::Path;
 use std::sync::Arc;
+use std::time::Instant;
 
+use nalgebra::{DMatrix, DVector, Point3};
+use rand::SeedableRng;
+use rand_distr::Distribution;
+use serde_json::{json, Value};
+
+use crate::anthropometry::MEASUREMENTS;
+use crate::blend::{ShapeBlend, TextureBlend};
 use crate::bundle::{Bundle, BundleError};
-use crate::synth::request::{FaceRequest, OutputOptions, RequestError, SynthesizeRequest, TransferRequest};
+use crate::fit::generic::{FeaturePoint, GenericModel, Region};
+use crate::mesh::{Hierarchy, Mesh};
+use crate::population::paint::ATTRIBUTES;
+use crate::rbf::{Kernel, Rbf};
+use crate::stats::Gaussian;
+use crate::synth::build::PRIOR_WEIGHT;
+use crate::synth::request::{
+    pointer_token, FaceRequest, FeatureRequest, OutputOptions, RequestError, SynthesizeRequest, TransferMode,
+    TransferRequest, AVERAGE,
+};
+use crate::texture::{HEIGHT, WIDTH};
+
+/// Where `facesynth serve` and `facesynth build` put the default model.
+pub const DEFAULT_BUNDLE: &str = "models/default.facesynth";
+/// The smallest accepted texture attribute value (attributes are defined on (0, 1]).
+pub const ATTRIBUTE_FLOOR: f64 = 0.001;
+/// The largest accepted caricature factor: beyond it the eigen-coefficients leave the
+/// population so far that the shape folds over itself.
+pub const MAX_CARICATURE: f64 = 4.0;
+const GENERATOR: &str = concat!("facesynth ", env!("CARGO_PKG_VERSION"));
 
 /// Why a bundle cannot serve as a model.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
     #[error(transparent)]
     Bundle(#[from] BundleError),
-    #[error("bundle {path}: {reason}; rebuild it with `facesynth build`")]
+    #[error("bundle {path}: {reason}; it was not written by this version's `facesynth build`: rebuild it")]
     Invalid { path: String, reason: String },
 }
 
@@ -22,6 +61,7 @@ pub struct LevelMesh {
     pub level: u8,
     /// Vertices of the level (before the seam split).
     pub vertex_count: usize,
+    pub triangles: Vec<[u32; 3]>,
     pub split: crate::gltf::SeamSplit,
 }
 
@@ -33,56 +73,1147 @@ pub struct Face {
     /// The 800 × 505 cylindrical texture.
     pub texture: image::RgbImage,
     /// `asset.extras.facesynth`: bundle id, canonical request, resolved parameters.
-    pub provenance: serde_json::Value,
+    pub provenance: Value,
     /// Wall time of each synthesis stage, seconds.
     pub timings: Vec<(&'static str, f64)>,
 }
 
+/// Population statistics and the accepted range of one control.
+#[derive(Debug, Clone)]
+struct Control {
+    id: &'static str,
+    unit: &'static str,
+    min: f64,
+    max: f64,
+}
+
+struct ShapeFeature {
+    region: Region,
+    /// Indices into `MEASUREMENTS`.
+    measurements: Vec<usize>,
+    controls: Vec<Control>,
+    maxima: Vec<f64>,
+    gaussian: Gaussian,
+    map: Rbf,
+    /// Normalized measurements → the error of the linearization below at that point
+    /// (exact at the examples).
+    residual_map: Rbf,
+    /// d × k: ∂ measurement / ∂ coefficient at the average head.
+    jacobian: DMatrix<f64>,
+    measured_at_mean: DVector<f64>,
+    mode_sd: Vec<f64>,
+    modes: usize,
+    vertices: Vec<u32>,
+    blend: ShapeBlend,
+    /// Sorted vertices the blend may move.
+    blend_zone: Vec<u32>,
+}
+
+struct TextureFeature {
+    region: Region,
+    /// Indices into `ATTRIBUTES`.
+    attributes: Vec<usize>,
+    controls: Vec<Control>,
+    gaussian: Gaussian,
+    map: Rbf,
+    modes: usize,
+    blend: TextureBlend,
+}
+
+struct PresetInfo {
+    feature: usize,
+    measurements: Vec<f64>,
+    attributes: Vec<f64>,
+    row: usize,
+}
+
+/// What a feature's shape becomes.
+#[derive(Debug, Clone, PartialEq)]
+enum ShapePlan {
+    Base,
+    /// Eigen-coefficients (eq. 3).
+    Coefficients(DVector<f64>),
+    /// The base's own feature, exaggerated about the mean: mean + η (x − mean).
+    Caricature(f64),
+    /// An example's fitted vertices.
+    Exact(usize),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum TexturePlan {
+    Base,
+    Coefficients(DVector<f64>),
+    Exact(usize),
+}
+
+#[derive(Debug, Clone)]
+struct FeaturePlan {
+    shape: ShapePlan,
+    texture: TexturePlan,
+    resolved: Value,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Base {
+    Average,
+    Example(usize),
+}
+
 pub struct Model {
     bundle: Arc<Bundle>,
+    description: Value,
+    generic: GenericModel,
+    hierarchy: Hierarchy,
+    levels: Vec<LevelMesh>,
+    shape: Vec<ShapeFeature>,
+    texture: Vec<TextureFeature>,
+    /// The examples' 52 measurements and 30 attributes together, for random faces.
+    joint: Gaussian,
+    examples: Vec<Value>,
+    example_index: HashMap<String, usize>,
+    presets: HashMap<String, PresetInfo>,
+    /// Per level, per feature: the region's vertices and the blend zone.
+    regions: Vec<Vec<(Vec<u32>, Vec<u32>)>>,
+    measurements: DMatrix<f64>,
+    attributes: DMatrix<f64>,
+}
+
+fn feature_index(id: &str) -> Option<usize> {
+    Region::FEATURES.iter().position(|r| r.name() == id)
+}
+
+fn feature_list() -> String {
+    Region::FEATURES.iter().map(|r| r.name()).collect::<Vec<_>>().join(", ")
 }
 
 impl Model {
-    /// Opens (and verifies) a bundle and prepares the model; no array is copied.
+    /// Opens (and verifies) a bundle and prepares the model; no large array is copied.
     pub fn open(path: &Path) -> Result<Model, ModelError> {
-        let bundle = Arc::new(Bundle::open(path)?);
-        Ok(Model { bundle })
+        Model::from_bundle(Bundle::open(path)?)
+    }
+
+    pub fn from_bundle(bundle: Bundle) -> Result<Model, ModelError> {
+        let path = bundle.path().display().to_string();
+        let bad = |reason: String| ModelError::Invalid { path: path.clone(), reason };
+        let bundle = Arc::new(bundle);
+        let manifest = bundle.manifest().clone();
+        let f64s = |name: &str| -> Result<(Vec<usize>, Vec<f64>), ModelError> {
+            let (s, d) = bundle.f64(name)?;
+            Ok((s.to_vec(), d.to_vec()))
+        };
+        let matrix = |name: &str| -> Result<DMatrix<f64>, ModelError> {
+            let (s, d) = f64s(name)?;
+            if s.len() != 2 {
+                return Err(bad(format!("array {name} has shape {s:?}, expected a matrix")));
+            }
+            Ok(DMatrix::from_row_slice(s[0], s[1], &d))
+        };
+        let u32s = |name: &str| -> Result<Vec<u32>, ModelError> { Ok(bundle.u32(name)?.1.to_vec()) };
+        let f32s = |name: &str| -> Result<Vec<f32>, ModelError> { Ok(bundle.f32(name)?.1.to_vec()) };
+
+        // The generic head: its mesh, regions and feature points, for the hierarchy and
+        // the landmarks of the measurements.
+        let positions: Vec<Point3<f64>> =
+            f64s("generic/positions")?.1.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+        let triangles: Vec<[u32; 3]> = u32s("generic/triangles")?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        if triangles.iter().flatten().any(|&v| v as usize >= positions.len()) {
+            return Err(bad("the generic triangles refer to missing vertices".into()));
+        }
+        let regions: Vec<Region> = u32s("generic/regions")?
+            .iter()
+            .map(|&r| Region::ALL.get(r as usize).copied().ok_or_else(|| bad(format!("region index {r}"))))
+            .collect::<Result<_, _>>()?;
+        let feature_points: Vec<FeaturePoint> = serde_json::from_value(manifest["feature_points"].clone())
+            .map_err(|e| bad(format!("feature points: {e}")))?;
+        let generic = GenericModel { mesh: Mesh::new(positions, triangles), feature_points, regions };
+        let levels_count = manifest["levels"].as_array().map_or(0, Vec::len);
+        if levels_count != crate::synth::compile::LEVELS + 1 {
+            return Err(bad(format!("{levels_count} mesh levels, expected {}", crate::synth::compile::LEVELS + 1)));
+        }
+        let hierarchy =
+            Hierarchy::new(generic.mesh.vertex_count(), &generic.mesh.triangles, crate::synth::compile::LEVELS);
+        for (l, info) in manifest["levels"].as_array().into_iter().flatten().enumerate() {
+            if info["vertices"].as_u64() != Some(hierarchy.vertex_counts[l] as u64) {
+                return Err(bad(format!("level {l} vertex count does not match its subdivision")));
+            }
+        }
+        let n = *hierarchy.vertex_counts.last().expect("levels");
+        let m = manifest["examples"].as_array().map_or(0, Vec::len);
+        let check_shape = |name: &str, expected: &[usize]| -> Result<(), ModelError> {
+            let (found, _) = match bundle.f32(name) {
+                Ok(v) => (v.0.to_vec(), ()),
+                Err(_) => (bundle.u8(name)?.0.to_vec(), ()),
+            };
+            if found != expected {
+                return Err(bad(format!("array {name} has shape {found:?}, expected {expected:?}")));
+            }
+            Ok(())
+        };
+        check_shape("shape/mean", &[n, 3])?;
+        check_shape("shape/examples", &[m, n, 3])?;
+        check_shape("texture/mean", &[HEIGHT, WIDTH, 3])?;
+        check_shape("texture/examples", &[m, HEIGHT, WIDTH, 3])?;
+        let measurements = matrix("measurements/examples")?;
+        let attributes = matrix("attributes/examples")?;
+        if measurements.shape() != (m, MEASUREMENTS.len()) || attributes.shape() != (m, ATTRIBUTES.len()) {
+            return Err(bad("example measurement or attribute tables have the wrong size".into()));
+        }
+
+        let mut levels = Vec::new();
+        for l in 0..=crate::synth::compile::LEVELS {
+            let uvs: Vec<[f64; 2]> =
+                f32s(&format!("level{l}/uvs"))?.chunks_exact(2).map(|c| [c[0] as f64, c[1] as f64]).collect();
+            if uvs.len() != hierarchy.vertex_counts[l] {
+                return Err(bad(format!("level {l} has {} texture coordinates", uvs.len())));
+            }
+            let triangles = hierarchy.triangles[l].clone();
+            let split = crate::gltf::SeamSplit::new(&triangles, &uvs);
+            levels.push(LevelMesh { level: l as u8, vertex_count: uvs.len(), triangles, split });
+        }
+
+        let control = |v: &Value, id: &'static str, unit: &'static str| -> Result<Control, ModelError> {
+            let num = |x: &Value, what: &str| x.as_f64().ok_or_else(|| bad(format!("{id}: no {what}")));
+            Ok(Control {
+                id,
+                unit,
+                min: num(&v["accepted"]["min"], "accepted min")?,
+                max: num(&v["accepted"]["max"], "accepted max")?,
+            })
+        };
+        let features = manifest["features"].as_array().cloned().unwrap_or_default();
+        if features.len() != Region::FEATURES.len() {
+            return Err(bad(format!("{} features, expected {}", features.len(), Region::FEATURES.len())));
+        }
+        let rbf = |prefix: &str| -> Result<Rbf, ModelError> {
+            let affine = matrix(&format!("{prefix}/rbf_affine"))?;
+            Rbf::from_parts(
+                Kernel::Multiquadric,
+                matrix(&format!("{prefix}/rbf_centres"))?,
+                f64s(&format!("{prefix}/rbf_rho"))?.1,
+                matrix(&format!("{prefix}/rbf_weights"))?,
+                (affine.nrows() > 0).then_some(affine),
+            )
+            .map_err(|e| bad(format!("{prefix} control map: {e}")))
+        };
+        let mut shape = Vec::new();
+        let mut texture = Vec::new();
+        let mut presets = HashMap::new();
+        for (fi, &region) in Region::FEATURES.iter().enumerate() {
+            let info = &features[fi];
+            if info["id"] != region.name() {
+                return Err(bad(format!("feature {fi} is {}, expected {}", info["id"], region.name())));
+            }
+            let name = region.name();
+            let sp = format!("shape/{name}");
+            let indices: Vec<usize> = (0..MEASUREMENTS.len()).filter(|&j| MEASUREMENTS[j].feature == region).collect();
+            let listed = info["measurements"].as_array().cloned().unwrap_or_default();
+            if listed.len() != indices.len() {
+                return Err(bad(format!("{name} has {} measurements, expected {}", listed.len(), indices.len())));
+            }
+            let controls = indices
+                .iter()
+                .zip(&listed)
+                .map(|(&j, v)| control(v, MEASUREMENTS[j].id, MEASUREMENTS[j].unit.symbol()))
+                .collect::<Result<Vec<_>, _>>()?;
+            let raw = DMatrix::from_fn(m, indices.len(), |i, q| measurements[(i, indices[q])]);
+            let gaussian = Gaussian::fit(&raw).map_err(|e| bad(format!("{name}: {e}")))?;
+            let map = rbf(&sp)?;
+            let residual_map = Rbf::from_parts(
+                Kernel::Multiquadric,
+                map.centres().clone(),
+                map.rho().to_vec(),
+                matrix(&format!("{sp}/rbf_residual_weights"))?,
+                None,
+            )
+            .map_err(|e| bad(format!("{name} residual map: {e}")))?;
+            let vertices = u32s(&format!("{sp}/vertices"))?;
+            let (bshape, basis) = bundle.f32(&format!("{sp}/basis"))?;
+            let modes = bshape[0];
+            if bshape != [modes, vertices.len() * 3] || basis.len() != modes * vertices.len() * 3 {
+                return Err(bad(format!("{sp}/basis has shape {bshape:?}")));
+            }
+            if map.weights().ncols() != modes || map.dimension() != indices.len() {
+                return Err(bad(format!("{name} control map does not match its PCA")));
+            }
+            let jacobian = matrix(&format!("{sp}/jacobian"))?;
+            let blend = ShapeBlend::from_arrays(
+                region,
+                &u32s(&format!("{sp}/blend_vertices"))?,
+                &u32s(&format!("{sp}/blend_sources"))?,
+                &f32s(&format!("{sp}/blend_weights"))?,
+            )
+            .map_err(|e| bad(format!("{e}")))?;
+            blend.check(n).map_err(|e| bad(format!("{e}")))?;
+            let mut blend_zone: Vec<u32> = blend.entries.iter().map(|e| e.0).collect();
+            blend_zone.sort_unstable();
+            blend_zone.dedup();
+            if vertices.iter().any(|&v| v as usize >= n) {
+                return Err(bad(format!("{name} region vertex out of range")));
+            }
+            shape.push(ShapeFeature {
+                region,
+                measurements: indices,
+                controls,
+                maxima: f64s(&format!("{sp}/maxima"))?.1,
+                gaussian,
+                map,
+                residual_map,
+                jacobian,
+                measured_at_mean: DVector::from_vec(f64s(&format!("{sp}/measured_at_mean"))?.1),
+                mode_sd: f64s(&format!("{sp}/mode_sd"))?.1,
+                modes,
+                vertices,
+                blend,
+                blend_zone,
+            });
+
+            let tp = format!("texture/{name}");
+            let attr_indices: Vec<usize> =
+                (0..ATTRIBUTES.len()).filter(|&j| ATTRIBUTES[j].feature.name() == name).collect();
+            let listed = info["attributes"].as_array().cloned().unwrap_or_default();
+            if listed.len() != attr_indices.len() {
+                return Err(bad(format!("{name} has {} attributes, expected {}", listed.len(), attr_indices.len())));
+            }
+            let controls = attr_indices
+                .iter()
+                .zip(&listed)
+                .map(|(&j, v)| control(v, ATTRIBUTES[j].id, ""))
+                .collect::<Result<Vec<_>, _>>()?;
+            let raw = DMatrix::from_fn(m, attr_indices.len(), |i, q| attributes[(i, attr_indices[q])]);
+            let gaussian = Gaussian::fit(&raw).map_err(|e| bad(format!("{name} attributes: {e}")))?;
+            let map = rbf(&tp)?;
+            let pixels = bundle.u32(&format!("{tp}/pixels"))?.1;
+            let (bshape, _) = bundle.f32(&format!("{tp}/basis"))?;
+            let tmodes = bshape[0];
+            if bshape != [tmodes, pixels.len() * 3] || map.weights().ncols() != tmodes {
+                return Err(bad(format!("{tp}/basis has shape {bshape:?}")));
+            }
+            if pixels.iter().any(|&p| p as usize >= WIDTH * HEIGHT) {
+                return Err(bad(format!("{name} texture pixel out of range")));
+            }
+            let rings = manifest["texture"]["rings"].as_u64().unwrap_or(0) as usize;
+            let kappa = manifest["texture"]["kappa"].as_f64().unwrap_or(0.0);
+            let blend = TextureBlend::from_arrays(
+                region,
+                WIDTH,
+                HEIGHT,
+                rings,
+                kappa,
+                &u32s(&format!("{tp}/blend_pixels"))?,
+                &u32s(&format!("{tp}/blend_ring_starts"))?,
+                &u32s(&format!("{tp}/blend_neighbor_starts"))?,
+                &u32s(&format!("{tp}/blend_neighbors"))?,
+                &f32s(&format!("{tp}/blend_factors"))?,
+            )
+            .map_err(|e| bad(format!("{e}")))?;
+            texture.push(TextureFeature {
+                region,
+                attributes: attr_indices,
+                controls,
+                gaussian,
+                map,
+                modes: tmodes,
+                blend,
+            });
+
+            let shape_rows = matrix(&format!("presets/{name}/shape"))?;
+            let texture_rows = matrix(&format!("presets/{name}/texture"))?;
+            for (row, p) in info["presets"].as_array().into_iter().flatten().enumerate() {
+                let id = p["id"].as_str().ok_or_else(|| bad(format!("{name} preset {row} has no id")))?.to_string();
+                let values = |key: &str, ids: Vec<&str>| -> Result<Vec<f64>, ModelError> {
+                    ids.iter()
+                        .map(|k| p[key][k].as_f64().ok_or_else(|| bad(format!("preset {id} has no {key} {k}"))))
+                        .collect()
+                };
+                let mids: Vec<&str> = shape[fi].measurements.iter().map(|&j| MEASUREMENTS[j].id).collect();
+                let aids: Vec<&str> = texture[fi].attributes.iter().map(|&j| ATTRIBUTES[j].id).collect();
+                if row >= shape_rows.nrows() || row >= texture_rows.nrows() {
+                    return Err(bad(format!("preset {id} has no coefficients")));
+                }
+                let info = PresetInfo {
+                    feature: fi,
+                    measurements: values("measurements", mids)?,
+                    attributes: values("attributes", aids)?,
+                    row,
+                };
+                presets.insert(id, info);
+            }
+        }
+        let joint = Gaussian::fit(&DMatrix::from_fn(m, MEASUREMENTS.len() + ATTRIBUTES.len(), |i, j| {
+            if j < MEASUREMENTS.len() {
+                measurements[(i, j)]
+            } else {
+                attributes[(i, j - MEASUREMENTS.len())]
+            }
+        }))
+        .map_err(|e| bad(format!("joint statistics: {e}")))?;
+
+        let examples: Vec<Value> = manifest["examples"].as_array().cloned().unwrap_or_default();
+        let example_index: HashMap<String, usize> =
+            examples.iter().enumerate().filter_map(|(i, e)| e["id"].as_str().map(|id| (id.to_string(), i))).collect();
+        if example_index.contains_key(AVERAGE) {
+            return Err(bad(format!("an example is called {AVERAGE}")));
+        }
+        let regions_by_level = (0..=crate::synth::compile::LEVELS)
+            .map(|l| {
+                let count = hierarchy.vertex_counts[l] as u32;
+                shape
+                    .iter()
+                    .map(|f| {
+                        let keep = |v: &Vec<u32>| v.iter().copied().filter(|&x| x < count).collect::<Vec<u32>>();
+                        (keep(&f.vertices), keep(&f.blend_zone))
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut description = manifest.clone();
+        if let Some(obj) = description.as_object_mut() {
+            obj.remove("feature_points");
+            obj.insert("bundle".into(), json!(bundle.id()));
+            obj.insert("format_version".into(), json!(crate::bundle::FORMAT_VERSION));
+        }
+        Ok(Model {
+            bundle,
+            description,
+            generic,
+            hierarchy,
+            levels,
+            shape,
+            texture,
+            joint,
+            examples,
+            example_index,
+            presets,
+            regions: regions_by_level,
+            measurements,
+            attributes,
+        })
     }
 
     pub fn bundle_id(&self) -> &str {
         self.bundle.id()
     }
 
+    pub fn bundle(&self) -> &Bundle {
+        &self.bundle
+    }
+
     /// The `GET /v1/model` body.
-    pub fn description(&self) -> &serde_json::Value {
-        todo!()
+    pub fn description(&self) -> &Value {
+        &self.description
+    }
+
+    pub fn example_ids(&self) -> Vec<&str> {
+        self.examples.iter().filter_map(|e| e["id"].as_str()).collect()
     }
 
     /// The `GET /v1/examples/{id}` body, `None` for an unknown id.
-    pub fn example(&self, _id: &str) -> Option<serde_json::Value> {
-        todo!()
+    pub fn example(&self, id: &str) -> Option<Value> {
+        let &i = self.example_index.get(id)?;
+        let mut v = self.examples[i].clone();
+        v["measurements"] = MEASUREMENTS
+            .iter()
+            .enumerate()
+            .map(|(j, d)| (d.id.to_string(), json!(self.measurements[(i, j)])))
+            .collect::<serde_json::Map<_, _>>()
+            .into();
+        v["attributes"] = ATTRIBUTES
+            .iter()
+            .enumerate()
+            .map(|(j, d)| (d.id.to_string(), json!(self.attributes[(i, j)])))
+            .collect::<serde_json::Map<_, _>>()
+            .into();
+        Some(v)
     }
 
-    /// The mesh of a level (0, 1, 2).
-    pub fn level(&self, _level: u8) -> &LevelMesh {
-        todo!()
+    /// The mesh of a level (0, 1, 2). Panics on another level (requests are checked).
+    pub fn level(&self, level: u8) -> &LevelMesh {
+        &self.levels[level as usize]
+    }
+
+    /// The vertices of a feature's region at a level (`None` for an unknown feature).
+    pub fn region_vertices(&self, level: u8, feature: &str) -> Option<&[u32]> {
+        Some(&self.regions.get(level as usize)?.get(feature_index(feature)?)?.0)
+    }
+
+    /// The vertices outside the region that the feature's blend (appendix B) may move.
+    pub fn blend_zone(&self, level: u8, feature: &str) -> Option<&[u32]> {
+        Some(&self.regions.get(level as usize)?.get(feature_index(feature)?)?.1)
+    }
+
+    /// The 52 measurements (`anthropometry::MEASUREMENTS` order) of a level-2 head (mm).
+    pub fn measure_positions(&self, positions: &[[f32; 3]]) -> anyhow::Result<Vec<f64>> {
+        let n = *self.hierarchy.vertex_counts.last().expect("levels");
+        anyhow::ensure!(positions.len() == n, "{} positions for a level-2 head of {n} vertices", positions.len());
+        let p: Vec<Point3<f64>> =
+            positions.iter().map(|q| Point3::new(q[0] as f64, q[1] as f64, q[2] as f64)).collect();
+        crate::synth::build::measure(&self.generic, &self.hierarchy, &p)
     }
 
     /// A strong validator of the response to a request: the program version, bundle id
     /// and the canonical request, hashed. Equal keys ⇒ byte-identical bodies.
-    pub fn cache_key(&self, _canonical_request: &serde_json::Value) -> String {
-        todo!()
+    pub fn cache_key(&self, canonical_request: &Value) -> String {
+        let mut h = blake3::Hasher::new();
+        h.update(GENERATOR.as_bytes());
+        h.update(b"\0");
+        h.update(self.bundle.id().as_bytes());
+        h.update(b"\0");
+        h.update(serde_json::to_string(canonical_request).expect("JSON values serialize").as_bytes());
+        h.finalize().to_hex().to_string()
     }
 
-    pub fn synthesize(&self, _request: &SynthesizeRequest) -> Result<Face, RequestError> {
-        todo!()
+    pub fn synthesize(&self, request: &SynthesizeRequest) -> Result<Face, RequestError> {
+        let canonical = serde_json::to_value(request).expect("requests serialize");
+        self.synthesize_face(&request.face(), &request.output, "", json!({"synthesize": canonical}))
     }
 
-    pub fn transfer(&self, _request: &TransferRequest) -> Result<Face, RequestError> {
-        todo!()
+    pub fn transfer(&self, request: &TransferRequest) -> Result<Face, RequestError> {
+        let started = Instant::now();
+        let (base, mut plans) = self.compile_face(&request.source, "/source")?;
+        let mut seen = [false; 4];
+        for (i, item) in request.features.iter().enumerate() {
+            let at = format!("/features/{i}");
+            let fi = feature_index(&item.feature).ok_or_else(|| {
+                RequestError::invalid(
+                    format!("{at}/feature"),
+                    format!("unknown feature {:?}; the features are {}", item.feature, feature_list()),
+                )
+            })?;
+            if std::mem::replace(&mut seen[fi], true) {
+                return Err(RequestError::invalid(
+                    format!("{at}/feature"),
+                    format!("{} is transferred twice; give each feature once", item.feature),
+                ));
+            }
+            if !item.shape && !item.texture {
+                return Err(RequestError::invalid(at, "neither shape nor texture is transferred; set one to true"));
+            }
+            let source = match (&item.from.example, &item.from.preset) {
+                (Some(e), None) => Source::Example(self.example_index.get(e).copied().ok_or_else(|| {
+                    RequestError::not_found(format!("{at}/from/example"), format!("no example {e:?} in this model"))
+                })?),
+                (None, Some(p)) => {
+                    let preset = self.presets.get(p).ok_or_else(|| {
+                        RequestError::not_found(format!("{at}/from/preset"), format!("no preset {p:?} in this model"))
+                    })?;
+                    if preset.feature != fi {
+                        return Err(RequestError::invalid(
+                            format!("{at}/from/preset"),
+                            format!(
+                                "{p} is a {} preset, not a {} one",
+                                Region::FEATURES[preset.feature].name(),
+                                item.feature
+                            ),
+                        ));
+                    }
+                    Source::Preset(preset)
+                }
+                _ => {
+                    return Err(RequestError::invalid(
+                        format!("{at}/from"),
+                        "give exactly one of `example` and `preset`",
+                    ))
+                }
+            };
+            let plan = &mut plans[fi];
+            let (sf, tf) = (&self.shape[fi], &self.texture[fi]);
+            if item.shape {
+                plan.shape = match (item.mode, &source) {
+                    (TransferMode::Exact, Source::Example(e)) => ShapePlan::Exact(*e),
+                    (TransferMode::Exact, Source::Preset(p)) => ShapePlan::Coefficients(self.preset_row(p, "shape")),
+                    (TransferMode::Measurements, _) => {
+                        let values = source.measurements(self, fi);
+                        let specified: Vec<(usize, f64)> = values.iter().copied().enumerate().collect();
+                        ShapePlan::Coefficients(self.shape_coefficients(sf, &DVector::from_vec(values), &specified))
+                    }
+                };
+                plan.resolved["shape"] = json!(item.mode);
+                plan.resolved["measurements"] = named(&sf.controls, &source.measurements(self, fi));
+                plan.resolved["specified"] = json!(sf.controls.iter().map(|c| c.id).collect::<Vec<_>>());
+                plan.resolved["caricature"] = json!(1.0);
+            }
+            if item.texture {
+                plan.texture = match (item.mode, &source) {
+                    (TransferMode::Exact, Source::Example(e)) => TexturePlan::Exact(*e),
+                    (TransferMode::Exact, Source::Preset(p)) => {
+                        TexturePlan::Coefficients(self.preset_row(p, "texture"))
+                    }
+                    (TransferMode::Measurements, _) => {
+                        TexturePlan::Coefficients(tf.map.eval(&source.attributes(self, fi)))
+                    }
+                };
+                plan.resolved["texture"] = json!(item.mode);
+                plan.resolved["attributes"] = named(&tf.controls, &source.attributes(self, fi));
+            }
+            plan.resolved["from"] = serde_json::to_value(&item.from).expect("serializes");
+        }
+        check_level(&request.output)?;
+        let canonical = serde_json::to_value(request).expect("requests serialize");
+        let resolve_time = started.elapsed().as_secs_f64();
+        self.execute(base, plans, &request.output, json!({"transfer": canonical}), resolve_time)
     }
 
-    pub fn synthesize_face(&self, _face: &FaceRequest, _output: &OutputOptions) -> Result<Face, RequestError> {
-        todo!()
+    /// Synthesizes a face request (a synthesize request's body without `output`).
+    /// `pointer` prefixes the JSON pointers of errors; `canonical` goes into the
+    /// provenance as the request that regenerates the face.
+    pub fn synthesize_face(
+        &self,
+        face: &FaceRequest,
+        output: &OutputOptions,
+        pointer: &str,
+        canonical: Value,
+    ) -> Result<Face, RequestError> {
+        let started = Instant::now();
+        check_level(output)?;
+        let (base, plans) = self.compile_face(face, pointer)?;
+        self.execute(base, plans, output, canonical, started.elapsed().as_secs_f64())
     }
+
+    fn preset_row(&self, preset: &PresetInfo, kind: &str) -> DVector<f64> {
+        let name = format!("presets/{}/{kind}", Region::FEATURES[preset.feature].name());
+        let (shape, data) = self.bundle.f64(&name).expect("checked at load");
+        DVector::from_column_slice(&data[preset.row * shape[1]..(preset.row + 1) * shape[1]])
+    }
+
+    /// Eq. 4–8 and the correction step: normalized measurements → RBF → coefficients,
+    /// then one linear least-squares step that pulls the *specified* measurements onto
+    /// their targets. The RBF only interpolates the examples, so a requested measurement
+    /// is otherwise met only roughly (docs/validation.md has both). The step minimizes
+    /// ‖J_s δ − r_s‖² + w Σ (δ_k / sd_k)², r_s the residual the model predicts for the
+    /// RBF's shape: m(q) ≈ m₀ + J a(q) + e(q), the linearization at the average head (J
+    /// precomputed at build time) plus its own error e interpolated from the examples,
+    /// so that an example's measurements predict that example exactly and need no
+    /// correction. One k × k solve, no re-measuring.
+    fn shape_coefficients(
+        &self,
+        f: &ShapeFeature,
+        resolved: &DVector<f64>,
+        specified: &[(usize, f64)],
+    ) -> DVector<f64> {
+        let q: Vec<f64> = resolved.iter().zip(&f.maxima).map(|(v, m)| v / m).collect();
+        let a = f.map.eval(&q);
+        if specified.is_empty() {
+            return a;
+        }
+        let k = f.modes;
+        let js = DMatrix::from_fn(specified.len(), k, |r, c| f.jacobian[(specified[r].0, c)]);
+        let predicted = &f.measured_at_mean + &f.jacobian * &a + f.residual_map.eval(&q);
+        let residual = DVector::from_fn(specified.len(), |r, _| specified[r].1 - predicted[specified[r].0]);
+        let prior = DMatrix::from_diagonal(&DVector::from_iterator(
+            k,
+            f.mode_sd.iter().map(|s| PRIOR_WEIGHT / (s * s).max(1e-12)),
+        ));
+        match (js.transpose() * &js + prior).cholesky() {
+            Some(c) => a + c.solve(&(js.transpose() * residual)),
+            None => a,
+        }
+    }
+
+    /// Checks a face request and turns it into a plan per feature.
+    fn compile_face(&self, face: &FaceRequest, pointer: &str) -> Result<(Base, Vec<FeaturePlan>), RequestError> {
+        let base = if face.base == AVERAGE {
+            Base::Average
+        } else {
+            Base::Example(*self.example_index.get(&face.base).ok_or_else(|| {
+                RequestError::not_found(
+                    format!("{pointer}/base"),
+                    format!("no example {:?} in this model; use \"average\" or an id from /v1/model", face.base),
+                )
+            })?)
+        };
+        for name in face.features.keys() {
+            if feature_index(name).is_none() {
+                return Err(RequestError::invalid(
+                    format!("{pointer}/features/{}", pointer_token(name)),
+                    format!("unknown feature {name:?}; the features are {}", feature_list()),
+                ));
+            }
+        }
+        let mut random = [false; 4];
+        if let Some(r) = &face.random {
+            match &r.features {
+                None => random = [true; 4],
+                Some(list) => {
+                    for (i, name) in list.iter().enumerate() {
+                        let fi = feature_index(name).ok_or_else(|| {
+                            RequestError::invalid(
+                                format!("{pointer}/random/features/{i}"),
+                                format!("unknown feature {name:?}; the features are {}", feature_list()),
+                            )
+                        })?;
+                        random[fi] = true;
+                    }
+                }
+            }
+        }
+        // Every specified control, in joint (measurement, then attribute) numbering.
+        let empty = FeatureRequest::default();
+        let mut specified_measurements: Vec<Vec<(usize, f64)>> = Vec::new();
+        let mut specified_attributes: Vec<Vec<(usize, f64)>> = Vec::new();
+        let mut joint_known: Vec<(usize, f64)> = Vec::new();
+        for (fi, region) in Region::FEATURES.iter().enumerate() {
+            let fr = face.features.get(region.name()).unwrap_or(&empty);
+            let at = format!("{pointer}/features/{}", region.name());
+            let (sm, sa) = self.check_feature(fi, fr, &at)?;
+            for &(q, v) in &sm {
+                joint_known.push((self.shape[fi].measurements[q], v));
+            }
+            for &(q, v) in &sa {
+                joint_known.push((MEASUREMENTS.len() + self.texture[fi].attributes[q], v));
+            }
+            specified_measurements.push(sm);
+            specified_attributes.push(sa);
+        }
+        // Random faces: the unspecified controls of the random features drawn jointly.
+        let mut drawn: HashMap<usize, f64> = HashMap::new();
+        if let Some(r) = &face.random {
+            let mut unknown: Vec<usize> = Vec::new();
+            for fi in (0..4).filter(|&fi| random[fi]) {
+                for (q, &j) in self.shape[fi].measurements.iter().enumerate() {
+                    if !specified_measurements[fi].iter().any(|s| s.0 == q) {
+                        unknown.push(j);
+                    }
+                }
+                for (q, &j) in self.texture[fi].attributes.iter().enumerate() {
+                    if !specified_attributes[fi].iter().any(|s| s.0 == q) {
+                        unknown.push(MEASUREMENTS.len() + j);
+                    }
+                }
+            }
+            joint_known.sort_by_key(|k| k.0);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(r.seed);
+            let values = self
+                .joint
+                .sample_conditional(&joint_known, &unknown, || rand_distr::StandardNormal.sample(&mut rng))
+                .map_err(|e| RequestError::invalid(format!("{pointer}/random"), format!("{e}")))?;
+            drawn = unknown.into_iter().zip(values).collect();
+        }
+
+        let mut plans = Vec::new();
+        for (fi, region) in Region::FEATURES.iter().enumerate() {
+            let at = format!("{pointer}/features/{}", region.name());
+            let fr = face.features.get(region.name());
+            let (sf, tf) = (&self.shape[fi], &self.texture[fi]);
+            let sm = &specified_measurements[fi];
+            let sa = &specified_attributes[fi];
+            let eta = fr.and_then(|f| f.caricature).unwrap_or(1.0);
+            let mut resolved = json!({"random": random[fi]});
+            // Shape.
+            let (shape_plan, measured) = if !sm.is_empty() || random[fi] {
+                let values = if random[fi] {
+                    DVector::from_iterator(
+                        sf.measurements.len(),
+                        sf.measurements
+                            .iter()
+                            .enumerate()
+                            .map(|(q, &j)| sm.iter().find(|s| s.0 == q).map(|s| s.1).unwrap_or_else(|| drawn[&j])),
+                    )
+                } else {
+                    sf.gaussian
+                        .complete(sm)
+                        .map_err(|e| RequestError::invalid(format!("{at}/measurements"), format!("{e}")))?
+                };
+                let a = self.shape_coefficients(sf, &values, sm) * eta;
+                resolved["shape"] = json!(if random[fi] { "random" } else { "synthesized" });
+                (ShapePlan::Coefficients(a), values.iter().copied().collect::<Vec<f64>>())
+            } else if eta != 1.0 {
+                resolved["shape"] = json!("caricature");
+                (ShapePlan::Caricature(eta), self.base_measurements(base, fi))
+            } else {
+                resolved["shape"] = json!("base");
+                (ShapePlan::Base, self.base_measurements(base, fi))
+            };
+            resolved["measurements"] = named(&sf.controls, &measured);
+            resolved["specified"] = json!(sm.iter().map(|s| sf.controls[s.0].id).collect::<Vec<_>>());
+            resolved["caricature"] = json!(eta);
+            // Texture.
+            let (texture_plan, attrs) = if !sa.is_empty() || random[fi] {
+                let values: Vec<f64> = if random[fi] {
+                    tf.attributes
+                        .iter()
+                        .enumerate()
+                        .map(|(q, &j)| {
+                            sa.iter()
+                                .find(|s| s.0 == q)
+                                .map(|s| s.1)
+                                .unwrap_or_else(|| drawn[&(MEASUREMENTS.len() + j)].clamp(ATTRIBUTE_FLOOR, 1.0))
+                        })
+                        .collect()
+                } else {
+                    let c = tf
+                        .gaussian
+                        .complete(sa)
+                        .map_err(|e| RequestError::invalid(format!("{at}/texture"), format!("{e}")))?;
+                    c.iter().map(|v| v.clamp(ATTRIBUTE_FLOOR, 1.0)).collect()
+                };
+                resolved["texture"] = json!(if random[fi] { "random" } else { "synthesized" });
+                (TexturePlan::Coefficients(tf.map.eval(&values)), values)
+            } else {
+                resolved["texture"] = json!("base");
+                (TexturePlan::Base, self.base_attributes(base, fi))
+            };
+            resolved["attributes"] = named(&tf.controls, &attrs);
+            resolved["specified_attributes"] = json!(sa.iter().map(|s| tf.controls[s.0].id).collect::<Vec<_>>());
+            plans.push(FeaturePlan { shape: shape_plan, texture: texture_plan, resolved });
+        }
+        Ok((base, plans))
+    }
+
+    /// The specified measurements (local index, real units) and attributes of one
+    /// feature, every name and value checked.
+    #[allow(clippy::type_complexity)]
+    fn check_feature(
+        &self,
+        fi: usize,
+        fr: &FeatureRequest,
+        at: &str,
+    ) -> Result<(Vec<(usize, f64)>, Vec<(usize, f64)>), RequestError> {
+        let (sf, tf) = (&self.shape[fi], &self.texture[fi]);
+        let feature = sf.region.name();
+        let mut measurements = Vec::new();
+        for (key, map, normalized) in [("measurements", &fr.measurements, false), ("normalized", &fr.normalized, true)]
+        {
+            for (id, &value) in map {
+                let here = format!("{at}/{key}/{}", pointer_token(id));
+                let q = sf.controls.iter().position(|c| c.id == id).ok_or_else(|| {
+                    let owner = crate::anthropometry::by_id(id).map(|d| d.feature.name());
+                    RequestError::invalid(
+                        here.clone(),
+                        match owner {
+                            Some(o) => format!("{id} is a measurement of the {o}, not of the {feature}"),
+                            None => format!("unknown measurement {id:?}; /v1/model lists the {feature}'s"),
+                        },
+                    )
+                })?;
+                if !value.is_finite() {
+                    return Err(RequestError::out_of_range(here, format!("{id} must be a finite number")));
+                }
+                let real = if normalized { value * sf.maxima[q] } else { value };
+                let c = &sf.controls[q];
+                if !(c.min..=c.max).contains(&real) {
+                    let (lo, hi, shown) = if normalized {
+                        (c.min / sf.maxima[q], c.max / sf.maxima[q], format!("{value}"))
+                    } else {
+                        (c.min, c.max, format!("{value} {}", c.unit))
+                    };
+                    return Err(RequestError::out_of_range(
+                        here,
+                        format!(
+                            "{id} = {shown} is outside the accepted range {lo:.4}–{hi:.4}{}",
+                            if normalized { "" } else { c.unit }
+                        ),
+                    ));
+                }
+                if measurements.iter().any(|&(p, _)| p == q) {
+                    return Err(RequestError::invalid(
+                        here,
+                        format!("{id} is given both in real units and normalized"),
+                    ));
+                }
+                measurements.push((q, real));
+            }
+        }
+        measurements.sort_by_key(|m| m.0);
+        let mut attributes = Vec::new();
+        for (id, &value) in &fr.texture {
+            let here = format!("{at}/texture/{}", pointer_token(id));
+            let q = tf.controls.iter().position(|c| c.id == id).ok_or_else(|| {
+                let owner = ATTRIBUTES.iter().find(|a| a.id == id).map(|a| a.feature.name());
+                RequestError::invalid(
+                    here.clone(),
+                    match owner {
+                        Some(o) => format!("{id} is a texture attribute of the {o}, not of the {feature}"),
+                        None => format!("unknown texture attribute {id:?}; /v1/model lists the {feature}'s"),
+                    },
+                )
+            })?;
+            let c = &tf.controls[q];
+            if !(value.is_finite() && (c.min..=c.max).contains(&value)) {
+                return Err(RequestError::out_of_range(
+                    here,
+                    format!("{id} = {value} is outside the accepted range {}–{}", c.min, c.max),
+                ));
+            }
+            attributes.push((q, value));
+        }
+        if let Some(eta) = fr.caricature {
+            if !(eta.is_finite() && eta > 0.0 && eta <= MAX_CARICATURE) {
+                return Err(RequestError::out_of_range(
+                    format!("{at}/caricature"),
+                    format!("the caricature factor must be in (0, {MAX_CARICATURE}], got {eta}"),
+                ));
+            }
+        }
+        Ok((measurements, attributes))
+    }
+
+    fn base_measurements(&self, base: Base, fi: usize) -> Vec<f64> {
+        let f = &self.shape[fi];
+        match base {
+            Base::Average => f.measured_at_mean.iter().copied().collect(),
+            Base::Example(i) => f.measurements.iter().map(|&j| self.measurements[(i, j)]).collect(),
+        }
+    }
+
+    fn base_attributes(&self, base: Base, fi: usize) -> Vec<f64> {
+        let f = &self.texture[fi];
+        match base {
+            Base::Average => f.gaussian.mean.iter().copied().collect(),
+            Base::Example(i) => f.attributes.iter().map(|&j| self.attributes[(i, j)]).collect(),
+        }
+    }
+
+    fn f32_array(&self, name: &str) -> &[f32] {
+        self.bundle.f32(name).expect("checked at load").1
+    }
+
+    fn base_positions(&self, base: Base) -> Vec<Point3<f64>> {
+        let n = *self.hierarchy.vertex_counts.last().expect("levels");
+        let data = match base {
+            Base::Average => self.f32_array("shape/mean"),
+            Base::Example(i) => &self.f32_array("shape/examples")[i * n * 3..(i + 1) * n * 3],
+        };
+        data.chunks_exact(3).map(|c| Point3::new(c[0] as f64, c[1] as f64, c[2] as f64)).collect()
+    }
+
+    fn base_texture(&self, base: Base) -> Vec<f32> {
+        match base {
+            Base::Average => self.f32_array("texture/mean").to_vec(),
+            Base::Example(i) => {
+                let size = WIDTH * HEIGHT * 3;
+                let all = self.bundle.u8("texture/examples").expect("checked at load").1;
+                all[i * size..(i + 1) * size].iter().map(|&v| v as f32).collect()
+            }
+        }
+    }
+
+    /// Runs the plans: shapes (eq. 3 + appendix B), textures (eq. 3 + appendix C).
+    fn execute(
+        &self,
+        base: Base,
+        plans: Vec<FeaturePlan>,
+        output: &OutputOptions,
+        canonical: Value,
+        resolve_seconds: f64,
+    ) -> Result<Face, RequestError> {
+        let t0 = Instant::now();
+        let rest = self.base_positions(base);
+        let mut head = rest.clone();
+        let n = rest.len();
+        for (fi, plan) in plans.iter().enumerate() {
+            let f = &self.shape[fi];
+            let region: Vec<Point3<f64>> = match &plan.shape {
+                ShapePlan::Base => continue,
+                ShapePlan::Coefficients(a) => self.reconstruct_shape(fi, a),
+                ShapePlan::Caricature(eta) => {
+                    let mean = self.f32_array(&format!("shape/{}/mean", f.region.name()));
+                    f.vertices
+                        .iter()
+                        .enumerate()
+                        .map(|(q, &v)| {
+                            let m = Point3::new(mean[3 * q] as f64, mean[3 * q + 1] as f64, mean[3 * q + 2] as f64);
+                            m + (rest[v as usize] - m) * *eta
+                        })
+                        .collect()
+                }
+                ShapePlan::Exact(e) => {
+                    let all = self.f32_array("shape/examples");
+                    f.vertices
+                        .iter()
+                        .map(|&v| {
+                            let o = (e * n + v as usize) * 3;
+                            Point3::new(all[o] as f64, all[o + 1] as f64, all[o + 2] as f64)
+                        })
+                        .collect()
+                }
+            };
+            for (&v, p) in f.vertices.iter().zip(region) {
+                head[v as usize] = p;
+            }
+            f.blend.apply(&rest, &mut head);
+        }
+        let t1 = Instant::now();
+
+        let base_texture = self.base_texture(base);
+        let mut delta = vec![[0.0f32; 3]; WIDTH * HEIGHT];
+        let mut blends = Vec::new();
+        for (fi, plan) in plans.iter().enumerate() {
+            let f = &self.texture[fi];
+            let pixels = self.bundle.u32(&format!("texture/{}/pixels", f.region.name())).expect("checked").1;
+            match &plan.texture {
+                TexturePlan::Base => continue,
+                TexturePlan::Coefficients(a) => {
+                    let colours = self.reconstruct_texture(fi, a);
+                    for (q, &p) in pixels.iter().enumerate() {
+                        let p = p as usize;
+                        for c in 0..3 {
+                            delta[p][c] = colours[3 * q + c] - base_texture[3 * p + c];
+                        }
+                    }
+                }
+                TexturePlan::Exact(e) => {
+                    let size = WIDTH * HEIGHT * 3;
+                    let all = &self.bundle.u8("texture/examples").expect("checked").1[e * size..(e + 1) * size];
+                    for &p in pixels {
+                        let p = p as usize;
+                        for c in 0..3 {
+                            delta[p][c] = all[3 * p + c] as f32 - base_texture[3 * p + c];
+                        }
+                    }
+                }
+            }
+            blends.push(&f.blend);
+        }
+        crate::blend::apply_texture_blends(&blends, &mut delta);
+        let texels: Vec<u8> = base_texture
+            .chunks_exact(3)
+            .zip(&delta)
+            .flat_map(|(b, d)| [0, 1, 2].map(|c| (b[c] + d[c]).clamp(0.0, 255.0).round() as u8))
+            .collect();
+        let texture = image::RgbImage::from_raw(WIDTH as u32, HEIGHT as u32, texels).expect("sized");
+        let t2 = Instant::now();
+
+        let count = self.levels[output.level as usize].vertex_count;
+        let positions: Vec<[f32; 3]> = head[..count].iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
+        let resolved: serde_json::Map<String, Value> =
+            Region::FEATURES.iter().zip(plans).map(|(r, plan)| (r.name().to_string(), plan.resolved)).collect();
+        let (kind, request) = canonical.as_object().and_then(|o| o.iter().next()).expect("tagged request");
+        let provenance = json!({
+            "bundle": self.bundle.id(),
+            "generator": GENERATOR,
+            "kind": kind,
+            "request": request,
+            "resolved": {
+                "base": match base { Base::Average => json!(AVERAGE), Base::Example(i) => self.examples[i]["id"].clone() },
+                "features": resolved,
+            },
+        });
+        Ok(Face {
+            level: output.level,
+            positions,
+            texture,
+            provenance,
+            timings: vec![
+                ("resolve", resolve_seconds),
+                ("shape", (t1 - t0).as_secs_f64()),
+                ("texture", (t2 - t1).as_secs_f64()),
+            ],
+        })
+    }
+
+    /// Eq. 3 for a feature's shape: mean + Σ a_k e_k over its region's vertices.
+    fn reconstruct_shape(&self, fi: usize, a: &DVector<f64>) -> Vec<Point3<f64>> {
+        let f = &self.shape[fi];
+        let name = f.region.name();
+        let x = reconstruct(
+            self.f32_array(&format!("shape/{name}/mean")),
+            self.f32_array(&format!("shape/{name}/basis")),
+            a,
+        );
+        x.chunks_exact(3).map(|c| Point3::new(c[0] as f64, c[1] as f64, c[2] as f64)).collect()
+    }
+
+    fn reconstruct_texture(&self, fi: usize, a: &DVector<f64>) -> Vec<f32> {
+        let name = self.texture[fi].region.name();
+        reconstruct(
+            self.f32_array(&format!("texture/{name}/mean")),
+            self.f32_array(&format!("texture/{name}/basis")),
+            a,
+        )
+    }
+
+    /// Number of (shape, texture) eigenmodes per feature.
+    pub fn modes(&self) -> Vec<(&'static str, usize, usize)> {
+        self.shape.iter().zip(&self.texture).map(|(s, t)| (s.region.name(), s.modes, t.modes)).collect()
+    }
+
+    /// Region pixels of a feature's texture.
+    pub fn texture_pixels(&self, feature: &str) -> Option<&[u32]> {
+        feature_index(feature)?;
+        Some(self.bundle.u32(&format!("texture/{feature}/pixels")).ok()?.1)
+    }
+}
+
+/// mean + Σ_k a_k · basis_k, the basis stored mode-major (k rows of d).
+fn reconstruct(mean: &[f32], basis: &[f32], a: &DVector<f64>) -> Vec<f32> {
+    let mut x = mean.to_vec();
+    for (k, row) in basis.chunks_exact(mean.len()).enumerate() {
+        let w = a[k] as f32;
+        for (xi, b) in x.iter_mut().zip(row) {
+            *xi += w * b;
+        }
+    }
+    x
+}
+
+fn named(controls: &[Control], values: &[f64]) -> Value {
+    controls.iter().zip(values).map(|(c, v)| (c.id.to_string(), json!(v))).collect::<serde_json::Map<_, _>>().into()
+}
+
+fn check_level(output: &OutputOptions) -> Result<(), RequestError> {
+    if output.level as usize > crate::synth::compile::LEVELS {
+        return Err(RequestError::out_of_range(
+            "/output/level",
+            format!("the mesh level must be 0, 1 or 2, got {}", output.level),
+        ));
+    }
+    if let crate::synth::TextureOutput::Jpeg { quality } = output.texture {
+        if !(1..=100).contains(&quality) {
+            return Err(RequestError::out_of_range(
+                "/output/texture/quality",
+                format!("the JPEG quality must be 1–100, got {quality}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Where a transferred feature comes from.
+enum Source<'a> {
+    Example(usize),
+    Preset(&'a PresetInfo),
+}
+
+impl Source<'_> {
+    fn measurements(&self, model: &Model, fi: usize) -> Vec<f64> {
+        match self {
+            Source::Example(i) => model.base_measurements(Base::Example(*i), fi),
+            Source::Preset(p) => p.measurements.clone(),
+        }
+    }
+    fn attributes(&self, model: &Model, fi: usize) -> Vec<f64> {
+        match self {
+            Source::Example(i) => model.base_attributes(Base::Example(*i), fi),
+            Source::Preset(p) => p.attributes.clone(),
+        }
+    }
+}
+
+/// Builds the default bundle (population of 186, seed 1, fitted, modelled) into `out`,
+/// reporting progress on stderr.
+pub fn build_default_bundle(out: &Path) -> anyhow::Result<()> {
+    let started = Instant::now();
+    eprintln!("{} is missing: building it (population of 186, fit, model; a few minutes)", out.display());
+    let opts = crate::synth::compile::BuildOptions {
+        population: None,
+        fits: None,
+        count: 186,
+        seed: 1,
+        generic: std::path::PathBuf::from("models/generic"),
+        out: out.to_path_buf(),
+        exclude: Vec::new(),
+    };
+    let mut step = 0;
+    let report = crate::synth::compile::build(&opts, &mut |stage| {
+        step += 1;
+        eprintln!("[{:>6.1} s] {step}. {stage}", started.elapsed().as_secs_f64());
+    })?;
+    eprintln!(
+        "[{:>6.1} s] wrote {} ({:.0} MB, id {})",
+        started.elapsed().as_secs_f64(),
+        out.display(),
+        report.bytes as f64 / 1e6,
+        &report.id[..16]
+    );
+    Ok(())
 }

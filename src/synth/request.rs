@@ -45,7 +45,12 @@ impl Default for SynthesizeRequest {
 
 impl From<FaceRequest> for SynthesizeRequest {
     fn from(face: FaceRequest) -> Self {
-        SynthesizeRequest { base: face.base, features: face.features, random: face.random, output: OutputOptions::default() }
+        SynthesizeRequest {
+            base: face.base,
+            features: face.features,
+            random: face.random,
+            output: OutputOptions::default(),
+        }
     }
 }
 

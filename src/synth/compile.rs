@@ -1,0 +1,530 @@
+//! From a fitted example database to one model bundle (design §4): reads the examples,
+//! builds the statistics of every feature (`build`), finds the presets, and writes the
+//! manifest and the arrays that [`crate::synth::Model`] serves from.
+//!
+//! The bundle is a pure function of its inputs: same population, fits and program →
+//! byte-identical file (the arrays are written in name order, the manifest in canonical
+//! key order, and nothing here depends on time, thread scheduling or hash-map order).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, ensure, Context, Result};
+use nalgebra::{DMatrix, Point3};
+use rayon::prelude::*;
+use serde_json::{json, Value};
+
+use crate::anthropometry::MEASUREMENTS;
+use crate::bundle::BundleWriter;
+use crate::fit::generic::{GenericModel, Region};
+use crate::mesh::{Hierarchy, Mesh};
+use crate::population::paint::ATTRIBUTES;
+use crate::synth::build::{build_shape_model, build_texture_model, measure, FeatureShape, FeatureTexture};
+use crate::synth::presets::{find_presets, Preset};
+use crate::texture::{CylindricalMap, HEIGHT, WIDTH};
+
+/// Levels of the served meshes (0, 1, 2), as in the fit.
+pub const LEVELS: usize = crate::fit::LEVELS;
+/// How many standard deviations around the population mean a request may ask for.
+/// Wider than any example (the examples span about ±3 SD), narrow enough that the RBF is
+/// not extrapolated into nonsense.
+pub const ACCEPTED_SDS: f64 = 4.0;
+
+/// One fitted example: who it is, its level-2 mesh in standard posture, its cylindrical
+/// texture and its 30 texture attributes (`ATTRIBUTES` order).
+pub struct Example {
+    pub id: String,
+    pub sex: String,
+    pub age: f64,
+    pub ancestry: String,
+    pub positions: Vec<Point3<f64>>,
+    pub texture: image::RgbImage,
+    pub attributes: Vec<f64>,
+}
+
+/// Reads every subject of `population` that `fits` holds a fit for, in id order.
+pub fn load_examples(population: &Path, fits: &Path, exclude: &[String]) -> Result<Vec<Example>> {
+    let mut ids: Vec<String> = std::fs::read_dir(fits)
+        .with_context(|| format!("reading the fit folder {}", fits.display()))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join("level2.ply").is_file())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|id| !exclude.contains(id))
+        .collect();
+    ids.sort();
+    ensure!(!ids.is_empty(), "{} holds no fitted subject (no */level2.ply); run `facesynth fit` first", fits.display());
+    ids.par_iter()
+        .map(|id| {
+            let subject = population.join(id);
+            let read_json = |name: &str| -> Result<Value> {
+                let path = subject.join(name);
+                serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?)
+                    .with_context(|| format!("parsing {}", path.display()))
+            };
+            let info = read_json("subject.json")?;
+            let attrs = read_json("attributes.json")?;
+            let attributes = ATTRIBUTES
+                .iter()
+                .map(|a| {
+                    attrs["attributes"][a.id]
+                        .as_f64()
+                        .with_context(|| format!("{id}: attributes.json has no attribute {}", a.id))
+                })
+                .collect::<Result<Vec<f64>>>()?;
+            let mesh_path = fits.join(id).join("level2.ply");
+            let positions = Mesh::read_ply(&mesh_path)?.positions;
+            let texture_path = fits.join(id).join("texture.png");
+            let texture =
+                image::open(&texture_path).with_context(|| format!("reading {}", texture_path.display()))?.to_rgb8();
+            ensure!(
+                texture.dimensions() == (WIDTH as u32, HEIGHT as u32),
+                "{} is not {WIDTH} × {HEIGHT}",
+                texture_path.display()
+            );
+            let text = |key: &str| info[key].as_str().map(str::to_string).with_context(|| format!("{id}: no {key}"));
+            Ok(Example {
+                id: id.clone(),
+                sex: text("sex")?,
+                age: info["age"].as_f64().with_context(|| format!("{id}: no age"))?,
+                ancestry: text("ancestry")?,
+                positions,
+                texture,
+                attributes,
+            })
+        })
+        .collect()
+}
+
+/// What a build produced.
+#[derive(Debug, Clone)]
+pub struct BuildReport {
+    pub id: String,
+    pub bytes: u64,
+    pub examples: usize,
+    /// (feature, shape modes, texture modes).
+    pub modes: Vec<(Region, usize, usize)>,
+    pub seconds: f64,
+}
+
+/// Population statistics of one control (a measurement or an attribute) over the examples.
+fn control_stats(values: &[f64], maximum: Option<f64>, lower_bound: f64, upper_bound: f64) -> Value {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let percentile = |p: f64| {
+        let x = p * (sorted.len() - 1) as f64;
+        let (lo, hi) = (x.floor() as usize, x.ceil() as usize);
+        sorted[lo] + (sorted[hi] - sorted[lo]) * (x - lo as f64)
+    };
+    let mut v = json!({
+        "min": sorted[0],
+        "max": sorted[sorted.len() - 1],
+        "mean": mean,
+        "sd": sd,
+        "p10": percentile(0.1),
+        "p90": percentile(0.9),
+        "accepted": {
+            "min": (mean - ACCEPTED_SDS * sd).max(lower_bound),
+            "max": (mean + ACCEPTED_SDS * sd).min(upper_bound),
+        },
+    });
+    if let Some(m) = maximum {
+        v["maximum"] = json!(m);
+    }
+    v
+}
+
+fn f32s(values: impl IntoIterator<Item = f64>) -> Vec<f32> {
+    values.into_iter().map(|v| v as f32).collect()
+}
+
+/// Mode-major (k × d) f32 copy of a d × k basis, so that a reconstruction walks each
+/// eigenvector contiguously.
+fn mode_major(basis: &DMatrix<f64>) -> Vec<f32> {
+    basis.column_iter().flat_map(|c| c.iter().map(|&v| v as f32).collect::<Vec<_>>()).collect()
+}
+
+fn row_major(m: &DMatrix<f64>) -> Vec<f64> {
+    m.transpose().as_slice().to_vec()
+}
+
+fn add_rbf(w: &mut BundleWriter, prefix: &str, rbf: &crate::rbf::Rbf) {
+    let (n, d) = rbf.centres().shape();
+    let k = rbf.weights().ncols();
+    w.add_f64(&format!("{prefix}/rbf_centres"), &[n, d], &row_major(rbf.centres()));
+    w.add_f64(&format!("{prefix}/rbf_rho"), &[n], rbf.rho());
+    w.add_f64(&format!("{prefix}/rbf_weights"), &[n, k], &row_major(rbf.weights()));
+    // The control maps of eq. 5–8 have no affine part; an empty array says so.
+    match rbf.affine() {
+        Some(a) => w.add_f64(&format!("{prefix}/rbf_affine"), &[d + 1, k], &row_major(a)),
+        None => w.add_f64(&format!("{prefix}/rbf_affine"), &[0, k], &[]),
+    }
+}
+
+fn shape_arrays(
+    w: &mut BundleWriter,
+    feature: &FeatureShape,
+    samples_coefficients: &DMatrix<f64>,
+    measured: &DMatrix<f64>,
+    mean_measured: &[f64],
+) {
+    let p = format!("shape/{}", feature.region.name());
+    let d3 = feature.pca.mean.len();
+    let k = feature.pca.modes();
+    w.add_u32(&format!("{p}/vertices"), &[feature.vertices.len()], &feature.vertices);
+    w.add_f32(&format!("{p}/mean"), &[d3], &f32s(feature.pca.mean.iter().copied()));
+    w.add_f32(&format!("{p}/basis"), &[k, d3], &mode_major(&feature.pca.basis));
+    w.add_f64(&format!("{p}/mode_sd"), &[k], &feature.mode_sd);
+    w.add_f64(&format!("{p}/maxima"), &[feature.maxima.len()], &feature.maxima);
+    w.add_f64(&format!("{p}/jacobian"), &[feature.jacobian.nrows(), k], &row_major(&feature.jacobian));
+    w.add_f64(&format!("{p}/measured_at_mean"), &[mean_measured.len()], mean_measured);
+    w.add_f64(&format!("{p}/coefficients"), &[samples_coefficients.nrows(), k], &row_major(samples_coefficients));
+    add_rbf(w, &p, &feature.map);
+    // The linearization's error at every example, interpolated by the same RBF (see
+    // `Model::shape_coefficients`): the correction step then predicts every example's
+    // own measurements exactly.
+    let m = samples_coefficients.nrows();
+    let d = feature.measurements.len();
+    let predicted = samples_coefficients * feature.jacobian.transpose();
+    let errors =
+        DMatrix::from_fn(m, d, |i, q| measured[(i, feature.measurements[q])] - mean_measured[q] - predicted[(i, q)]);
+    let residual = crate::rbf::Rbf::fit(crate::rbf::Kernel::Multiquadric, feature.controls.clone(), &errors, false)
+        .expect("the control map's centres already solved");
+    w.add_f64(&format!("{p}/rbf_residual_weights"), &[m, d], &row_major(residual.weights()));
+    let blend = feature.blend.to_arrays();
+    w.add_u32(&format!("{p}/blend_vertices"), &[blend.vertices.len()], &blend.vertices);
+    w.add_u32(&format!("{p}/blend_sources"), &[blend.feature_vertices.len()], &blend.feature_vertices);
+    w.add_f32(&format!("{p}/blend_weights"), &[blend.weights.len()], &blend.weights);
+}
+
+fn texture_arrays(w: &mut BundleWriter, feature: &FeatureTexture, samples_coefficients: &DMatrix<f64>) {
+    let p = format!("texture/{}", feature.region.name());
+    let d3 = feature.pca.mean.len();
+    let k = feature.pca.modes();
+    w.add_u32(&format!("{p}/pixels"), &[feature.pixels.len()], &feature.pixels);
+    w.add_f32(&format!("{p}/mean"), &[d3], &f32s(feature.pca.mean.iter().copied()));
+    w.add_f32(&format!("{p}/basis"), &[k, d3], &mode_major(&feature.pca.basis));
+    w.add_f64(&format!("{p}/coefficients"), &[samples_coefficients.nrows(), k], &row_major(samples_coefficients));
+    add_rbf(w, &p, &feature.map);
+    let b = feature.blend.to_arrays();
+    w.add_u32(&format!("{p}/blend_pixels"), &[b.pixels.len()], &b.pixels);
+    w.add_u32(&format!("{p}/blend_ring_starts"), &[b.ring_starts.len()], &b.ring_starts);
+    w.add_u32(&format!("{p}/blend_neighbor_starts"), &[b.neighbor_starts.len()], &b.neighbor_starts);
+    w.add_u32(&format!("{p}/blend_neighbors"), &[b.neighbors.len()], &b.neighbors);
+    w.add_f32(&format!("{p}/blend_factors"), &[b.factors.len()], &b.factors);
+}
+
+fn region_index(r: Region) -> u32 {
+    Region::ALL.iter().position(|&x| x == r).expect("a region") as u32
+}
+
+/// Builds the model of `examples` and writes it to `out` (atomically). `source` is
+/// recorded in the manifest (how the examples were made).
+pub fn write_bundle(
+    generic: &GenericModel,
+    examples: &[Example],
+    source: Value,
+    out: &Path,
+    progress: &mut dyn FnMut(&str),
+) -> Result<BuildReport> {
+    let started = Instant::now();
+    let m = examples.len();
+    ensure!(m >= 10, "a model needs at least 10 examples, got {m}");
+    let hierarchy = Hierarchy::new(generic.mesh.vertex_count(), &generic.mesh.triangles, LEVELS);
+    let n = hierarchy.vertex_counts[LEVELS];
+    let shapes: Vec<Vec<Point3<f64>>> = examples.iter().map(|e| e.positions.clone()).collect();
+    progress("shape statistics (PCA, measurements, control maps, blends)");
+    let shape = build_shape_model(generic, &hierarchy, &shapes)?;
+    progress("texture statistics (PCA, attribute maps, blends)");
+    let map = CylindricalMap::new(&generic.mesh, &hierarchy, LEVELS);
+    let regions2 = crate::blend::regions_at_level(&generic.regions, &hierarchy, LEVELS);
+    let pixel_regions = crate::blend::pixel_regions(&map, &hierarchy.triangles[LEVELS], &regions2);
+    let textures: Vec<image::RgbImage> = examples.iter().map(|e| e.texture.clone()).collect();
+    let attributes = DMatrix::from_fn(m, ATTRIBUTES.len(), |i, j| examples[i].attributes[j]);
+    let texture = build_texture_model(&pixel_regions, &textures, &attributes)?;
+    drop(textures);
+    let mean_measured = measure(generic, &hierarchy, &shape.mean)?;
+
+    progress("presets");
+    let shape_coefficients: Vec<DMatrix<f64>> = shape
+        .features
+        .iter()
+        .map(|f| {
+            DMatrix::from_fn(m, f.pca.modes(), |i, k| {
+                let x =
+                    f.vertices.iter().flat_map(|&v| shapes[i][v as usize].coords.iter().copied().collect::<Vec<_>>());
+                let x = nalgebra::DVector::from_iterator(f.vertices.len() * 3, x);
+                f.pca.basis.column(k).dot(&(x - &f.pca.mean))
+            })
+        })
+        .collect();
+    let texture_coefficients: Vec<DMatrix<f64>> = texture
+        .features
+        .iter()
+        .map(|f| {
+            DMatrix::from_fn(m, f.pca.modes(), |i, k| {
+                let x = f.pixels.iter().flat_map(|&p| {
+                    let px = examples[i].texture.as_raw();
+                    (0..3).map(move |c| px[3 * p as usize + c] as f64)
+                });
+                let x = nalgebra::DVector::from_iterator(f.pixels.len() * 3, x);
+                f.pca.basis.column(k).dot(&(x - &f.pca.mean))
+            })
+        })
+        .collect();
+    let presets: Vec<Vec<Preset>> = Region::FEATURES
+        .iter()
+        .enumerate()
+        .map(|(fi, &region)| {
+            find_presets(
+                region,
+                &shape.features[fi],
+                &shape.measurements,
+                &texture.features[fi],
+                &attributes,
+                &shape_coefficients[fi],
+                &texture_coefficients[fi],
+            )
+        })
+        .collect::<Result<_>>()?;
+
+    progress("writing the bundle");
+    let mut manifest_features = Vec::new();
+    for (fi, &region) in Region::FEATURES.iter().enumerate() {
+        let (fs, ft) = (&shape.features[fi], &texture.features[fi]);
+        let measurements: Vec<Value> = fs
+            .measurements
+            .iter()
+            .enumerate()
+            .map(|(k, &j)| {
+                let def = &MEASUREMENTS[j];
+                let values: Vec<f64> = (0..m).map(|i| shape.measurements[(i, j)]).collect();
+                // Lengths are positive; angles and inclinations may be anything.
+                let lower = if def.unit == crate::anthropometry::Unit::Mm { 0.0 } else { f64::NEG_INFINITY };
+                let mut v = control_stats(&values, Some(fs.maxima[k]), lower, f64::INFINITY);
+                v["id"] = json!(def.id);
+                v["label"] = json!(def.label);
+                v["landmarks"] = json!(def.landmarks);
+                v["kind"] = json!(def.kind.name());
+                v["unit"] = json!(def.unit);
+                v["mirrored"] = json!(def.mirrored);
+                v
+            })
+            .collect();
+        let attrs: Vec<Value> = ft
+            .attributes
+            .iter()
+            .map(|&j| {
+                let values: Vec<f64> = (0..m).map(|i| attributes[(i, j)]).collect();
+                let mut v = control_stats(&values, None, 0.0, 1.0);
+                // Attributes are defined on (0, 1] and the whole of it is accepted.
+                v["accepted"] = json!({"min": crate::synth::model::ATTRIBUTE_FLOOR, "max": 1.0});
+                v["id"] = json!(ATTRIBUTES[j].id);
+                v["label"] = json!(ATTRIBUTES[j].label);
+                v
+            })
+            .collect();
+        manifest_features.push(json!({
+            "id": region.name(),
+            "shape_modes": fs.pca.modes(),
+            "shape_explained": fs.pca.explained,
+            "texture_modes": ft.pca.modes(),
+            "texture_explained": ft.pca.explained,
+            "region_vertices": fs.vertices.len(),
+            "region_pixels": ft.pixels.len(),
+            "blend_vertices": fs.blend.entries.len(),
+            "measurements": measurements,
+            "attributes": attrs,
+            "presets": presets[fi].iter().map(|p| p.manifest()).collect::<Vec<_>>(),
+        }));
+    }
+    let manifest = json!({
+        "generator": concat!("facesynth ", env!("CARGO_PKG_VERSION")),
+        "source": source,
+        "units": "mm",
+        "frame": "standard posture: +Y up, face towards +Z, subject's left = +X",
+        "levels": (0..=LEVELS).map(|l| json!({"level": l, "vertices": hierarchy.vertex_counts[l],
+            "triangles": hierarchy.triangles[l].len()})).collect::<Vec<_>>(),
+        "texture": {"width": WIDTH, "height": HEIGHT, "rings": crate::blend::TEXTURE_RINGS,
+            "kappa": crate::blend::TEXTURE_KAPPA},
+        "accepted_sds": ACCEPTED_SDS,
+        "features": manifest_features,
+        "examples": examples.iter().map(|e| json!({"id": e.id, "sex": e.sex, "age": e.age,
+            "ancestry": e.ancestry})).collect::<Vec<_>>(),
+        "feature_points": generic.feature_points,
+    });
+    let mut w = BundleWriter::new(manifest);
+    let flat: Vec<f64> = generic.mesh.positions.iter().flat_map(|p| [p.x, p.y, p.z]).collect();
+    w.add_f64("generic/positions", &[generic.mesh.vertex_count(), 3], &flat);
+    let tris: Vec<u32> = generic.mesh.triangles.iter().flatten().copied().collect();
+    w.add_u32("generic/triangles", &[generic.mesh.triangle_count(), 3], &tris);
+    let regions: Vec<u32> = generic.regions.iter().map(|&r| region_index(r)).collect();
+    w.add_u32("generic/regions", &[regions.len()], &regions);
+    for level in 0..=LEVELS {
+        let uvs: Vec<f32> =
+            hierarchy.midpoints(&generic.mesh.positions, level).iter().flat_map(|p| f32s(map.grid.uv(p))).collect();
+        w.add_f32(&format!("level{level}/uvs"), &[hierarchy.vertex_counts[level], 2], &uvs);
+    }
+    w.add_f32("shape/mean", &[n, 3], &f32s(shape.mean.iter().flat_map(|p| [p.x, p.y, p.z])));
+    w.add_f32("shape/examples", &[m, n, 3], &f32s(shapes.iter().flatten().flat_map(|p| [p.x, p.y, p.z])));
+    w.add_f64("measurements/examples", &[m, MEASUREMENTS.len()], &row_major(&shape.measurements));
+    w.add_f64("attributes/examples", &[m, ATTRIBUTES.len()], &row_major(&attributes));
+    let mean_texture: Vec<f32> = texture.mean.iter().flatten().copied().collect();
+    w.add_f32("texture/mean", &[HEIGHT, WIDTH, 3], &mean_texture);
+    let all: Vec<u8> = examples.iter().flat_map(|e| e.texture.as_raw().iter().copied()).collect();
+    w.add_u8("texture/examples", &[m, HEIGHT, WIDTH, 3], &all);
+    drop(all);
+    for (fi, feature) in shape.features.iter().enumerate() {
+        let own: Vec<f64> = feature.measurements.iter().map(|&j| mean_measured[j]).collect();
+        shape_arrays(&mut w, feature, &shape_coefficients[fi], &shape.measurements, &own);
+        texture_arrays(&mut w, &texture.features[fi], &texture_coefficients[fi]);
+        for (kind, rows) in [
+            ("shape", presets[fi].iter().map(|p| p.shape_coefficients.clone()).collect::<Vec<_>>()),
+            ("texture", presets[fi].iter().map(|p| p.texture_coefficients.clone()).collect::<Vec<_>>()),
+        ] {
+            let k = rows.first().map_or(0, Vec::len);
+            let flat: Vec<f64> = rows.into_iter().flatten().collect();
+            w.add_f64(&format!("presets/{}/{kind}", feature.region.name()), &[presets[fi].len(), k], &flat);
+        }
+    }
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let id = w.write(out)?;
+    let bytes = std::fs::metadata(out)?.len();
+    Ok(BuildReport {
+        id,
+        bytes,
+        examples: m,
+        modes: Region::FEATURES
+            .iter()
+            .enumerate()
+            .map(|(fi, &r)| (r, shape.features[fi].pca.modes(), texture.features[fi].pca.modes()))
+            .collect(),
+        seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// What `facesynth build` starts from.
+#[derive(Debug, Clone)]
+pub struct BuildOptions {
+    /// A population folder; `None` generates one (`count`, `seed`).
+    pub population: Option<PathBuf>,
+    /// Its fits; `None` fits the population first.
+    pub fits: Option<PathBuf>,
+    pub count: usize,
+    pub seed: u64,
+    pub generic: PathBuf,
+    pub out: PathBuf,
+    /// Example ids left out of the model (cross-validation).
+    pub exclude: Vec<String>,
+}
+
+/// The whole build: population (if not given), fit (if not given), model, bundle.
+/// Intermediate folders go into `<out>.work/` next to the bundle and are removed after a
+/// successful build, so an interrupted build leaves no half-written bundle (the bundle
+/// itself is renamed into place).
+pub fn build(opts: &BuildOptions, progress: &mut dyn FnMut(&str)) -> Result<BuildReport> {
+    if opts.out.is_dir() {
+        bail!("{} is a folder; pass the bundle's file name, e.g. models/default.facesynth", opts.out.display());
+    }
+    let work = PathBuf::from(format!("{}.work", opts.out.display()));
+    let population = match &opts.population {
+        Some(p) => p.clone(),
+        None => {
+            let dir = work.join("population");
+            progress(&format!("generating the population ({} subjects, seed {})", opts.count, opts.seed));
+            crate::population::build_population(&crate::population::PopulationOptions {
+                count: opts.count,
+                seed: opts.seed,
+                out: dir.clone(),
+                force: true,
+            })?;
+            dir
+        }
+    };
+    let fits = match &opts.fits {
+        Some(f) => f.clone(),
+        None => {
+            let dir = work.join("fit");
+            progress("fitting the generic head to every scan (paper §5)");
+            let (outcomes, _) = crate::fit::fit_population(&crate::fit::FitOptions {
+                population: population.clone(),
+                out: dir.clone(),
+                generic: opts.generic.clone(),
+                force: true,
+                params: crate::fit::FitParams::default(),
+            })?;
+            for o in outcomes.iter().filter(|o| o.result.is_err()) {
+                if let Err(e) = &o.result {
+                    progress(&format!("subject {} could not be fitted and is left out: {e:#}", o.id));
+                }
+            }
+            dir
+        }
+    };
+    progress("reading the fitted examples");
+    let examples = load_examples(&population, &fits, &opts.exclude)?;
+    let generic = GenericModel::load(&opts.generic)?;
+    let source = json!({
+        "population": if opts.population.is_some() { json!("given") } else {
+            json!({"count": opts.count, "seed": opts.seed,
+                   "generator_version": crate::population::GENERATOR_VERSION}) },
+        "fit": if opts.fits.is_some() { json!("given") } else { json!("facesynth fit (default parameters)") },
+        "excluded": opts.exclude,
+    });
+    let report = write_bundle(&generic, &examples, source, &opts.out, progress)?;
+    if opts.population.is_none() || opts.fits.is_none() {
+        std::fs::remove_dir_all(&work).with_context(|| format!("removing {}", work.display()))?;
+    }
+    Ok(report)
+}
+
+/// The `facesynth inspect` text: what a bundle holds, from its manifest alone.
+pub fn summary(bundle: &crate::bundle::Bundle, open_seconds: f64) -> String {
+    use std::fmt::Write;
+    let m = bundle.manifest();
+    let mut out = String::new();
+    let bytes = bundle.bytes().len();
+    let _ = writeln!(out, "bundle    {}", bundle.path().display());
+    let _ = writeln!(out, "id        {}", bundle.id());
+    let _ = writeln!(out, "format    {} (verified in {:.0} ms)", crate::bundle::FORMAT_VERSION, open_seconds * 1e3);
+    let _ = writeln!(out, "size      {:.1} MB in {} arrays", bytes as f64 / 1e6, bundle.names().len());
+    let _ = writeln!(out, "generator {}", m["generator"].as_str().unwrap_or("?"));
+    let _ = writeln!(out, "source    {}", m["source"]);
+    let examples = m["examples"].as_array().map_or(0, Vec::len);
+    let _ = writeln!(out, "examples  {examples}");
+    for l in m["levels"].as_array().into_iter().flatten() {
+        let _ = writeln!(out, "level {}   {} vertices, {} triangles", l["level"], l["vertices"], l["triangles"]);
+    }
+    let _ = writeln!(out, "texture   {} × {}", m["texture"]["width"], m["texture"]["height"]);
+    let _ = writeln!(out, "features:");
+    for f in m["features"].as_array().into_iter().flatten() {
+        let count = |k: &str| f[k].as_array().map_or(0, Vec::len);
+        let _ = writeln!(
+            out,
+            "  {:<6} {:>2} measurements, {:>2} attributes; {:>2} shape modes ({:.1} %), {:>2} texture modes ({:.1} %); {} region vertices, {} region pixels",
+            f["id"].as_str().unwrap_or("?"),
+            count("measurements"),
+            count("attributes"),
+            f["shape_modes"],
+            f["shape_explained"].as_f64().unwrap_or(0.0) * 100.0,
+            f["texture_modes"],
+            f["texture_explained"].as_f64().unwrap_or(0.0) * 100.0,
+            f["region_vertices"],
+            f["region_pixels"],
+        );
+        for p in f["presets"].as_array().into_iter().flatten() {
+            let _ = writeln!(
+                out,
+                "         preset {:<8} {} ({} examples)",
+                p["id"].as_str().unwrap_or("?"),
+                p["name"].as_str().unwrap_or("?"),
+                p["members"]
+            );
+        }
+    }
+    out
+}

@@ -1,0 +1,198 @@
+//! The database of typical features (paper §8: "importing typical features from a
+//! database"): per feature, the centres of k-means clusters of the examples in their
+//! standardized measurement and attribute space, each with its control values, the mean
+//! eigen-coefficients of its members, and a name saying how it differs from the average.
+
+use anyhow::{ensure, Result};
+use nalgebra::DMatrix;
+use serde_json::{json, Value};
+
+use crate::anthropometry::MEASUREMENTS;
+use crate::fit::generic::Region;
+use crate::population::paint::ATTRIBUTES;
+use crate::synth::build::{FeatureShape, FeatureTexture};
+
+/// Presets per feature (the issue asks for 6–8).
+pub const PRESETS_PER_FEATURE: usize = 6;
+const LLOYD_ROUNDS: usize = 100;
+
+/// One typical feature.
+#[derive(Debug, Clone)]
+pub struct Preset {
+    pub id: String,
+    pub name: String,
+    pub feature: Region,
+    /// (measurement id, value in its unit), the feature's measurements in order.
+    pub measurements: Vec<(&'static str, f64)>,
+    /// (attribute id, value).
+    pub attributes: Vec<(&'static str, f64)>,
+    pub shape_coefficients: Vec<f64>,
+    pub texture_coefficients: Vec<f64>,
+    /// How many examples the cluster holds.
+    pub members: usize,
+}
+
+impl Preset {
+    pub fn manifest(&self) -> Value {
+        json!({
+            "id": self.id,
+            "name": self.name,
+            "feature": self.feature.name(),
+            "members": self.members,
+            "measurements": self.measurements.iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
+            "attributes": self.attributes.iter().map(|(k, v)| (k.to_string(), json!(v))).collect::<serde_json::Map<_, _>>(),
+        })
+    }
+}
+
+/// k-means (Lloyd) on the rows of `x`, seeded deterministically by farthest-point
+/// traversal from the row nearest the mean. Returns each row's cluster.
+fn kmeans(x: &DMatrix<f64>, k: usize) -> Vec<usize> {
+    let (m, d) = x.shape();
+    let dist = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| (p - q).powi(2)).sum::<f64>();
+    let row = |i: usize| -> Vec<f64> { x.row(i).iter().copied().collect() };
+    let zero = vec![0.0; d];
+    let first = (0..m).min_by(|&a, &b| dist(&row(a), &zero).total_cmp(&dist(&row(b), &zero))).expect("rows");
+    let mut centres: Vec<Vec<f64>> = vec![row(first)];
+    while centres.len() < k {
+        let next = (0..m)
+            .max_by(|&a, &b| {
+                let da = centres.iter().map(|c| dist(&row(a), c)).fold(f64::INFINITY, f64::min);
+                let db = centres.iter().map(|c| dist(&row(b), c)).fold(f64::INFINITY, f64::min);
+                da.total_cmp(&db)
+            })
+            .expect("rows");
+        centres.push(row(next));
+    }
+    let mut assignment = vec![usize::MAX; m];
+    for _ in 0..LLOYD_ROUNDS {
+        let new: Vec<usize> = (0..m)
+            .map(|i| {
+                let r = row(i);
+                (0..k).min_by(|&a, &b| dist(&r, &centres[a]).total_cmp(&dist(&r, &centres[b]))).expect("k > 0")
+            })
+            .collect();
+        if new == assignment {
+            break;
+        }
+        assignment = new;
+        for (c, centre) in centres.iter_mut().enumerate() {
+            let members: Vec<usize> = (0..m).filter(|&i| assignment[i] == c).collect();
+            if members.is_empty() {
+                continue;
+            }
+            for (j, v) in centre.iter_mut().enumerate() {
+                *v = members.iter().map(|&i| x[(i, j)]).sum::<f64>() / members.len() as f64;
+            }
+        }
+    }
+    assignment
+}
+
+/// The presets of one feature.
+pub fn find_presets(
+    region: Region,
+    shape: &FeatureShape,
+    measurements: &DMatrix<f64>,
+    texture: &FeatureTexture,
+    attributes: &DMatrix<f64>,
+    shape_coefficients: &DMatrix<f64>,
+    texture_coefficients: &DMatrix<f64>,
+) -> Result<Vec<Preset>> {
+    let m = measurements.nrows();
+    let k = PRESETS_PER_FEATURE.min(m);
+    ensure!(k > 0, "no examples");
+    // Standardize every control so that millimetres, degrees and attribute values weigh
+    // alike; shape counts twice the texture, as the shape is what a preset is chosen for.
+    let columns: Vec<(Vec<f64>, f64)> = shape
+        .measurements
+        .iter()
+        .map(|&j| ((0..m).map(|i| measurements[(i, j)]).collect(), 1.0))
+        .chain(texture.attributes.iter().map(|&j| ((0..m).map(|i| attributes[(i, j)]).collect(), 0.5)))
+        .collect();
+    let z: Vec<(Vec<f64>, f64, f64)> = columns
+        .iter()
+        .map(|(c, w)| {
+            let mean = c.iter().sum::<f64>() / m as f64;
+            let sd = (c.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (m as f64 - 1.0)).sqrt().max(1e-12);
+            (c.iter().map(|v| w * (v - mean) / sd).collect(), mean, sd)
+        })
+        .collect();
+    let x = DMatrix::from_fn(m, z.len(), |i, j| z[j].0[i]);
+    let assignment = kmeans(&x, k);
+    let mut clusters: Vec<Vec<usize>> = (0..k).map(|c| (0..m).filter(|&i| assignment[i] == c).collect()).collect();
+    clusters.retain(|c| !c.is_empty());
+    // Largest cluster first; ties by first member, so the order is deterministic.
+    clusters.sort_by(|a, b| b.len().cmp(&a.len()).then(a[0].cmp(&b[0])));
+    let mean_of =
+        |rows: &[usize], f: &dyn Fn(usize) -> f64| rows.iter().map(|&i| f(i)).sum::<f64>() / rows.len() as f64;
+    Ok(clusters
+        .iter()
+        .enumerate()
+        .map(|(c, members)| {
+            let measured: Vec<(&'static str, f64)> = shape
+                .measurements
+                .iter()
+                .map(|&j| (MEASUREMENTS[j].id, mean_of(members, &|i| measurements[(i, j)])))
+                .collect();
+            let attrs: Vec<(&'static str, f64)> = texture
+                .attributes
+                .iter()
+                .map(|&j| (ATTRIBUTES[j].id, mean_of(members, &|i| attributes[(i, j)])))
+                .collect();
+            // Name it by its two most distinctive measurements (in SDs from the mean).
+            let mut distinct: Vec<(usize, f64)> =
+                shape.measurements.iter().enumerate().map(|(q, _)| (q, (measured[q].1 - z[q].1) / z[q].2)).collect();
+            distinct.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
+            let words: Vec<String> = distinct
+                .iter()
+                .take(2)
+                .map(|&(q, s)| {
+                    let label = MEASUREMENTS[shape.measurements[q]].label.to_lowercase();
+                    format!("{} {label} ({s:+.1} SD)", if s >= 0.0 { "large" } else { "small" })
+                })
+                .collect();
+            Preset {
+                id: format!("{}-{}", region.name(), c + 1),
+                name: format!("{} {}: {}", capitalized(region.name()), c + 1, words.join(", ")),
+                feature: region,
+                measurements: measured,
+                attributes: attrs,
+                shape_coefficients: (0..shape_coefficients.ncols())
+                    .map(|q| mean_of(members, &|i| shape_coefficients[(i, q)]))
+                    .collect(),
+                texture_coefficients: (0..texture_coefficients.ncols())
+                    .map(|q| mean_of(members, &|i| texture_coefficients[(i, q)]))
+                    .collect(),
+                members: members.len(),
+            }
+        })
+        .collect())
+}
+
+fn capitalized(s: &str) -> String {
+    let mut c = s.chars();
+    c.next().map(|f| f.to_uppercase().collect::<String>() + c.as_str()).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kmeans_separates_well_separated_clusters() {
+        let mut rows = Vec::new();
+        for (cx, cy) in [(0.0, 0.0), (10.0, 0.0), (0.0, 10.0)] {
+            for i in 0..5 {
+                rows.push([cx + 0.1 * i as f64, cy - 0.05 * i as f64]);
+            }
+        }
+        let x = DMatrix::from_fn(rows.len(), 2, |i, j| rows[i][j]);
+        let a = kmeans(&x, 3);
+        for group in 0..3 {
+            let first = a[5 * group];
+            assert!((0..5).all(|i| a[5 * group + i] == first), "cluster {group} split: {a:?}");
+        }
+        assert!(a[0] != a[5] && a[5] != a[10] && a[0] != a[10]);
+    }
+}
