@@ -632,8 +632,85 @@ fn inclination(d: Vector3<f64>, reference: Reference, side: f64) -> f64 {
 struct Surface<'m> {
     mesh: &'m Mesh,
     normals: Vec<Vector3<f64>>,
+    topology: std::borrow::Cow<'m, Topology>,
+    /// Points known to lie on a triangle (the landmarks of a level mesh), so that
+    /// [`Surface::locate`] need not search.
+    hints: &'m [(Point3<f64>, usize, [f64; 3])],
+}
+
+/// The adjacency of a triangle mesh, which depends on its triangles only: computed once
+/// per topology and shared by every head of it (the synthesis core re-measures heads on
+/// the request path).
+#[derive(Debug, Clone)]
+pub struct Topology {
     edge_triangles: HashMap<(u32, u32), Vec<u32>>,
     vertex_triangles: Vec<Vec<u32>>,
+}
+
+impl Topology {
+    pub fn new(vertex_count: usize, triangles: &[[u32; 3]]) -> Topology {
+        let mut edge_triangles: HashMap<(u32, u32), Vec<u32>> = HashMap::with_capacity(triangles.len() * 2);
+        let mut vertex_triangles = vec![Vec::new(); vertex_count];
+        for (t, tri) in triangles.iter().enumerate() {
+            for k in 0..3 {
+                edge_triangles.entry(edge_key(tri[k], tri[(k + 1) % 3])).or_default().push(t as u32);
+                vertex_triangles[tri[k] as usize].push(t as u32);
+            }
+        }
+        Topology { edge_triangles, vertex_triangles }
+    }
+}
+
+/// Measures heads of one level-mesh topology quickly: the adjacency is shared, and the
+/// landmarks come with the triangle they lie on.
+pub struct Measurer {
+    topology: Topology,
+    /// Per feature point (in `names` order): its triangle and barycentric coordinates.
+    located: Vec<(usize, [f64; 3])>,
+    names: Vec<String>,
+}
+
+impl Measurer {
+    /// For the level-`level` meshes of the generic model's hierarchy.
+    pub fn new(generic: &GenericModel, hierarchy: &Hierarchy, level: usize) -> Measurer {
+        let located = generic
+            .feature_points
+            .iter()
+            .map(|fp| triangle_on_level(fp.triangle as usize, fp.barycentric, level))
+            .collect();
+        Measurer {
+            topology: Topology::new(hierarchy.vertex_counts[level], &hierarchy.triangles[level]),
+            located,
+            names: generic.feature_names().iter().map(|n| n.to_string()).collect(),
+        }
+    }
+
+    /// The values of `indices` (into `MEASUREMENTS`) on `mesh` (a mesh of this topology).
+    pub fn measure(&self, mesh: &Mesh, indices: &[usize]) -> Result<Vec<f64>> {
+        let hints: Vec<(Point3<f64>, usize, [f64; 3])> = self
+            .located
+            .iter()
+            .map(|&(t, w)| {
+                let tri = mesh.triangles[t];
+                let p = Point3::from(
+                    mesh.positions[tri[0] as usize].coords * w[0]
+                        + mesh.positions[tri[1] as usize].coords * w[1]
+                        + mesh.positions[tri[2] as usize].coords * w[2],
+                );
+                (p, t, w)
+            })
+            .collect();
+        let map: HashMap<&str, Point3<f64>> =
+            self.names.iter().map(String::as_str).zip(hints.iter().map(|h| h.0)).collect();
+        let lm = |name: &str| map.get(name).copied();
+        let mut surface = Some(Surface {
+            mesh,
+            normals: mesh.vertex_normals(),
+            topology: std::borrow::Cow::Borrowed(&self.topology),
+            hints: &hints,
+        });
+        indices.iter().map(|&j| measure_with(&MEASUREMENTS[j], &lm, mesh, &mut surface)).collect()
+    }
 }
 
 fn edge_key(a: u32, b: u32) -> (u32, u32) {
@@ -699,19 +776,19 @@ impl Ord for Queued {
 
 impl<'m> Surface<'m> {
     fn new(mesh: &'m Mesh) -> Surface<'m> {
-        let mut edge_triangles: HashMap<(u32, u32), Vec<u32>> = HashMap::with_capacity(mesh.triangles.len() * 2);
-        let mut vertex_triangles = vec![Vec::new(); mesh.positions.len()];
-        for (t, tri) in mesh.triangles.iter().enumerate() {
-            for k in 0..3 {
-                edge_triangles.entry(edge_key(tri[k], tri[(k + 1) % 3])).or_default().push(t as u32);
-                vertex_triangles[tri[k] as usize].push(t as u32);
-            }
+        Surface {
+            mesh,
+            normals: mesh.vertex_normals(),
+            topology: std::borrow::Cow::Owned(Topology::new(mesh.positions.len(), &mesh.triangles)),
+            hints: &[],
         }
-        Surface { mesh, normals: mesh.vertex_normals(), edge_triangles, vertex_triangles }
     }
 
     /// The triangle nearest to `p` and p's barycentric coordinates in it.
     fn locate(&self, p: &Point3<f64>) -> Result<(usize, [f64; 3])> {
+        if let Some(&(_, t, w)) = self.hints.iter().find(|h| h.0 == *p) {
+            return Ok((t, w));
+        }
         let mut best: Option<(f64, usize, Point3<f64>)> = None;
         for t in 0..self.mesh.triangles.len() {
             let [a, b, c] = self.mesh.corners(t);
@@ -793,7 +870,7 @@ impl<'m> Surface<'m> {
         let mut start: Option<(f64, usize, Crossing)> = None;
         let tri_p = self.mesh.triangles[tp];
         let candidates = std::iter::once(tp as u32)
-            .chain(tri_p.iter().flat_map(|&v| self.vertex_triangles[v as usize].iter().copied()));
+            .chain(tri_p.iter().flat_map(|&v| self.topology.vertex_triangles[v as usize].iter().copied()));
         for t in candidates {
             if let Some(c) = crossing(t as usize) {
                 let d = point_segment_distance(&p, &c[0].1, &c[1].1);
@@ -811,7 +888,7 @@ impl<'m> Surface<'m> {
             let mut len = (at - p).norm();
             let mut cur = t0;
             for _ in 0..self.mesh.triangles.len() {
-                let tris = self.edge_triangles.get(&edge)?;
+                let tris = self.topology.edge_triangles.get(&edge)?;
                 if tris.len() != 2 {
                     return None;
                 }
@@ -856,7 +933,7 @@ impl<'m> Surface<'m> {
             if targets.contains(&v) {
                 best = best.min(d + (q - pos[v as usize]).norm());
             }
-            for &t in &self.vertex_triangles[v as usize] {
+            for &t in &self.topology.vertex_triangles[v as usize] {
                 for &w in &self.mesh.triangles[t as usize] {
                     let nd = d + (pos[w as usize] - pos[v as usize]).norm();
                     if nd < dist[w as usize] {

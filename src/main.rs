@@ -110,6 +110,27 @@ enum Command {
         #[arg(long, value_delimiter = ',')]
         exclude: Vec<String>,
     },
+    /// The paper's cross-validation (Table 4) and the control-accuracy table, as Markdown.
+    Validate {
+        #[arg(long)]
+        population: PathBuf,
+        #[arg(long)]
+        fits: PathBuf,
+        #[arg(long, default_value = "models/generic")]
+        generic: PathBuf,
+        /// Examples left out of the cross-validation model.
+        #[arg(long, default_value_t = 10)]
+        excluded: usize,
+        /// Write the report here (e.g. docs/validation.md); it is printed as well.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Render a contact sheet of synthesized faces to this PNG (e.g. docs/synthesis.png).
+        #[arg(long)]
+        sheet: Option<PathBuf>,
+        /// Scratch folder for the two bundles it builds.
+        #[arg(long, default_value = "out/validate")]
+        work: PathBuf,
+    },
     /// Print a bundle's manifest summary (verifying its checksum).
     Inspect { bundle: PathBuf },
     /// Serve the HTTP API and the web page from a model bundle (building the default one when it is missing).
@@ -273,6 +294,18 @@ fn run(command: Command) -> Result<()> {
             );
             for (region, shape, texture) in &report.modes {
                 eprintln!("  {:<6} {shape:>3} shape modes, {texture:>3} texture modes", region.name());
+            }
+            Ok(())
+        }
+        Command::Validate { population, fits, generic, excluded, out, sheet, work } => {
+            let started = Instant::now();
+            let opts = facesynth::synth::validate::ValidateOptions { population, fits, generic, excluded, work, sheet };
+            let text = facesynth::synth::validate::validate(&opts, &mut |stage| {
+                eprintln!("[{:>6.1} s] {stage}", started.elapsed().as_secs_f64())
+            })?;
+            print!("{text}");
+            if let Some(out) = out {
+                std::fs::write(&out, text).with_context(|| format!("writing {}", out.display()))?;
             }
             Ok(())
         }

@@ -1,1 +1,359 @@
-//! The HTTP service (design §5): placeholder, being written.
+//! The HTTP service (design §5; openapi.yaml is the contract, docs/api.md the overview).
+//!
+//! A thin layer: parse and validate the body ([`body`]), check the ETag, take a
+//! concurrency slot ([`pool`]), run the synchronous core on the worker pool
+//! ([`render`]), answer with the .glb or a problem+json ([`problem`]).
+//!
+//! Middleware, outermost first: request id, tracing span, access log and metrics
+//! (`observe`); CORS (when configured); the request deadline (504); then per route the API
+//! key check (`/v1/*` only, [`auth`]) and the 64 KiB body limit.
+
+pub mod auth;
+pub mod body;
+pub mod config;
+mod handlers;
+pub mod metrics;
+pub mod pool;
+pub mod problem;
+mod render;
+pub mod web;
+
+use std::future::{Future, IntoFuture};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use axum::body::Bytes;
+use axum::extract::{DefaultBodyLimit, Request, State};
+use axum::http::header::{AUTHORIZATION, CONTENT_DISPOSITION, CONTENT_TYPE, ETAG, IF_NONE_MATCH, RETRY_AFTER};
+use axum::http::{HeaderName, HeaderValue, Method};
+use axum::middleware::{from_fn_with_state, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::serve::ListenerExt;
+use axum::Router;
+use tower_http::cors::{AllowOrigin, CorsLayer};
+use tracing::{error, info, info_span, warn, Instrument};
+
+pub use config::{Config, Cors, LogFormat, ServeArgs};
+pub use handlers::{GLB_TYPE, IMMUTABLE, OPENAPI_YAML};
+pub use render::GENERATOR;
+
+use crate::http::metrics::{Metrics, RequestLabels, RouteLabels};
+use crate::http::pool::Pool;
+use crate::http::problem::Problem;
+use crate::synth::Model;
+
+/// Where the model appears once it is loaded; the service answers `/readyz` (and `/v1/*`)
+/// with 503 until then.
+pub type ModelSlot = Arc<OnceLock<Arc<Model>>>;
+
+pub const REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
+
+/// Shared by every request.
+#[derive(Clone)]
+pub struct AppState(Arc<Inner>);
+
+struct Inner {
+    config: Config,
+    model: ModelSlot,
+    model_json: OnceLock<(Bytes, HeaderValue)>,
+    metrics: Metrics,
+    pool: Pool,
+}
+
+impl AppState {
+    pub fn new(config: Config, model: ModelSlot) -> std::io::Result<AppState> {
+        let pool = Pool::new(config.workers, config.max_concurrency)?;
+        Ok(AppState(Arc::new(Inner { config, model, model_json: OnceLock::new(), metrics: Metrics::new(), pool })))
+    }
+    pub fn config(&self) -> &Config {
+        &self.0.config
+    }
+    pub fn model(&self) -> Option<Arc<Model>> {
+        self.0.model.get().cloned()
+    }
+    pub fn metrics(&self) -> &Metrics {
+        &self.0.metrics
+    }
+    pub fn pool(&self) -> &Pool {
+        &self.0.pool
+    }
+    fn model_json(&self, model: &Arc<Model>) -> (Bytes, HeaderValue) {
+        self.0.model_json.get_or_init(|| handlers::describe(model)).clone()
+    }
+}
+
+/// The whole service as a router (for `axum::serve`, or driven directly in benchmarks).
+pub fn app(config: Config, model: ModelSlot) -> std::io::Result<Router> {
+    let state = AppState::new(config, model)?;
+    Ok(router(state))
+}
+
+fn router(state: AppState) -> Router {
+    let v1 = Router::new()
+        .route("/v1/synthesize", post(handlers::synthesize))
+        .route("/v1/transfer", post(handlers::transfer))
+        .route("/v1/model", get(handlers::model_description))
+        .route("/v1/examples/{id}", get(handlers::example))
+        .route_layer(from_fn_with_state(state.clone(), auth::require_key));
+    let ops = Router::new()
+        .route("/healthz", get(handlers::healthz))
+        .route("/readyz", get(handlers::readyz))
+        .route("/metrics", get(handlers::metrics_text))
+        .route("/openapi.yaml", get(handlers::openapi));
+    let mut router = v1
+        .merge(ops)
+        .merge(web::routes())
+        .fallback(handlers::not_found)
+        .method_not_allowed_fallback(handlers::method_not_allowed)
+        .layer(DefaultBodyLimit::max(body::MAX_BODY_BYTES))
+        .layer(from_fn_with_state(state.clone(), deadline));
+    if let Some(cors) = cors_layer(&state.config().cors) {
+        router = router.layer(cors);
+    }
+    router.layer(from_fn_with_state(state.clone(), observe)).with_state(state)
+}
+
+fn cors_layer(cors: &Cors) -> Option<CorsLayer> {
+    let origin = match cors {
+        Cors::Off => return None,
+        Cors::Any => AllowOrigin::any(),
+        Cors::Origins(list) => AllowOrigin::list(list.clone()),
+    };
+    let x_api_key = HeaderName::from_static("x-api-key");
+    Some(
+        CorsLayer::new()
+            .allow_origin(origin)
+            .allow_methods([Method::GET, Method::HEAD, Method::POST])
+            .allow_headers([CONTENT_TYPE, AUTHORIZATION, IF_NONE_MATCH, x_api_key, REQUEST_ID])
+            .expose_headers([ETAG, REQUEST_ID, CONTENT_DISPOSITION, RETRY_AFTER])
+            .max_age(Duration::from_secs(86_400)),
+    )
+}
+
+/// 504 for a request that outlives the configured timeout. Its synthesis job, if any,
+/// still finishes on the pool (holding its concurrency slot until then).
+async fn deadline(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let limit = state.config().request_timeout;
+    match tokio::time::timeout(limit, next.run(request)).await {
+        Ok(response) => response,
+        Err(_) => {
+            warn!(timeout_ms = limit.as_millis() as u64, "request timed out");
+            Problem::timeout(limit.as_millis()).into_response()
+        }
+    }
+}
+
+/// The caller's `X-Request-Id` when it is 1–128 visible ASCII characters, else a new one.
+fn request_id(request: &Request) -> HeaderValue {
+    if let Some(v) = request.headers().get(&REQUEST_ID) {
+        let b = v.as_bytes();
+        if !b.is_empty() && b.len() <= 128 && b.iter().all(|c| (0x21..=0x7e).contains(c)) {
+            return v.clone();
+        }
+    }
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    static KEY: OnceLock<[u8; 32]> = OnceLock::new();
+    let key = KEY.get_or_init(|| {
+        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+        *blake3::hash(format!("{}:{}:{:?}", now.as_nanos(), std::process::id(), Instant::now()).as_bytes()).as_bytes()
+    });
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let hex = blake3::keyed_hash(key, &n.to_le_bytes()).to_hex();
+    HeaderValue::from_str(&hex[..20]).unwrap_or_else(|_| HeaderValue::from_static("0"))
+}
+
+/// Decrements a gauge when dropped (a request whose client went away included).
+struct InFlight<'a>(&'a prometheus_client::metrics::gauge::Gauge);
+
+impl Drop for InFlight<'_> {
+    fn drop(&mut self) {
+        self.0.dec();
+    }
+}
+
+/// Request id in and out, a span around the request (every log line of it carries the
+/// id), one access log line, and the request metrics.
+async fn observe(State(state): State<AppState>, mut request: Request, next: Next) -> Response {
+    let started = Instant::now();
+    let id = request_id(&request);
+    request.headers_mut().insert(REQUEST_ID, id.clone());
+    let method = request.method().clone();
+    let route = metrics::route_of(request.uri().path());
+    let path: String = request.uri().path().chars().take(200).collect();
+    let span = info_span!("request", id = id.to_str().unwrap_or(""), method = %method, path = %path);
+    let metrics = state.metrics();
+    metrics.in_flight.inc();
+    let _in_flight = InFlight(&metrics.in_flight);
+    let mut response = next.run(request).instrument(span.clone()).await;
+    let seconds = started.elapsed().as_secs_f64();
+    let status = response.status().as_u16();
+    response.headers_mut().insert(REQUEST_ID, id);
+    metrics.requests.get_or_create(&RequestLabels { route, method: method.as_str().to_string(), status }).inc();
+    metrics.duration.get_or_create(&RouteLabels { route }).observe(seconds);
+    span.in_scope(|| info!(status, ms = (seconds * 1e4).round() / 10.0, "served"));
+    response
+}
+
+/// Serves `model` (once it is in the slot) on `listener` until `shutdown` resolves, then
+/// lets in-flight requests finish (for at most the request timeout plus 5 s).
+pub async fn serve<F>(
+    listener: tokio::net::TcpListener,
+    config: Config,
+    model: ModelSlot,
+    shutdown: F,
+) -> std::io::Result<()>
+where
+    F: Future<Output = ()> + Send + 'static,
+{
+    let grace = config.request_timeout + Duration::from_secs(5);
+    let app = app(config, model)?;
+    let listener = listener.tap_io(|tcp| {
+        // Responses go out in more than one write: without this, Nagle's algorithm and
+        // delayed ACKs would add tens of milliseconds to each.
+        let _ = tcp.set_nodelay(true);
+    });
+    let stopping = Arc::new(tokio::sync::Notify::new());
+    let notify = stopping.clone();
+    let server = axum::serve(listener, app)
+        .with_graceful_shutdown(async move {
+            shutdown.await;
+            notify.notify_one();
+        })
+        .into_future();
+    tokio::select! {
+        result = server => result,
+        () = async { stopping.notified().await; tokio::time::sleep(grace).await } => {
+            warn!(grace_ms = grace.as_millis() as u64, "requests still in flight after the grace period; stopping anyway");
+            Ok(())
+        }
+    }
+}
+
+/// SIGTERM or Ctrl-C.
+async fn termination() {
+    let ctrl_c = async {
+        if tokio::signal::ctrl_c().await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => info!("Ctrl-C: shutting down"),
+        () = term => info!("SIGTERM: shutting down"),
+    }
+}
+
+fn init_logging(format: LogFormat) {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi);
+    // A subscriber may already be set (e.g. by a test harness): keep it.
+    let _ = match format {
+        LogFormat::Json => builder.json().flatten_event(true).with_current_span(true).with_span_list(false).try_init(),
+        LogFormat::Text => builder.try_init(),
+    };
+}
+
+/// Panics are caught per request; this also puts them in the log, with the request's span.
+fn log_panics() {
+    std::panic::set_hook(Box::new(|info| {
+        let message = pool::panic_message(info.payload());
+        let location = info.location().map(|l| format!("{}:{}", l.file(), l.line())).unwrap_or_default();
+        error!(panic = %message, location = %location, "panic");
+    }));
+}
+
+fn load_model(bundle: Option<PathBuf>) -> anyhow::Result<Model> {
+    let path = match bundle {
+        Some(path) => path,
+        None => {
+            let path = PathBuf::from(crate::synth::DEFAULT_BUNDLE);
+            if !path.exists() {
+                info!(bundle = %path.display(), "the default bundle is missing: building it (this takes a few minutes)");
+                crate::synth::build_default_bundle(&path)
+                    .with_context(|| format!("building the default bundle {}", path.display()))?;
+            }
+            path
+        }
+    };
+    Model::open(&path).with_context(|| format!("cannot serve {}", path.display()))
+}
+
+/// `facesynth serve`: binds first (so `/healthz` answers at once), opens the bundle in the
+/// background (`/readyz` is 503 until then), serves until SIGTERM or Ctrl-C, exits 0.
+/// A bundle that cannot be opened stops the process with an error.
+pub fn run(args: ServeArgs) -> anyhow::Result<()> {
+    let started = Instant::now();
+    init_logging(args.log);
+    log_panics();
+    let config = Config::from_args(&args)?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("facesynth-io")
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(&args.addr)
+            .await
+            .with_context(|| format!("cannot listen on {} (FACESYNTH_ADDR)", args.addr))?;
+        let addr = listener.local_addr()?;
+        info!(
+            %addr,
+            workers = config.workers,
+            max_concurrency = config.max_concurrency,
+            api_keys = config.api_keys.as_ref().map_or(0, |k| k.len()),
+            "listening on http://{addr}"
+        );
+        let slot = ModelSlot::default();
+        let (failed_tx, failed_rx) = tokio::sync::oneshot::channel::<anyhow::Error>();
+        let loading = slot.clone();
+        std::thread::Builder::new()
+            .name("facesynth-load".into())
+            .spawn(move || match load_model(args.bundle) {
+                Ok(model) => {
+                    let id = model.bundle_id().to_string();
+                    let _ = loading.set(Arc::new(model));
+                    let ms = (started.elapsed().as_secs_f64() * 1e4).round() / 10.0;
+                    info!(bundle = %id, ms_since_start = ms, "ready: serving bundle {id} ({ms} ms after start)");
+                }
+                Err(e) => {
+                    let _ = failed_tx.send(e);
+                }
+            })
+            .context("starting the loader thread")?;
+        let failure = Arc::new(Mutex::new(None::<anyhow::Error>));
+        let failed = failure.clone();
+        let shutdown = async move {
+            tokio::select! {
+                () = termination() => {}
+                Ok(e) = failed_rx => {
+                    error!("the model could not be loaded; stopping");
+                    if let Ok(mut slot) = failed.lock() {
+                        *slot = Some(e);
+                    }
+                }
+            }
+        };
+        serve(listener, config, slot, shutdown).await.context("serving")?;
+        if let Some(e) = failure.lock().ok().and_then(|mut f| f.take()) {
+            return Err(e);
+        }
+        info!("stopped");
+        Ok(())
+    })
+}

@@ -124,7 +124,7 @@ pub fn build_shape_model(
 /// Gauss–Newton is not run at request time: the runtime correction is one linear step
 /// on [`FeatureShape::jacobian`] (see `model.rs`). The weight of the PCA prior against
 /// the measurement residuals (per mm² or degree²) is shared by both.
-pub const PRIOR_WEIGHT: f64 = 0.05;
+pub const PRIOR_WEIGHT: f64 = 0.5;
 
 impl FeatureShape {
     /// This feature's measurements of a head with the feature set to `coefficients`.

@@ -32,6 +32,7 @@ pub const ACCEPTED_SDS: f64 = 4.0;
 
 /// One fitted example: who it is, its level-2 mesh in standard posture, its cylindrical
 /// texture and its 30 texture attributes (`ATTRIBUTES` order).
+#[derive(Clone)]
 pub struct Example {
     pub id: String,
     pub sex: String,
@@ -167,7 +168,6 @@ fn shape_arrays(
     w: &mut BundleWriter,
     feature: &FeatureShape,
     samples_coefficients: &DMatrix<f64>,
-    measured: &DMatrix<f64>,
     mean_measured: &[f64],
 ) {
     let p = format!("shape/{}", feature.region.name());
@@ -182,17 +182,6 @@ fn shape_arrays(
     w.add_f64(&format!("{p}/measured_at_mean"), &[mean_measured.len()], mean_measured);
     w.add_f64(&format!("{p}/coefficients"), &[samples_coefficients.nrows(), k], &row_major(samples_coefficients));
     add_rbf(w, &p, &feature.map);
-    // The linearization's error at every example, interpolated by the same RBF (see
-    // `Model::shape_coefficients`): the correction step then predicts every example's
-    // own measurements exactly.
-    let m = samples_coefficients.nrows();
-    let d = feature.measurements.len();
-    let predicted = samples_coefficients * feature.jacobian.transpose();
-    let errors =
-        DMatrix::from_fn(m, d, |i, q| measured[(i, feature.measurements[q])] - mean_measured[q] - predicted[(i, q)]);
-    let residual = crate::rbf::Rbf::fit(crate::rbf::Kernel::Multiquadric, feature.controls.clone(), &errors, false)
-        .expect("the control map's centres already solved");
-    w.add_f64(&format!("{p}/rbf_residual_weights"), &[m, d], &row_major(residual.weights()));
     let blend = feature.blend.to_arrays();
     w.add_u32(&format!("{p}/blend_vertices"), &[blend.vertices.len()], &blend.vertices);
     w.add_u32(&format!("{p}/blend_sources"), &[blend.feature_vertices.len()], &blend.feature_vertices);
@@ -378,7 +367,7 @@ pub fn write_bundle(
     drop(all);
     for (fi, feature) in shape.features.iter().enumerate() {
         let own: Vec<f64> = feature.measurements.iter().map(|&j| mean_measured[j]).collect();
-        shape_arrays(&mut w, feature, &shape_coefficients[fi], &shape.measurements, &own);
+        shape_arrays(&mut w, feature, &shape_coefficients[fi], &own);
         texture_arrays(&mut w, &texture.features[fi], &texture_coefficients[fi]);
         for (kind, rows) in [
             ("shape", presets[fi].iter().map(|p| p.shape_coefficients.clone()).collect::<Vec<_>>()),

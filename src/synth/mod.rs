@@ -8,6 +8,7 @@ pub mod compile;
 mod model;
 pub mod presets;
 pub mod request;
+pub mod validate;
 
 pub use build::*;
 pub use model::*;

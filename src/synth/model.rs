@@ -95,9 +95,6 @@ struct ShapeFeature {
     maxima: Vec<f64>,
     gaussian: Gaussian,
     map: Rbf,
-    /// Normalized measurements → the error of the linearization below at that point
-    /// (exact at the examples).
-    residual_map: Rbf,
     /// d × k: ∂ measurement / ∂ coefficient at the average head.
     jacobian: DMatrix<f64>,
     measured_at_mean: DVector<f64>,
@@ -131,8 +128,13 @@ struct PresetInfo {
 #[derive(Debug, Clone, PartialEq)]
 enum ShapePlan {
     Base,
-    /// Eigen-coefficients (eq. 3).
-    Coefficients(DVector<f64>),
+    /// Eigen-coefficients (eq. 3), then the correction step towards the specified
+    /// (local index, value) measurements, then the caricature factor.
+    Coefficients {
+        a: DVector<f64>,
+        specified: Vec<(usize, f64)>,
+        eta: f64,
+    },
     /// The base's own feature, exaggerated about the mean: mean + η (x − mean).
     Caricature(f64),
     /// An example's fitted vertices.
@@ -176,7 +178,16 @@ pub struct Model {
     regions: Vec<Vec<(Vec<u32>, Vec<u32>)>>,
     measurements: DMatrix<f64>,
     attributes: DMatrix<f64>,
+    /// Whether the correction step runs (off only to measure what it adds).
+    correction: bool,
+    /// Re-measures level-2 heads (the correction step, `measure_positions`).
+    measurer: crate::anthropometry::Measurer,
+    /// The mean texture rounded to bytes (1.2 MB), the average head's texture as served.
+    mean_texels: Vec<u8>,
 }
+
+/// Gauss–Newton rounds of the correction step.
+pub const CORRECTION_ROUNDS: usize = 3;
 
 fn feature_index(id: &str) -> Option<usize> {
     Region::FEATURES.iter().position(|r| r.name() == id)
@@ -318,14 +329,6 @@ impl Model {
             let raw = DMatrix::from_fn(m, indices.len(), |i, q| measurements[(i, indices[q])]);
             let gaussian = Gaussian::fit(&raw).map_err(|e| bad(format!("{name}: {e}")))?;
             let map = rbf(&sp)?;
-            let residual_map = Rbf::from_parts(
-                Kernel::Multiquadric,
-                map.centres().clone(),
-                map.rho().to_vec(),
-                matrix(&format!("{sp}/rbf_residual_weights"))?,
-                None,
-            )
-            .map_err(|e| bad(format!("{name} residual map: {e}")))?;
             let vertices = u32s(&format!("{sp}/vertices"))?;
             let (bshape, basis) = bundle.f32(&format!("{sp}/basis"))?;
             let modes = bshape[0];
@@ -357,7 +360,6 @@ impl Model {
                 maxima: f64s(&format!("{sp}/maxima"))?.1,
                 gaussian,
                 map,
-                residual_map,
                 jacobian,
                 measured_at_mean: DVector::from_vec(f64s(&format!("{sp}/measured_at_mean"))?.1),
                 mode_sd: f64s(&format!("{sp}/mode_sd"))?.1,
@@ -472,6 +474,9 @@ impl Model {
             obj.insert("bundle".into(), json!(bundle.id()));
             obj.insert("format_version".into(), json!(crate::bundle::FORMAT_VERSION));
         }
+        let mean_texels: Vec<u8> =
+            bundle.f32("texture/mean")?.1.iter().map(|v| v.clamp(0.0, 255.0).round() as u8).collect();
+        let measurer = crate::anthropometry::Measurer::new(&generic, &hierarchy, crate::synth::compile::LEVELS);
         Ok(Model {
             bundle,
             description,
@@ -487,7 +492,26 @@ impl Model {
             regions: regions_by_level,
             measurements,
             attributes,
+            correction: true,
+            measurer,
+            mean_texels,
         })
+    }
+
+    /// Turns the correction step off (or on again): `facesynth validate` reports the
+    /// control accuracy of the RBF alone beside the corrected one.
+    pub fn set_correction(&mut self, on: bool) {
+        self.correction = on;
+    }
+
+    /// A face as a renderable mesh (positions, triangles and texture coordinates).
+    pub fn mesh(&self, face: &Face) -> Mesh {
+        let l = face.level as usize;
+        let positions = face.positions.iter().map(|p| Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)).collect();
+        let mut mesh = Mesh::new(positions, self.levels[l].triangles.clone());
+        let uvs = self.bundle.f32(&format!("level{l}/uvs")).expect("checked at load").1;
+        mesh.uvs = Some(uvs.chunks_exact(2).map(|c| [c[0], c[1]]).collect());
+        mesh
     }
 
     pub fn bundle_id(&self) -> &str {
@@ -620,11 +644,14 @@ impl Model {
             if item.shape {
                 plan.shape = match (item.mode, &source) {
                     (TransferMode::Exact, Source::Example(e)) => ShapePlan::Exact(*e),
-                    (TransferMode::Exact, Source::Preset(p)) => ShapePlan::Coefficients(self.preset_row(p, "shape")),
+                    (TransferMode::Exact, Source::Preset(p)) => {
+                        ShapePlan::Coefficients { a: self.preset_row(p, "shape"), specified: Vec::new(), eta: 1.0 }
+                    }
                     (TransferMode::Measurements, _) => {
                         let values = source.measurements(self, fi);
                         let specified: Vec<(usize, f64)> = values.iter().copied().enumerate().collect();
-                        ShapePlan::Coefficients(self.shape_coefficients(sf, &DVector::from_vec(values), &specified))
+                        let a = self.shape_coefficients(sf, &DVector::from_vec(values));
+                        ShapePlan::Coefficients { a, specified, eta: 1.0 }
                     }
                 };
                 plan.resolved["shape"] = json!(item.mode);
@@ -675,38 +702,75 @@ impl Model {
         DVector::from_column_slice(&data[preset.row * shape[1]..(preset.row + 1) * shape[1]])
     }
 
-    /// Eq. 4–8 and the correction step: normalized measurements → RBF → coefficients,
-    /// then one linear least-squares step that pulls the *specified* measurements onto
-    /// their targets. The RBF only interpolates the examples, so a requested measurement
-    /// is otherwise met only roughly (docs/validation.md has both). The step minimizes
-    /// ‖J_s δ − r_s‖² + w Σ (δ_k / sd_k)², r_s the residual the model predicts for the
-    /// RBF's shape: m(q) ≈ m₀ + J a(q) + e(q), the linearization at the average head (J
-    /// precomputed at build time) plus its own error e interpolated from the examples,
-    /// so that an example's measurements predict that example exactly and need no
-    /// correction. One k × k solve, no re-measuring.
-    fn shape_coefficients(
+    /// Eq. 4–8: real-unit measurements → normalized → the RBF's eigen-coefficients.
+    fn shape_coefficients(&self, f: &ShapeFeature, resolved: &DVector<f64>) -> DVector<f64> {
+        let q: Vec<f64> = resolved.iter().zip(&f.maxima).map(|(v, m)| v / m).collect();
+        f.map.eval(&q)
+    }
+
+    /// The correction step. The RBF only interpolates the examples, so a requested
+    /// measurement is otherwise met only roughly (docs/validation.md has both). A few
+    /// Gauss–Newton rounds on the coefficients pull the *specified* measurements onto
+    /// their targets, re-measuring the placed feature each round (with the shared
+    /// topology and located landmarks that is about a millisecond) and stepping with the
+    /// Jacobian precomputed at the average head. The PCA prior w Σ ((a − a₀)_k / sd_k)²
+    /// anchors the result at the RBF's a₀, so many specified measurements that the
+    /// feature cannot all meet exactly do not drag it away; a step that does not lower
+    /// the objective is halved, so a measurement that is not smooth in the coefficients
+    /// cannot throw the shape away.
+    fn correct(
         &self,
-        f: &ShapeFeature,
-        resolved: &DVector<f64>,
+        fi: usize,
+        head: &[Point3<f64>],
+        mut a: DVector<f64>,
         specified: &[(usize, f64)],
     ) -> DVector<f64> {
-        let q: Vec<f64> = resolved.iter().zip(&f.maxima).map(|(v, m)| v / m).collect();
-        let a = f.map.eval(&q);
-        if specified.is_empty() {
+        let f = &self.shape[fi];
+        if specified.is_empty() || !self.correction {
             return a;
         }
         let k = f.modes;
+        let indices: Vec<usize> = specified.iter().map(|s| f.measurements[s.0]).collect();
         let js = DMatrix::from_fn(specified.len(), k, |r, c| f.jacobian[(specified[r].0, c)]);
-        let predicted = &f.measured_at_mean + &f.jacobian * &a + f.residual_map.eval(&q);
-        let residual = DVector::from_fn(specified.len(), |r, _| specified[r].1 - predicted[specified[r].0]);
         let prior = DMatrix::from_diagonal(&DVector::from_iterator(
             k,
             f.mode_sd.iter().map(|s| PRIOR_WEIGHT / (s * s).max(1e-12)),
         ));
-        match (js.transpose() * &js + prior).cholesky() {
-            Some(c) => a + c.solve(&(js.transpose() * residual)),
-            None => a,
+        let Some(solver) = (js.transpose() * &js + &prior).cholesky() else { return a };
+        let mut scratch = Mesh::new(head.to_vec(), self.levels[crate::synth::compile::LEVELS].triangles.clone());
+        let mut residual_at = |a: &DVector<f64>| -> Option<DVector<f64>> {
+            scratch.positions.copy_from_slice(head);
+            self.place(fi, head, &mut scratch.positions, &self.reconstruct_shape(fi, a));
+            let now = self.measurer.measure(&scratch, &indices).ok()?;
+            Some(DVector::from_iterator(specified.len(), specified.iter().zip(now).map(|(s, v)| s.1 - v)))
+        };
+        // The objective: ‖r(a)‖² + w Σ ((a − a₀)_k / sd_k)², anchored at the RBF's a₀.
+        let a0 = a.clone();
+        let objective = |r: &DVector<f64>, a: &DVector<f64>| r.norm_squared() + (a - &a0).dot(&(&prior * (a - &a0)));
+        let Some(mut residual) = residual_at(&a) else { return a };
+        let mut scale = 1.0;
+        for _ in 0..CORRECTION_ROUNDS {
+            let gradient = js.transpose() * &residual - &prior * (&a - &a0);
+            let trial = &a + solver.solve(&gradient) * scale;
+            match residual_at(&trial) {
+                Some(r) if objective(&r, &trial) < objective(&residual, &a) => {
+                    a = trial;
+                    residual = r;
+                }
+                _ => scale *= 0.5,
+            }
         }
+        a
+    }
+
+    /// Sets feature `fi`'s region of `head` to `region` and blends the change into the
+    /// skin around it (appendix B); `rest` is the head before.
+    fn place(&self, fi: usize, rest: &[Point3<f64>], head: &mut [Point3<f64>], region: &[Point3<f64>]) {
+        let f = &self.shape[fi];
+        for (&v, p) in f.vertices.iter().zip(region) {
+            head[v as usize] = *p;
+        }
+        f.blend.apply(rest, head);
     }
 
     /// Checks a face request and turns it into a plan per feature.
@@ -806,16 +870,27 @@ impl Model {
                         sf.measurements
                             .iter()
                             .enumerate()
-                            .map(|(q, &j)| sm.iter().find(|s| s.0 == q).map(|s| s.1).unwrap_or_else(|| drawn[&j])),
+                            // A draw far in the tail is held to the accepted range, so that
+                            // the resolved values can be posted back as they are.
+                            .map(|(q, &j)| {
+                                let c = &sf.controls[q];
+                                sm.iter()
+                                    .find(|s| s.0 == q)
+                                    .map(|s| s.1)
+                                    .unwrap_or_else(|| drawn[&j].clamp(c.min, c.max))
+                            }),
                     )
                 } else {
                     sf.gaussian
                         .complete(sm)
                         .map_err(|e| RequestError::invalid(format!("{at}/measurements"), format!("{e}")))?
                 };
-                let a = self.shape_coefficients(sf, &values, sm) * eta;
+                let a = self.shape_coefficients(sf, &values);
                 resolved["shape"] = json!(if random[fi] { "random" } else { "synthesized" });
-                (ShapePlan::Coefficients(a), values.iter().copied().collect::<Vec<f64>>())
+                (
+                    ShapePlan::Coefficients { a, specified: sm.clone(), eta },
+                    values.iter().copied().collect::<Vec<f64>>(),
+                )
             } else if eta != 1.0 {
                 resolved["shape"] = json!("caricature");
                 (ShapePlan::Caricature(eta), self.base_measurements(base, fi))
@@ -833,10 +908,10 @@ impl Model {
                         .iter()
                         .enumerate()
                         .map(|(q, &j)| {
-                            sa.iter()
-                                .find(|s| s.0 == q)
-                                .map(|s| s.1)
-                                .unwrap_or_else(|| drawn[&(MEASUREMENTS.len() + j)].clamp(ATTRIBUTE_FLOOR, 1.0))
+                            sa.iter().find(|s| s.0 == q).map(|s| s.1).unwrap_or_else(|| {
+                                let c = &tf.controls[q];
+                                drawn[&(MEASUREMENTS.len() + j)].clamp(c.min, c.max)
+                            })
                         })
                         .collect()
                 } else {
@@ -976,15 +1051,22 @@ impl Model {
         data.chunks_exact(3).map(|c| Point3::new(c[0] as f64, c[1] as f64, c[2] as f64)).collect()
     }
 
-    fn base_texture(&self, base: Base) -> Vec<f32> {
+    /// The base's texture as bytes: the average's rounded mean, or the example's own.
+    fn base_texels(&self, base: Base) -> &[u8] {
         match base {
-            Base::Average => self.f32_array("texture/mean").to_vec(),
+            Base::Average => &self.mean_texels,
             Base::Example(i) => {
                 let size = WIDTH * HEIGHT * 3;
-                let all = self.bundle.u8("texture/examples").expect("checked at load").1;
-                all[i * size..(i + 1) * size].iter().map(|&v| v as f32).collect()
+                &self.bundle.u8("texture/examples").expect("checked at load").1[i * size..(i + 1) * size]
             }
         }
+    }
+
+    /// The base's colour channels as numbers (the average's unrounded mean), read in place.
+    fn base_colour(&self, base: Base) -> impl Fn(usize) -> f32 + '_ {
+        let mean = self.f32_array("texture/mean");
+        let texels = self.base_texels(base);
+        move |i| if base == Base::Average { mean[i] } else { texels[i] as f32 }
     }
 
     /// Runs the plans: shapes (eq. 3 + appendix B), textures (eq. 3 + appendix C).
@@ -1004,7 +1086,10 @@ impl Model {
             let f = &self.shape[fi];
             let region: Vec<Point3<f64>> = match &plan.shape {
                 ShapePlan::Base => continue,
-                ShapePlan::Coefficients(a) => self.reconstruct_shape(fi, a),
+                ShapePlan::Coefficients { a, specified, eta } => {
+                    let a = self.correct(fi, &head, a.clone(), specified) * *eta;
+                    self.reconstruct_shape(fi, &a)
+                }
                 ShapePlan::Caricature(eta) => {
                     let mean = self.f32_array(&format!("shape/{}/mean", f.region.name()));
                     f.vertices
@@ -1027,49 +1112,57 @@ impl Model {
                         .collect()
                 }
             };
-            for (&v, p) in f.vertices.iter().zip(region) {
-                head[v as usize] = p;
-            }
-            f.blend.apply(&rest, &mut head);
+            let before = head.clone();
+            self.place(fi, &before, &mut head, &region);
         }
         let t1 = Instant::now();
 
-        let base_texture = self.base_texture(base);
-        let mut delta = vec![[0.0f32; 3]; WIDTH * HEIGHT];
-        let mut blends = Vec::new();
-        for (fi, plan) in plans.iter().enumerate() {
-            let f = &self.texture[fi];
-            let pixels = self.bundle.u32(&format!("texture/{}/pixels", f.region.name())).expect("checked").1;
-            match &plan.texture {
-                TexturePlan::Base => continue,
-                TexturePlan::Coefficients(a) => {
-                    let colours = self.reconstruct_texture(fi, a);
-                    for (q, &p) in pixels.iter().enumerate() {
-                        let p = p as usize;
-                        for c in 0..3 {
-                            delta[p][c] = colours[3 * q + c] - base_texture[3 * p + c];
+        // Only the edited regions and their blend rings change: the rest of the texture is
+        // the base's bytes, copied; colours are computed for the touched pixels alone.
+        let mut texels = self.base_texels(base).to_vec();
+        let edited: Vec<usize> = (0..plans.len()).filter(|&fi| plans[fi].texture != TexturePlan::Base).collect();
+        if !edited.is_empty() {
+            let base_colour = self.base_colour(base);
+            let mut delta = vec![[0.0f32; 3]; WIDTH * HEIGHT];
+            let mut blends = Vec::new();
+            let mut touched: Vec<u32> = Vec::new();
+            for &fi in &edited {
+                let f = &self.texture[fi];
+                let pixels = self.bundle.u32(&format!("texture/{}/pixels", f.region.name())).expect("checked").1;
+                match &plans[fi].texture {
+                    TexturePlan::Base => unreachable!("filtered"),
+                    TexturePlan::Coefficients(a) => {
+                        let colours = self.reconstruct_texture(fi, a);
+                        for (q, &p) in pixels.iter().enumerate() {
+                            let p = p as usize;
+                            for c in 0..3 {
+                                delta[p][c] = colours[3 * q + c] - base_colour(3 * p + c);
+                            }
+                        }
+                    }
+                    TexturePlan::Exact(e) => {
+                        let size = WIDTH * HEIGHT * 3;
+                        let all = &self.bundle.u8("texture/examples").expect("checked").1[e * size..(e + 1) * size];
+                        for &p in pixels {
+                            let p = p as usize;
+                            for c in 0..3 {
+                                delta[p][c] = all[3 * p + c] as f32 - base_colour(3 * p + c);
+                            }
                         }
                     }
                 }
-                TexturePlan::Exact(e) => {
-                    let size = WIDTH * HEIGHT * 3;
-                    let all = &self.bundle.u8("texture/examples").expect("checked").1[e * size..(e + 1) * size];
-                    for &p in pixels {
-                        let p = p as usize;
-                        for c in 0..3 {
-                            delta[p][c] = all[3 * p + c] as f32 - base_texture[3 * p + c];
-                        }
-                    }
+                touched.extend_from_slice(pixels);
+                touched.extend_from_slice(&f.blend.pixels);
+                blends.push(&f.blend);
+            }
+            crate::blend::apply_texture_blends(&blends, &mut delta);
+            for &p in &touched {
+                let p = p as usize;
+                for c in 0..3 {
+                    texels[3 * p + c] = (base_colour(3 * p + c) + delta[p][c]).clamp(0.0, 255.0).round() as u8;
                 }
             }
-            blends.push(&f.blend);
         }
-        crate::blend::apply_texture_blends(&blends, &mut delta);
-        let texels: Vec<u8> = base_texture
-            .chunks_exact(3)
-            .zip(&delta)
-            .flat_map(|(b, d)| [0, 1, 2].map(|c| (b[c] + d[c]).clamp(0.0, 255.0).round() as u8))
-            .collect();
         let texture = image::RgbImage::from_raw(WIDTH as u32, HEIGHT as u32, texels).expect("sized");
         let t2 = Instant::now();
 

@@ -45,48 +45,67 @@ impl Preset {
     }
 }
 
-/// k-means (Lloyd) on the rows of `x`, seeded deterministically by farthest-point
-/// traversal from the row nearest the mean. Returns each row's cluster.
-fn kmeans(x: &DMatrix<f64>, k: usize) -> Vec<usize> {
+/// Restarts of k-means; the best clustering (least within-cluster variance) is kept.
+const RESTARTS: usize = 32;
+
+/// k-means on the rows of `x`: k-means++ seeding from a fixed-seed generator, Lloyd
+/// iterations, the best of [`RESTARTS`] runs among those whose every cluster holds at
+/// least `min_members` rows (a "typical" feature is not one outlier), or the best of all
+/// if none does. Returns each row's cluster. Deterministic.
+fn kmeans(x: &DMatrix<f64>, k: usize, min_members: usize) -> Vec<usize> {
+    use rand::{Rng, SeedableRng};
     let (m, d) = x.shape();
+    let rows: Vec<Vec<f64>> = (0..m).map(|i| x.row(i).iter().copied().collect()).collect();
     let dist = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| (p - q).powi(2)).sum::<f64>();
-    let row = |i: usize| -> Vec<f64> { x.row(i).iter().copied().collect() };
-    let zero = vec![0.0; d];
-    let first = (0..m).min_by(|&a, &b| dist(&row(a), &zero).total_cmp(&dist(&row(b), &zero))).expect("rows");
-    let mut centres: Vec<Vec<f64>> = vec![row(first)];
-    while centres.len() < k {
-        let next = (0..m)
-            .max_by(|&a, &b| {
-                let da = centres.iter().map(|c| dist(&row(a), c)).fold(f64::INFINITY, f64::min);
-                let db = centres.iter().map(|c| dist(&row(b), c)).fold(f64::INFINITY, f64::min);
-                da.total_cmp(&db)
-            })
-            .expect("rows");
-        centres.push(row(next));
-    }
-    let mut assignment = vec![usize::MAX; m];
-    for _ in 0..LLOYD_ROUNDS {
-        let new: Vec<usize> = (0..m)
-            .map(|i| {
-                let r = row(i);
-                (0..k).min_by(|&a, &b| dist(&r, &centres[a]).total_cmp(&dist(&r, &centres[b]))).expect("k > 0")
-            })
-            .collect();
-        if new == assignment {
-            break;
-        }
-        assignment = new;
-        for (c, centre) in centres.iter_mut().enumerate() {
-            let members: Vec<usize> = (0..m).filter(|&i| assignment[i] == c).collect();
-            if members.is_empty() {
-                continue;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x5eed);
+    let mut best: Option<(bool, f64, Vec<usize>)> = None;
+    for _ in 0..RESTARTS {
+        let mut centres: Vec<Vec<f64>> = vec![rows[rng.gen_range(0..m)].clone()];
+        while centres.len() < k {
+            let weights: Vec<f64> =
+                rows.iter().map(|r| centres.iter().map(|c| dist(r, c)).fold(f64::INFINITY, f64::min)).collect();
+            let total: f64 = weights.iter().sum();
+            let mut pick = rng.gen_range(0.0..total.max(f64::MIN_POSITIVE));
+            let mut chosen = m - 1;
+            for (i, w) in weights.iter().enumerate() {
+                if pick < *w {
+                    chosen = i;
+                    break;
+                }
+                pick -= w;
             }
-            for (j, v) in centre.iter_mut().enumerate() {
-                *v = members.iter().map(|&i| x[(i, j)]).sum::<f64>() / members.len() as f64;
+            centres.push(rows[chosen].clone());
+        }
+        let mut assignment = vec![usize::MAX; m];
+        for _ in 0..LLOYD_ROUNDS {
+            let new: Vec<usize> = rows
+                .iter()
+                .map(|r| (0..k).min_by(|&a, &b| dist(r, &centres[a]).total_cmp(&dist(r, &centres[b]))).expect("k > 0"))
+                .collect();
+            if new == assignment {
+                break;
+            }
+            assignment = new;
+            for (c, centre) in centres.iter_mut().enumerate() {
+                let members: Vec<usize> = (0..m).filter(|&i| assignment[i] == c).collect();
+                if !members.is_empty() {
+                    *centre = (0..d)
+                        .map(|j| members.iter().map(|&i| rows[i][j]).sum::<f64>() / members.len() as f64)
+                        .collect();
+                }
             }
         }
+        let inertia: f64 = (0..m).map(|i| dist(&rows[i], &centres[assignment[i]])).sum();
+        let balanced = (0..k).all(|c| assignment.iter().filter(|&&a| a == c).count() >= min_members);
+        let better = match &best {
+            None => true,
+            Some((b_bal, b_inertia, _)) => (balanced && !b_bal) || (balanced == *b_bal && inertia < *b_inertia),
+        };
+        if better {
+            best = Some((balanced, inertia, assignment));
+        }
     }
-    assignment
+    best.expect("at least one restart").2
 }
 
 /// The presets of one feature.
@@ -119,7 +138,7 @@ pub fn find_presets(
         })
         .collect();
     let x = DMatrix::from_fn(m, z.len(), |i, j| z[j].0[i]);
-    let assignment = kmeans(&x, k);
+    let assignment = kmeans(&x, k, (m / 20).max(1));
     let mut clusters: Vec<Vec<usize>> = (0..k).map(|c| (0..m).filter(|&i| assignment[i] == c).collect()).collect();
     clusters.retain(|c| !c.is_empty());
     // Largest cluster first; ties by first member, so the order is deterministic.
@@ -188,7 +207,7 @@ mod tests {
             }
         }
         let x = DMatrix::from_fn(rows.len(), 2, |i, j| rows[i][j]);
-        let a = kmeans(&x, 3);
+        let a = kmeans(&x, 3, 2);
         for group in 0..3 {
             let first = a[5 * group];
             assert!((0..5).all(|i| a[5 * group + i] == first), "cluster {group} split: {a:?}");

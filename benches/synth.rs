@@ -1,0 +1,59 @@
+//! Criterion benchmarks of the synthesis core and the .glb encoding (design §6: one full
+//! synthesis, level 2 with texture, ≤ 5 ms on one core).
+//!
+//! `FACESYNTH_BENCH_BUNDLE=path cargo bench --bench synth` (default: models/default.facesynth,
+//! which `facesynth build` makes).
+
+use std::path::PathBuf;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use facesynth::synth::{Model, SynthesizeRequest};
+use serde_json::json;
+
+fn bundle_path() -> PathBuf {
+    std::env::var_os("FACESYNTH_BENCH_BUNDLE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(facesynth::synth::DEFAULT_BUNDLE))
+}
+
+fn request(v: serde_json::Value) -> SynthesizeRequest {
+    serde_json::from_value(v).unwrap()
+}
+
+fn benches(c: &mut Criterion) {
+    let path = bundle_path();
+    let model = match Model::open(&path) {
+        Ok(m) => m,
+        Err(e) => {
+            panic!("cannot open {}: {e}; build it with `facesynth build` or set FACESYNTH_BENCH_BUNDLE", path.display())
+        }
+    };
+    let m = |feature: &str, id: &str| {
+        let f = model.description()["features"].as_array().unwrap().iter().find(|f| f["id"] == feature).unwrap();
+        f["measurements"].as_array().unwrap().iter().find(|x| x["id"] == id).unwrap()["p90"].as_f64().unwrap()
+    };
+    // Every feature edited, shape and texture: the most work one request can ask for.
+    let full = request(json!({"features": {
+        "eyes": {"measurements": {"intercanthal_width": m("eyes", "intercanthal_width")}, "texture": {"eyes_brow_darkness": 0.8}},
+        "nose": {"measurements": {"nose_width": m("nose", "nose_width")}, "texture": {"nose_redness": 0.7}},
+        "mouth": {"measurements": {"mouth_width": m("mouth", "mouth_width")}, "texture": {"mouth_lip_dark": 0.6}},
+        "chin": {"measurements": {"chin_prominence": m("chin", "chin_prominence")}, "texture": {"chin_beard_darkness": 0.4}}
+    }}));
+    let mut group = c.benchmark_group("synthesis");
+    group.bench_function("average head, level 2 + texture", |b| {
+        let r = SynthesizeRequest::default();
+        b.iter(|| model.synthesize(&r).unwrap())
+    });
+    group.bench_function("all four features edited (shape + texture), level 2", |b| {
+        b.iter(|| model.synthesize(&full).unwrap())
+    });
+    group.bench_function("random face (joint Gaussian draw), level 2", |b| {
+        let r = request(json!({"random": {"seed": 42}}));
+        b.iter(|| model.synthesize(&r).unwrap())
+    });
+    group.finish();
+    c.bench_function("open the bundle (verified) and load the model", |b| b.iter(|| Model::open(&path).unwrap()));
+}
+
+criterion_group!(name = synth; config = Criterion::default().sample_size(30); targets = benches);
+criterion_main!(synth);

@@ -1,0 +1,118 @@
+//! Optional API keys for `/v1/*`: `Authorization: Bearer <key>` or `X-API-Key: <key>`.
+//!
+//! Keys are held only as blake3 hashes; a presented key is hashed once and compared with
+//! every stored hash in constant time (`blake3::Hash`'s `==`), without stopping at a match,
+//! so neither the key's content nor its position in the file shows in the timing.
+
+use std::path::Path;
+
+use anyhow::Context;
+use axum::extract::{Request, State};
+use axum::http::header::AUTHORIZATION;
+use axum::http::HeaderMap;
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+
+use crate::http::problem::Problem;
+use crate::http::AppState;
+
+#[derive(Clone)]
+pub struct ApiKeys {
+    hashes: Vec<blake3::Hash>,
+}
+
+impl std::fmt::Debug for ApiKeys {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "ApiKeys({} keys)", self.hashes.len())
+    }
+}
+
+impl ApiKeys {
+    /// One key per line; blank lines and lines starting with `#` are skipped, surrounding
+    /// whitespace is trimmed.
+    pub fn parse(text: &str) -> ApiKeys {
+        let hashes = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty() && !l.starts_with('#'))
+            .map(|k| blake3::hash(k.as_bytes()))
+            .collect();
+        ApiKeys { hashes }
+    }
+
+    /// Reads a keys file; a file without any key is refused (it would lock every client out).
+    pub fn load(path: &Path) -> anyhow::Result<ApiKeys> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the API keys file {} (FACESYNTH_API_KEYS_FILE)", path.display()))?;
+        let keys = ApiKeys::parse(&text);
+        if keys.is_empty() {
+            anyhow::bail!("the API keys file {} holds no key (one key per line, `#` comments)", path.display());
+        }
+        Ok(keys)
+    }
+
+    pub fn len(&self) -> usize {
+        self.hashes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.hashes.is_empty()
+    }
+
+    /// Whether `presented` is one of the keys (constant time in its content).
+    pub fn accepts(&self, presented: &str) -> bool {
+        let h = blake3::hash(presented.as_bytes());
+        self.hashes.iter().fold(false, |found, k| found | (*k == h))
+    }
+
+    /// The key a request presents, if any.
+    pub fn presented(headers: &HeaderMap) -> Option<&str> {
+        if let Some(v) = headers.get(AUTHORIZATION).and_then(|v| v.to_str().ok()) {
+            let v = v.trim();
+            if let Some((scheme, key)) = v.split_once(' ') {
+                if scheme.eq_ignore_ascii_case("bearer") {
+                    return Some(key.trim());
+                }
+            }
+        }
+        headers.get("x-api-key").and_then(|v| v.to_str().ok()).map(str::trim)
+    }
+}
+
+/// Middleware on the `/v1` routes: 401 unless keys are off or the request presents one.
+pub async fn require_key(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    if let Some(keys) = &state.config().api_keys {
+        match ApiKeys::presented(request.headers()) {
+            Some(key) if keys.accepts(key) => {}
+            _ => return Problem::unauthorized().into_response(),
+        }
+    }
+    next.run(request).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use axum::http::HeaderValue;
+
+    #[test]
+    fn keys_file_lines_comments_and_matching() {
+        let keys = ApiKeys::parse("# service keys\n  alpha-1  \n\n#beta\ngamma\n");
+        assert_eq!(keys.len(), 2);
+        assert!(keys.accepts("alpha-1") && keys.accepts("gamma"));
+        assert!(!keys.accepts("beta") && !keys.accepts("alpha") && !keys.accepts("") && !keys.accepts("#beta"));
+        assert!(ApiKeys::parse("# nothing\n\n").is_empty());
+    }
+
+    #[test]
+    fn a_key_is_taken_from_bearer_or_x_api_key() {
+        let mut h = HeaderMap::new();
+        assert_eq!(ApiKeys::presented(&h), None);
+        h.insert(AUTHORIZATION, HeaderValue::from_static("Bearer  k1 "));
+        assert_eq!(ApiKeys::presented(&h), Some("k1"));
+        h.insert(AUTHORIZATION, HeaderValue::from_static("Basic abc"));
+        assert_eq!(ApiKeys::presented(&h), None);
+        h.insert("x-api-key", HeaderValue::from_static("k2"));
+        assert_eq!(ApiKeys::presented(&h), Some("k2"));
+    }
+}

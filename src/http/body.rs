@@ -1,0 +1,468 @@
+//! Request bodies: media type, size and JSON, each failure a [`Problem`] naming the member
+//! at fault by JSON pointer.
+//!
+//! Parsing runs in two passes over the (at most 64 KiB) body:
+//! 1. a syntax scan that tracks the pointer of every value, so that a literal `NaN`,
+//!    `Infinity` or `-Infinity` (which serde_json reports as a syntax error) or a number
+//!    beyond f64 becomes `422 out-of-range` at that member, a duplicate object member
+//!    (serde_json would silently keep the last) becomes `422 invalid-field`, and anything
+//!    else that is not JSON becomes `400 malformed-json`;
+//! 2. the typed parse (serde_path_to_error for the path): on JSON that is known to be
+//!    well-formed, every error is a shape error, `422 invalid-field` (or `out-of-range`
+//!    for an integer beyond its type);
+//! 3. serde's derived structs also accept a JSON array of their fields in order
+//!    (`"output": [1]` would be level 1); the API is objects only, so where the parsed
+//!    request re-serializes to an object the body must have had an object (checked only
+//!    when the body holds an array at all).
+//!
+//! The result comes with the request's canonical JSON (re-serialized: defaults filled in
+//! or dropped per the serde attributes), which the ETag is computed from.
+
+use std::cell::RefCell;
+use std::collections::BTreeSet;
+use std::fmt;
+
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::http::header::CONTENT_TYPE;
+use axum::http::{HeaderMap, StatusCode};
+use serde::de::{self, DeserializeOwned, DeserializeSeed, Deserializer, MapAccess, SeqAccess, Visitor};
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::http::problem::Problem;
+use crate::synth::pointer_token;
+
+/// Largest accepted request body.
+pub const MAX_BODY_BYTES: usize = 64 * 1024;
+
+/// `Content-Type` must be `application/json`; parameters are allowed, but a charset other
+/// than UTF-8 is not (JSON is UTF-8, RFC 8259 §8.1).
+pub fn check_content_type(headers: &HeaderMap) -> Result<(), Problem> {
+    let Some(value) = headers.get(CONTENT_TYPE) else {
+        return Err(Problem::unsupported_media_type("the request has no Content-Type; send `application/json`"));
+    };
+    let text = value.to_str().unwrap_or("");
+    let mut parts = text.split(';');
+    let essence = parts.next().unwrap_or("").trim();
+    if !essence.eq_ignore_ascii_case("application/json") {
+        return Err(Problem::unsupported_media_type(format!(
+            "Content-Type `{}` is not accepted; send `application/json`",
+            text.chars().take(100).collect::<String>()
+        )));
+    }
+    for param in parts {
+        let (name, value) = param.split_once('=').unwrap_or((param, ""));
+        let value = value.trim().trim_matches('"');
+        if name.trim().eq_ignore_ascii_case("charset") && !value.eq_ignore_ascii_case("utf-8") {
+            return Err(Problem::unsupported_media_type(format!("charset `{value}` is not accepted; JSON is UTF-8")));
+        }
+    }
+    Ok(())
+}
+
+/// The body of a JSON request: media type, size, then [`parse`].
+pub fn read_json<T: DeserializeOwned + Serialize>(
+    headers: &HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> Result<(T, Value), Problem> {
+    check_content_type(headers)?;
+    let bytes = match body {
+        Ok(b) => b,
+        Err(r) if r.status() == StatusCode::PAYLOAD_TOO_LARGE => return Err(Problem::body_too_large(MAX_BODY_BYTES)),
+        Err(r) => {
+            return Err(Problem::malformed_json(format!("the request body could not be read: {}", r.body_text())))
+        }
+    };
+    if bytes.len() > MAX_BODY_BYTES {
+        return Err(Problem::body_too_large(MAX_BODY_BYTES));
+    }
+    parse(&bytes)
+}
+
+/// Parses a request body into `T` and its canonical JSON; see the module documentation.
+pub fn parse<T: DeserializeOwned + Serialize>(bytes: &[u8]) -> Result<(T, Value), Problem> {
+    let has_arrays = scan(bytes)?;
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| shape_problem(&e))?;
+    let canonical = serde_json::to_value(&value)
+        .map_err(|e| Problem::invalid_field("", format!("the request cannot be represented: {e}")))?;
+    if has_arrays {
+        let original: Value = serde_json::from_slice(bytes).map_err(|e| Problem::malformed_json(e.to_string()))?;
+        objects_where_expected(&original, &canonical, &mut String::new())?;
+    }
+    Ok((value, canonical))
+}
+
+/// Pass 3: wherever `canonical` has an object, `original` must not have had an array.
+fn objects_where_expected(original: &Value, canonical: &Value, pointer: &mut String) -> Result<(), Problem> {
+    match (original, canonical) {
+        (Value::Array(_), Value::Object(_)) => {
+            Err(Problem::invalid_field(pointer.clone(), "invalid type: array, expected an object"))
+        }
+        (Value::Object(o), Value::Object(c)) => {
+            for (key, value) in o {
+                if let Some(canonical) = c.get(key) {
+                    let len = pointer.len();
+                    pointer.push('/');
+                    pointer.push_str(&pointer_token(key));
+                    objects_where_expected(value, canonical, pointer)?;
+                    pointer.truncate(len);
+                }
+            }
+            Ok(())
+        }
+        (Value::Array(o), Value::Array(c)) => {
+            for (i, (value, canonical)) in o.iter().zip(c).enumerate() {
+                let len = pointer.len();
+                pointer.push_str(&format!("/{i}"));
+                objects_where_expected(value, canonical, pointer)?;
+                pointer.truncate(len);
+            }
+            Ok(())
+        }
+        _ => Ok(()),
+    }
+}
+
+/// serde_json's message without its " at line L column C" suffix.
+fn message(e: &serde_json::Error) -> String {
+    let text = e.to_string();
+    match text.rfind(" at line ") {
+        Some(i) if e.line() > 0 => text[..i].to_string(),
+        _ => text,
+    }
+}
+
+/// The name between the first pair of backticks after `prefix`, e.g. the field of
+/// "unknown field `x`, expected …".
+fn quoted_after<'a>(text: &'a str, prefix: &str) -> Option<&'a str> {
+    let rest = text.strip_prefix(prefix)?.strip_prefix('`')?;
+    rest.split('`').next()
+}
+
+fn shape_problem(e: &serde_path_to_error::Error<serde_json::Error>) -> Problem {
+    let mut pointer = path_pointer(e.path());
+    let msg = message(e.inner());
+    // An internally tagged enum buffers its content, so the path stops at the object: name the member.
+    for prefix in ["unknown field ", "missing field ", "duplicate field "] {
+        if let Some(field) = quoted_after(&msg, prefix) {
+            let token = format!("/{}", pointer_token(field));
+            if !pointer.ends_with(&token) {
+                pointer.push_str(&token);
+            }
+        }
+    }
+    if msg.starts_with("invalid value: integer") {
+        Problem::out_of_range(pointer, msg)
+    } else {
+        Problem::invalid_field(pointer, msg)
+    }
+}
+
+/// A serde_path_to_error path as a JSON pointer.
+pub fn path_pointer(path: &serde_path_to_error::Path) -> String {
+    use serde_path_to_error::Segment;
+    let mut pointer = String::new();
+    for segment in path.iter() {
+        match segment {
+            Segment::Map { key } => {
+                pointer.push('/');
+                pointer.push_str(&pointer_token(key));
+            }
+            Segment::Seq { index } => {
+                pointer.push('/');
+                pointer.push_str(&index.to_string());
+            }
+            Segment::Enum { variant } => {
+                pointer.push('/');
+                pointer.push_str(&pointer_token(variant));
+            }
+            Segment::Unknown => {}
+        }
+    }
+    pointer
+}
+
+/// Byte offset of serde_json's (1-based line, 1-based byte column), clamped to the input.
+fn offset_of(bytes: &[u8], line: usize, column: usize) -> usize {
+    let mut start = 0;
+    if line > 1 {
+        let mut seen = 1;
+        for (i, &b) in bytes.iter().enumerate() {
+            if b == b'\n' {
+                seen += 1;
+                if seen == line {
+                    start = i + 1;
+                    break;
+                }
+            }
+        }
+    }
+    (start + column.saturating_sub(1)).min(bytes.len())
+}
+
+/// The non-finite literal (`NaN`, `Infinity`, `-Infinity`, `+Infinity`) that the token
+/// around `offset` spells, if it is one.
+fn non_finite_token(bytes: &[u8], offset: usize) -> Option<&str> {
+    let is_delim = |b: u8| b" \t\r\n:,[]{}\"".contains(&b);
+    let mut start = offset.min(bytes.len());
+    while start > 0 && !is_delim(bytes[start - 1]) {
+        start -= 1;
+    }
+    let end = bytes[start..].iter().position(|&b| is_delim(b)).map_or(bytes.len(), |n| start + n);
+    let token = std::str::from_utf8(&bytes[start..end]).ok()?;
+    ["NaN", "-NaN", "Infinity", "-Infinity", "+Infinity"].contains(&token).then_some(token)
+}
+
+/// Where the syntax scan failed, and why, when it was not plain bad syntax.
+#[derive(Default)]
+struct ScanState {
+    /// Pointer of the innermost value whose parse failed.
+    failed_at: Option<String>,
+    /// Pointer of a member that repeats a name in its object.
+    duplicate: Option<String>,
+    /// Whether the body holds an array anywhere.
+    arrays: bool,
+}
+
+struct Scan<'s> {
+    pointer: String,
+    state: &'s RefCell<ScanState>,
+}
+
+impl<'de> DeserializeSeed<'de> for Scan<'_> {
+    type Value = ();
+    fn deserialize<D: Deserializer<'de>>(self, d: D) -> Result<(), D::Error> {
+        let state = self.state;
+        let pointer = self.pointer.clone();
+        d.deserialize_any(self).inspect_err(|_| {
+            let mut s = state.borrow_mut();
+            if s.failed_at.is_none() {
+                s.failed_at = Some(pointer);
+            }
+        })
+    }
+}
+
+impl<'de> Visitor<'de> for Scan<'_> {
+    type Value = ();
+
+    fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        f.write_str("a JSON value")
+    }
+    fn visit_bool<E>(self, _: bool) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_i64<E>(self, _: i64) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_u64<E>(self, _: u64) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_f64<E>(self, _: f64) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_str<E>(self, _: &str) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_unit<E>(self) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_none<E>(self) -> Result<(), E> {
+        Ok(())
+    }
+    fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<(), A::Error> {
+        self.state.borrow_mut().arrays = true;
+        let mut index = 0usize;
+        while seq.next_element_seed(Scan { pointer: format!("{}/{index}", self.pointer), state: self.state })?.is_some()
+        {
+            index += 1;
+        }
+        Ok(())
+    }
+    fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<(), A::Error> {
+        let mut seen = BTreeSet::new();
+        while let Some(key) = map.next_key::<String>()? {
+            let pointer = format!("{}/{}", self.pointer, pointer_token(&key));
+            if !seen.insert(key) {
+                self.state.borrow_mut().duplicate = Some(pointer);
+                return Err(de::Error::custom("duplicate member"));
+            }
+            map.next_value_seed(Scan { pointer, state: self.state })?;
+        }
+        Ok(())
+    }
+}
+
+/// Pass 1: is the body one well-formed JSON value with finite numbers and unique names?
+/// Returns whether it holds an array.
+fn scan(bytes: &[u8]) -> Result<bool, Problem> {
+    let state = RefCell::new(ScanState::default());
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let result = Scan { pointer: String::new(), state: &state }.deserialize(&mut de).and_then(|()| de.end());
+    let state = state.into_inner();
+    let Err(e) = result else { return Ok(state.arrays) };
+    if let Some(pointer) = state.duplicate {
+        let name = pointer.rsplit('/').next().unwrap_or("").replace("~1", "/").replace("~0", "~");
+        return Err(Problem::invalid_field(pointer, format!("member `{name}` appears more than once in its object")));
+    }
+    let pointer = state.failed_at.unwrap_or_default();
+    let msg = message(&e);
+    if let Some(token) = non_finite_token(bytes, offset_of(bytes, e.line(), e.column())) {
+        return Err(Problem::out_of_range(pointer, format!("`{token}` is not a number: values must be finite")));
+    }
+    if msg == "number out of range" {
+        return Err(Problem::out_of_range(pointer, "the number is too large for a 64-bit float"));
+    }
+    Err(Problem::malformed_json(if e.line() > 0 {
+        format!("{msg} at line {} column {}", e.line(), e.column())
+    } else {
+        msg
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::{SynthesizeRequest, TransferRequest};
+    use axum::http::HeaderValue;
+
+    fn synth(body: &str) -> Result<SynthesizeRequest, Problem> {
+        parse(body.as_bytes()).map(|(r, _)| r)
+    }
+
+    fn refused(body: &str) -> (u16, String, Option<String>) {
+        let p = synth(body).expect_err(body);
+        (p.status.as_u16(), p.kind.to_string(), p.pointer)
+    }
+
+    #[test]
+    fn well_formed_requests_parse() {
+        assert_eq!(synth("{}").unwrap(), SynthesizeRequest::default());
+        assert_eq!(synth(" {\"base\" : \"S001\"}\n").unwrap().base, "S001");
+    }
+
+    #[test]
+    fn bad_syntax_is_400_with_the_position() {
+        for body in ["", "{", r#"{"base": "x"} x"#, r#"{"base": 'x'}"#, "{\"base\": \"average\",}", "\u{feff}{}"] {
+            let p = synth(body).expect_err(body);
+            assert_eq!(p.status, StatusCode::BAD_REQUEST, "{body}: {p:?}");
+            assert_eq!(p.kind, "malformed-json");
+            assert_eq!(p.pointer, None);
+        }
+        let p = synth("{\n  \"base\": x}").unwrap_err();
+        assert!(p.detail.contains("line 2 column 11"), "{}", p.detail);
+    }
+
+    #[test]
+    fn non_finite_literals_are_out_of_range_at_their_member() {
+        for (body, pointer) in [
+            (
+                r#"{"features": {"nose": {"measurements": {"nose_width": NaN}}}}"#,
+                "/features/nose/measurements/nose_width",
+            ),
+            (
+                r#"{"features": {"nose": {"measurements": {"nose_width": -Infinity}}}}"#,
+                "/features/nose/measurements/nose_width",
+            ),
+            (
+                r#"{"features": {"nose": {"measurements": {"nose_width": Infinity }}}}"#,
+                "/features/nose/measurements/nose_width",
+            ),
+            ("{\"features\": {\"a/b\": {\"caricature\":\n NaN}}}", "/features/a~1b/caricature"),
+            (r#"{"random": {"seed": 1, "features": ["eyes", NaN]}}"#, "/random/features/1"),
+            (
+                r#"{"features": {"nose": {"measurements": {"nose_width": 1e999}}}}"#,
+                "/features/nose/measurements/nose_width",
+            ),
+            ("NaN", ""),
+        ] {
+            assert_eq!(refused(body), (422, "out-of-range".into(), Some(pointer.into())), "{body}");
+        }
+        // A word that merely starts like one is still bad syntax.
+        assert_eq!(refused(r#"{"features": {"nose": {"caricature": Nope}}}"#).0, 400);
+    }
+
+    #[test]
+    fn shape_errors_are_422_invalid_field_at_the_member() {
+        for (body, pointer) in [
+            (r#"{"bsae": "average"}"#, "/bsae"),
+            (r#"{"features": {"nose": {"measurments": {}}}}"#, "/features/nose/measurments"),
+            (r#"{"features": {"nose": {"caricature": "x"}}}"#, "/features/nose/caricature"),
+            (r#"{"output": {"texture": {"format": "gif"}}}"#, "/output/texture/format"),
+            (r#"{"output": {"texture": {"format": "jpeg", "qualty": 3}}}"#, "/output/texture/qualty"),
+            (r#"{"output": {"texture": {"quality": 3}}}"#, "/output/texture/format"),
+            (r#"{"random": {"seed": 1.5}}"#, "/random/seed"),
+            (r#"{"random": {}}"#, "/random/seed"),
+            (r#"{"base": 1}"#, "/base"),
+            (r#"{"base": null}"#, "/base"),
+            (
+                r#"{"features": {"nose": {"measurements": {"nose_width": 1, "nose_width": 2}}}}"#,
+                "/features/nose/measurements/nose_width",
+            ),
+            (r#"{"base": "S001", "base": "S002"}"#, "/base"),
+            (r#"[]"#, ""),
+            (r#"["S001"]"#, ""),
+            (r#""average""#, ""),
+            (r#"{"output": [1]}"#, "/output"),
+            (r#"{"output": {"texture": ["png"]}}"#, "/output/texture"),
+            (r#"{"features": {"nose": []}}"#, "/features/nose"),
+            (r#"{"random": [5]}"#, "/random"),
+        ] {
+            assert_eq!(refused(body), (422, "invalid-field".into(), Some(pointer.into())), "{body}");
+        }
+        assert_eq!(
+            refused(r#"{"output": {"level": 300}}"#),
+            (422, "out-of-range".into(), Some("/output/level".into()))
+        );
+        assert_eq!(refused(r#"{"output": {"level": -1}}"#), (422, "out-of-range".into(), Some("/output/level".into())));
+    }
+
+    #[test]
+    fn transfer_errors_point_into_the_list() {
+        let p = parse::<TransferRequest>(br#"{"features": [{"feature": "nose", "from": {}, "mode": 3}]}"#).unwrap_err();
+        assert_eq!((p.status.as_u16(), p.pointer.as_deref()), (422, Some("/features/0/mode")));
+        let p =
+            parse::<TransferRequest>(br#"{"features": [{"feature": "nose", "from": {}}, {"fro": 1}]}"#).unwrap_err();
+        assert_eq!(p.pointer.as_deref(), Some("/features/1/fro"));
+        let p = parse::<TransferRequest>(b"{}").unwrap_err();
+        assert_eq!((p.kind, p.pointer.as_deref()), ("invalid-field", Some("/features")));
+        let p = parse::<TransferRequest>(br#"{"features": [{"feature": "nose", "from": ["S001"]}]}"#).unwrap_err();
+        assert_eq!(p.pointer.as_deref(), Some("/features/0/from"));
+        let (r, canonical) =
+            parse::<TransferRequest>(br#"{"features": [{"feature": "nose", "from": {"example": "S001"}}]}"#).unwrap();
+        assert_eq!(r.features[0].from.example.as_deref(), Some("S001"));
+        assert_eq!(canonical["features"][0]["mode"], "measurements");
+        assert_eq!(canonical["output"]["level"], 2);
+    }
+
+    #[test]
+    fn content_types() {
+        let mut h = HeaderMap::new();
+        assert_eq!(check_content_type(&h).unwrap_err().status, StatusCode::UNSUPPORTED_MEDIA_TYPE);
+        for ok in [
+            "application/json",
+            "Application/JSON",
+            "application/json; charset=utf-8",
+            "application/json;charset=\"UTF-8\"",
+        ] {
+            h.insert(CONTENT_TYPE, HeaderValue::from_static(ok));
+            assert!(check_content_type(&h).is_ok(), "{ok}");
+        }
+        for bad in
+            ["text/plain", "application/jsonx", "application/x-www-form-urlencoded", "application/json; charset=latin1"]
+        {
+            h.insert(CONTENT_TYPE, HeaderValue::from_static(bad));
+            assert_eq!(check_content_type(&h).unwrap_err().status, StatusCode::UNSUPPORTED_MEDIA_TYPE, "{bad}");
+        }
+    }
+
+    #[test]
+    fn offsets_count_lines_and_bytes() {
+        let text = b"ab\ncd\nef";
+        assert_eq!(offset_of(text, 1, 2), 1);
+        assert_eq!(offset_of(text, 3, 1), 6);
+        assert_eq!(offset_of(text, 9, 9), text.len());
+    }
+}

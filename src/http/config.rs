@@ -1,0 +1,155 @@
+//! `facesynth serve` options: flags, each also read from its `FACESYNTH_*` variable.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use axum::http::HeaderValue;
+
+use crate::http::auth::ApiKeys;
+
+/// Log line format.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LogFormat {
+    #[default]
+    Text,
+    Json,
+}
+
+/// `facesynth serve` options.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ServeArgs {
+    /// Model bundle to serve [default: models/default.facesynth, built first when missing].
+    #[arg(long, env = "FACESYNTH_BUNDLE")]
+    pub bundle: Option<PathBuf>,
+    /// Address to listen on; port 0 takes a free port (the "listening on" log line names it).
+    #[arg(long, env = "FACESYNTH_ADDR", default_value = "127.0.0.1:8080")]
+    pub addr: String,
+    /// Synthesis requests served at once; more are refused with 503 [default: 2 × cores].
+    #[arg(long, env = "FACESYNTH_MAX_CONCURRENCY")]
+    pub max_concurrency: Option<usize>,
+    /// Threads of the synthesis pool [default: cores].
+    #[arg(long, env = "FACESYNTH_WORKERS")]
+    pub workers: Option<usize>,
+    /// Longest a request may take before it is answered 504.
+    #[arg(long, env = "FACESYNTH_REQUEST_TIMEOUT_MS", default_value_t = 10_000)]
+    pub request_timeout_ms: u64,
+    /// File of API keys (one per line, `#` comments); when given, `/v1/*` needs one.
+    #[arg(long, env = "FACESYNTH_API_KEYS_FILE")]
+    pub api_keys_file: Option<PathBuf>,
+    /// Origins allowed by CORS, comma-separated, or `*` for any; none by default.
+    #[arg(long, env = "FACESYNTH_CORS_ORIGINS", value_delimiter = ',')]
+    pub cors_origins: Vec<String>,
+    /// Log format (lines on stderr; the level is set with RUST_LOG, default info).
+    #[arg(long, env = "FACESYNTH_LOG", value_enum, default_value_t = LogFormat::Text)]
+    pub log: LogFormat,
+}
+
+/// Which cross-origin callers may read the responses.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum Cors {
+    /// No CORS headers at all.
+    #[default]
+    Off,
+    Any,
+    Origins(Vec<HeaderValue>),
+}
+
+/// The service's settings (everything but where to listen and what to serve).
+#[derive(Debug, Clone)]
+pub struct Config {
+    pub max_concurrency: usize,
+    pub workers: usize,
+    pub request_timeout: Duration,
+    pub api_keys: Option<ApiKeys>,
+    pub cors: Cors,
+}
+
+pub fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            max_concurrency: 2 * cores(),
+            workers: cores(),
+            request_timeout: Duration::from_millis(10_000),
+            api_keys: None,
+            cors: Cors::Off,
+        }
+    }
+}
+
+impl Cors {
+    pub fn parse(origins: &[String]) -> anyhow::Result<Cors> {
+        let origins: Vec<&str> = origins.iter().map(|o| o.trim()).filter(|o| !o.is_empty()).collect();
+        if origins.is_empty() {
+            return Ok(Cors::Off);
+        }
+        if origins.contains(&"*") {
+            return Ok(Cors::Any);
+        }
+        let values = origins
+            .iter()
+            .map(|o| {
+                if !(o.starts_with("http://") || o.starts_with("https://")) || o.ends_with('/') {
+                    anyhow::bail!("CORS origin `{o}` is not an origin like https://example.org (scheme, host, port)");
+                }
+                HeaderValue::from_str(o).with_context(|| format!("CORS origin `{o}`"))
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        Ok(Cors::Origins(values))
+    }
+}
+
+impl Config {
+    pub fn from_args(args: &ServeArgs) -> anyhow::Result<Config> {
+        let defaults = Config::default();
+        let positive = |v: Option<usize>, default: usize, name: &str| match v {
+            Some(0) => Err(anyhow::anyhow!("{name} must be at least 1")),
+            Some(n) => Ok(n),
+            None => Ok(default),
+        };
+        if args.request_timeout_ms == 0 {
+            anyhow::bail!("FACESYNTH_REQUEST_TIMEOUT_MS must be at least 1");
+        }
+        Ok(Config {
+            max_concurrency: positive(args.max_concurrency, defaults.max_concurrency, "FACESYNTH_MAX_CONCURRENCY")?,
+            workers: positive(args.workers, defaults.workers, "FACESYNTH_WORKERS")?,
+            request_timeout: Duration::from_millis(args.request_timeout_ms),
+            api_keys: args.api_keys_file.as_deref().map(ApiKeys::load).transpose()?,
+            cors: Cors::parse(&args.cors_origins)?,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        serve: ServeArgs,
+    }
+
+    #[test]
+    fn flags_defaults_and_cors() {
+        let cli =
+            Cli::try_parse_from(["x", "--addr", "127.0.0.1:0", "--cors-origins", "http://a.test,https://b.test:8443"])
+                .unwrap();
+        assert_eq!(cli.serve.addr, "127.0.0.1:0");
+        let config = Config::from_args(&cli.serve).unwrap();
+        assert_eq!(config.workers, cores());
+        assert_eq!(config.max_concurrency, 2 * cores());
+        assert_eq!(config.request_timeout, Duration::from_secs(10));
+        assert!(matches!(config.cors, Cors::Origins(ref o) if o.len() == 2));
+        assert_eq!(Cors::parse(&["*".into()]).unwrap(), Cors::Any);
+        assert_eq!(Cors::parse(&["".into()]).unwrap(), Cors::Off);
+        assert!(Cors::parse(&["a.test".into()]).is_err());
+        let cli = Cli::try_parse_from(["x", "--workers", "0"]).unwrap();
+        assert!(Config::from_args(&cli.serve).is_err());
+    }
+}

@@ -1,0 +1,284 @@
+//! The route handlers: parse, validate, run the core on the worker pool, encode.
+
+use std::sync::Arc;
+
+use axum::body::{Body, Bytes};
+use axum::extract::rejection::{BytesRejection, PathRejection};
+use axum::extract::{Path, State};
+use axum::http::header::{CACHE_CONTROL, CONTENT_DISPOSITION, CONTENT_TYPE, ETAG, IF_NONE_MATCH};
+use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, Uri};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+use tracing::{error, Span};
+
+use crate::http::body::read_json;
+use crate::http::problem::Problem;
+use crate::http::render::{self, Failure, Job};
+use crate::http::{metrics, AppState};
+use crate::synth::{Model, OutputOptions, SynthesizeRequest, TextureOutput, TransferRequest};
+
+pub const GLB_TYPE: &str = "model/gltf-binary";
+pub const JSON_TYPE: &str = "application/json";
+/// A .glb is a pure function of its ETag (program version, bundle id, canonical request).
+pub const IMMUTABLE: &str = "public, max-age=31536000, immutable";
+/// JSON descriptions of the bundle live at fixed URLs: revalidate with the ETag.
+pub const REVALIDATE: &str = "no-cache";
+pub const OPENAPI_YAML: &str = include_str!("../../openapi.yaml");
+
+/// A strong entity tag from a cache key (quoted; the key reduced to a hash if it holds
+/// characters an entity tag cannot).
+pub fn entity_tag(key: &str) -> HeaderValue {
+    let safe = !key.is_empty() && key.bytes().all(|b| b.is_ascii_alphanumeric() || b"-_.:+".contains(&b));
+    let key = if safe { key.to_string() } else { blake3::hash(key.as_bytes()).to_hex().to_string() };
+    HeaderValue::from_str(&format!("\"{key}\"")).unwrap_or_else(|_| HeaderValue::from_static("\"invalid\""))
+}
+
+/// Whether `If-None-Match` matches `etag` (weak comparison, RFC 9110 §13.1.2).
+pub fn not_modified(headers: &HeaderMap, etag: &HeaderValue) -> bool {
+    let etag = etag.as_bytes();
+    headers.get_all(IF_NONE_MATCH).iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(',')).any(|tag| {
+        let tag = tag.trim();
+        tag == "*" || tag.strip_prefix("W/").unwrap_or(tag).as_bytes() == etag
+    })
+}
+
+fn json_response<T: Serialize>(status: StatusCode, value: &T) -> Response {
+    match serde_json::to_vec(value) {
+        Ok(body) => (status, [(CONTENT_TYPE, JSON_TYPE)], body).into_response(),
+        Err(e) => {
+            error!("serializing a response: {e}");
+            Problem::internal().into_response()
+        }
+    }
+}
+
+/// The JSON body of a GET with its validator: 304 when the client has it.
+fn cached_json(headers: &HeaderMap, etag: HeaderValue, body: Bytes) -> Response {
+    if not_modified(headers, &etag) {
+        return (StatusCode::NOT_MODIFIED, [(ETAG, etag), (CACHE_CONTROL, HeaderValue::from_static(REVALIDATE))])
+            .into_response();
+    }
+    (
+        [
+            (CONTENT_TYPE, HeaderValue::from_static(JSON_TYPE)),
+            (ETAG, etag),
+            (CACHE_CONTROL, HeaderValue::from_static(REVALIDATE)),
+        ],
+        body,
+    )
+        .into_response()
+}
+
+/// Output options the core would only clamp: refused here instead.
+fn check_output(output: &OutputOptions, pointer: &str) -> Result<(), Problem> {
+    if let TextureOutput::Jpeg { quality } = output.texture {
+        if !(1..=100).contains(&quality) {
+            return Err(Problem::out_of_range(
+                format!("{pointer}/texture/quality"),
+                format!("JPEG quality {quality} is outside 1–100"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+pub async fn synthesize(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> Response {
+    let (request, canonical): (SynthesizeRequest, _) = match read_json(&headers, body) {
+        Ok(r) => r,
+        Err(p) => return p.into_response(),
+    };
+    if let Err(p) = check_output(&request.output, "/output") {
+        return p.into_response();
+    }
+    produce(state, &headers, serde_json::json!({ "synthesize": canonical }), Job::Synthesize(request)).await
+}
+
+pub async fn transfer(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+) -> Response {
+    let (request, canonical): (TransferRequest, _) = match read_json(&headers, body) {
+        Ok(r) => r,
+        Err(p) => return p.into_response(),
+    };
+    if let Err(p) = check_output(&request.output, "/output") {
+        return p.into_response();
+    }
+    produce(state, &headers, serde_json::json!({ "transfer": canonical }), Job::Transfer(request)).await
+}
+
+/// ETag check, concurrency slot, the job on the pool, the .glb response. `tagged` is the
+/// canonical request under its kind (`{"synthesize": …}`), as the provenance records it.
+async fn produce(state: AppState, headers: &HeaderMap, tagged: serde_json::Value, job: Job) -> Response {
+    let Some(model) = state.model() else { return Problem::not_ready().into_response() };
+    let etag = entity_tag(&model.cache_key(&tagged));
+    if not_modified(headers, &etag) {
+        return (StatusCode::NOT_MODIFIED, [(ETAG, etag), (CACHE_CONTROL, HeaderValue::from_static(IMMUTABLE))])
+            .into_response();
+    }
+    let Some(permit) = state.pool().try_permit() else {
+        state.metrics().overload_rejections.inc();
+        return Problem::overloaded().into_response();
+    };
+    let span = Span::current();
+    let worker_state = state.clone();
+    let done = state.pool().run(permit, move || {
+        let _entered = span.enter();
+        let metrics = worker_state.metrics();
+        metrics.jobs_in_flight.inc();
+        let _in_flight = scopeguard(|| {
+            metrics.jobs_in_flight.dec();
+        });
+        render::run(&model, &job, metrics)
+    });
+    match done.await {
+        Ok(Ok(Ok(glb))) => glb_response(etag, glb),
+        Ok(Ok(Err(Failure::Request(e)))) => Problem::from(e).into_response(),
+        Ok(Ok(Err(Failure::Internal(message)))) => {
+            error!("{message}");
+            Problem::internal().into_response()
+        }
+        Ok(Err(panic)) => {
+            error!(panic = %panic, "the synthesis job panicked");
+            Problem::internal().into_response()
+        }
+        Err(_) => {
+            error!("the synthesis job ended without an answer");
+            Problem::internal().into_response()
+        }
+    }
+}
+
+/// Runs `f` when dropped (also while unwinding).
+fn scopeguard<F: FnOnce()>(f: F) -> impl Drop {
+    struct Guard<F: FnOnce()>(Option<F>);
+    impl<F: FnOnce()> Drop for Guard<F> {
+        fn drop(&mut self) {
+            if let Some(f) = self.0.take() {
+                f();
+            }
+        }
+    }
+    Guard(Some(f))
+}
+
+fn glb_response(etag: HeaderValue, glb: Vec<u8>) -> Response {
+    let tag = etag.to_str().unwrap_or("").trim_matches('"');
+    let stem: String = tag.chars().take(12).collect();
+    let disposition = HeaderValue::from_str(&format!("inline; filename=\"face-{stem}.glb\""))
+        .unwrap_or_else(|_| HeaderValue::from_static("inline; filename=\"face.glb\""));
+    (
+        [
+            (CONTENT_TYPE, HeaderValue::from_static(GLB_TYPE)),
+            (ETAG, etag),
+            (CACHE_CONTROL, HeaderValue::from_static(IMMUTABLE)),
+            (CONTENT_DISPOSITION, disposition),
+        ],
+        Body::from(glb),
+    )
+        .into_response()
+}
+
+pub async fn model_description(State(state): State<AppState>, headers: HeaderMap) -> Response {
+    let Some(model) = state.model() else { return Problem::not_ready().into_response() };
+    let (body, etag) = state.model_json(&model);
+    cached_json(&headers, etag, body)
+}
+
+pub async fn example(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    id: Result<Path<String>, PathRejection>,
+) -> Response {
+    let Ok(Path(id)) = id else { return Problem::not_found("no such example").into_response() };
+    let Some(model) = state.model() else { return Problem::not_ready().into_response() };
+    let Some(value) = model.example(&id) else {
+        let shown: String = id.chars().take(64).collect();
+        return Problem::not_found(format!("no example `{shown}`; GET /v1/model lists the example ids"))
+            .into_response();
+    };
+    let etag = entity_tag(&model.cache_key(&serde_json::json!({ "example": id })));
+    match serde_json::to_vec(&value) {
+        Ok(body) => cached_json(&headers, etag, Bytes::from(body)),
+        Err(e) => {
+            error!("serializing example {id}: {e}");
+            Problem::internal().into_response()
+        }
+    }
+}
+
+pub async fn healthz() -> Response {
+    json_response(StatusCode::OK, &serde_json::json!({ "status": "ok" }))
+}
+
+pub async fn readyz(State(state): State<AppState>) -> Response {
+    match state.model() {
+        Some(model) => {
+            json_response(StatusCode::OK, &serde_json::json!({ "status": "ready", "bundle": model.bundle_id() }))
+        }
+        None => Problem::not_ready().into_response(),
+    }
+}
+
+pub async fn metrics_text(State(state): State<AppState>) -> Response {
+    ([(CONTENT_TYPE, metrics::CONTENT_TYPE)], state.metrics().encode()).into_response()
+}
+
+pub async fn openapi() -> Response {
+    ([(CONTENT_TYPE, "application/yaml"), (CACHE_CONTROL, REVALIDATE)], OPENAPI_YAML).into_response()
+}
+
+pub async fn not_found(uri: Uri) -> Response {
+    let path: String = uri.path().chars().take(200).collect();
+    Problem::not_found(format!("no route {path}; GET /openapi.yaml lists the routes")).into_response()
+}
+
+pub async fn method_not_allowed(method: Method, uri: Uri) -> Response {
+    let path: String = uri.path().chars().take(200).collect();
+    Problem::method_not_allowed(format!("{method} is not allowed on {path}; the Allow header lists the methods"))
+        .into_response()
+}
+
+/// `GET /v1/model`'s body and ETag, serialized once per model.
+pub(crate) fn describe(model: &Arc<Model>) -> (Bytes, HeaderValue) {
+    let body = serde_json::to_vec(model.description()).unwrap_or_else(|e| {
+        error!("serializing the model description: {e}");
+        b"{}".to_vec()
+    });
+    (Bytes::from(body), entity_tag(&model.cache_key(&serde_json::json!({ "route": "/v1/model" }))))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn entity_tags_and_if_none_match() {
+        let tag = entity_tag("abc123");
+        assert_eq!(tag, "\"abc123\"");
+        assert_eq!(entity_tag("a b\"").len(), 66);
+        let mut h = HeaderMap::new();
+        assert!(!not_modified(&h, &tag));
+        h.insert(IF_NONE_MATCH, HeaderValue::from_static("\"x\", W/\"abc123\""));
+        assert!(not_modified(&h, &tag));
+        h.insert(IF_NONE_MATCH, HeaderValue::from_static("\"abc12\""));
+        assert!(!not_modified(&h, &tag));
+        h.insert(IF_NONE_MATCH, HeaderValue::from_static("*"));
+        assert!(not_modified(&h, &tag));
+    }
+
+    #[test]
+    fn jpeg_quality_outside_1_to_100_is_refused() {
+        let mut o = OutputOptions::default();
+        assert!(check_output(&o, "/output").is_ok());
+        o.texture = TextureOutput::Jpeg { quality: 0 };
+        assert_eq!(check_output(&o, "/output").unwrap_err().pointer.as_deref(), Some("/output/texture/quality"));
+        o.texture = TextureOutput::Jpeg { quality: 100 };
+        assert!(check_output(&o, "/output").is_ok());
+    }
+}

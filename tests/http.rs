@@ -1,0 +1,1319 @@
+//! The HTTP service over real TCP: `facesynth serve` started as a process on an ephemeral
+//! port (one per test, each with its own settings) on a small bundle built once by the
+//! CLI, checked against openapi.yaml and the issue's cases.
+//!
+//! Needs `python3` with PyYAML and jsonschema (openapi.yaml → JSON, schema validation,
+//! `openapi_spec_validator` when present) and `node` (the Khronos glTF-Validator in
+//! tools/gltf-validator, installed with `npm ci` when missing).
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc;
+use std::sync::{Arc, Barrier, Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+use facesynth::synth::Model;
+use reqwest::blocking::{Client, Response};
+use reqwest::StatusCode;
+use serde_json::{json, Value};
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+const EXE: &str = env!("CARGO_BIN_EXE_facesynth");
+
+// ---------------------------------------------------------------------------------------
+// Fixtures
+
+/// The small bundle: 24 subjects, seed 5, built once per test run (or
+/// `FACESYNTH_TEST_BUNDLE` to reuse one while iterating).
+fn bundle() -> &'static Path {
+    static BUNDLE: OnceLock<PathBuf> = OnceLock::new();
+    BUNDLE.get_or_init(|| {
+        if let Some(path) = std::env::var_os("FACESYNTH_TEST_BUNDLE") {
+            return PathBuf::from(path);
+        }
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("http-tests");
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("small.facesynth");
+        let out = Command::new(EXE)
+            .current_dir(ROOT)
+            .args(["build", "--count", "24", "--seed", "5", "--out", path.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "facesynth build: {}", String::from_utf8_lossy(&out.stderr));
+        path
+    })
+}
+
+fn model() -> &'static Model {
+    static MODEL: OnceLock<Model> = OnceLock::new();
+    MODEL.get_or_init(|| Model::open(bundle()).unwrap())
+}
+
+const SERVICE_VARS: [&str; 9] = [
+    "FACESYNTH_BUNDLE",
+    "FACESYNTH_ADDR",
+    "FACESYNTH_MAX_CONCURRENCY",
+    "FACESYNTH_WORKERS",
+    "FACESYNTH_REQUEST_TIMEOUT_MS",
+    "FACESYNTH_API_KEYS_FILE",
+    "FACESYNTH_CORS_ORIGINS",
+    "FACESYNTH_LOG",
+    "RUST_LOG",
+];
+
+/// A `facesynth serve` process; killed when dropped.
+struct Server {
+    child: Child,
+    base: String,
+    log: Arc<Mutex<Vec<String>>>,
+}
+
+impl Server {
+    /// Starts a server on `bundle` with these environment variables and waits for /readyz.
+    fn start(env: &[(&str, &str)]) -> Server {
+        let server = Server::spawn(bundle(), env).unwrap_or_else(|(status, log)| {
+            panic!("the server exited ({status:?}) before listening:\n{}", log.join("\n"))
+        });
+        server.wait_ready();
+        server
+    }
+
+    /// Spawns a server; `Err((exit status, log))` when it stops before listening.
+    #[allow(clippy::type_complexity)]
+    fn spawn(bundle: &Path, env: &[(&str, &str)]) -> Result<Server, (Option<ExitStatus>, Vec<String>)> {
+        let mut cmd = Command::new(EXE);
+        cmd.current_dir(ROOT)
+            .args(["serve", "--bundle", bundle.to_str().unwrap(), "--addr", "127.0.0.1:0"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        for var in SERVICE_VARS {
+            cmd.env_remove(var);
+        }
+        cmd.env("RUST_LOG", "info");
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let mut child = cmd.spawn().unwrap();
+        let stderr = child.stderr.take().unwrap();
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let (tx, rx) = mpsc::channel();
+        let lines = log.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines() {
+                let Ok(line) = line else { break };
+                if let Some(i) = line.find("listening on http://") {
+                    let url: String = line[i + "listening on ".len()..]
+                        .chars()
+                        .take_while(|c| c.is_ascii_alphanumeric() || ":/.[]".contains(*c))
+                        .collect();
+                    let _ = tx.send(url);
+                }
+                lines.lock().unwrap().push(line);
+            }
+        });
+        match rx.recv_timeout(Duration::from_secs(60)) {
+            Ok(base) => Ok(Server { child, base, log }),
+            Err(_) => {
+                let status = wait_for_exit(&mut child, Duration::from_secs(5));
+                if status.is_none() {
+                    let _ = child.kill();
+                }
+                std::thread::sleep(Duration::from_millis(100));
+                let lines = log.lock().unwrap().clone();
+                Err((status, lines))
+            }
+        }
+    }
+
+    fn wait_ready(&self) {
+        let started = Instant::now();
+        let client = client();
+        loop {
+            if let Ok(r) = client.get(self.url("/readyz")).send() {
+                if r.status() == StatusCode::OK {
+                    return;
+                }
+            }
+            assert!(started.elapsed() < Duration::from_secs(60), "not ready after 60 s:\n{}", self.logs().join("\n"));
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    fn addr(&self) -> String {
+        self.base.trim_start_matches("http://").to_string()
+    }
+
+    fn logs(&self) -> Vec<String> {
+        self.log.lock().unwrap().clone()
+    }
+
+    fn signal(&self, name: &str) {
+        let ok = Command::new("kill").args([&format!("-{name}"), &self.child.id().to_string()]).status().unwrap();
+        assert!(ok.success());
+    }
+
+    fn wait_exit(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        wait_for_exit(&mut self.child, timeout)
+    }
+
+    fn post(&self, path: &str, body: &Value) -> Response {
+        client().post(self.url(path)).header("content-type", "application/json").body(body.to_string()).send().unwrap()
+    }
+
+    fn synthesize(&self, body: &Value) -> Vec<u8> {
+        let r = self.post("/v1/synthesize", body);
+        assert_eq!(r.status(), 200, "{body}: {}", r.text().unwrap_or_default());
+        r.bytes().unwrap().to_vec()
+    }
+
+    fn get(&self, path: &str) -> Response {
+        client().get(self.url(path)).send().unwrap()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn wait_for_exit(child: &mut Child, timeout: Duration) -> Option<ExitStatus> {
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return Some(status);
+        }
+        if started.elapsed() > timeout {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn client() -> Client {
+    Client::builder().timeout(Duration::from_secs(60)).build().unwrap()
+}
+
+fn essence(r: &Response) -> String {
+    r.headers()
+        .get("content-type")
+        .and_then(|v| v.to_str().ok())
+        .map(|v| v.split(';').next().unwrap_or("").trim().to_ascii_lowercase())
+        .unwrap_or_default()
+}
+
+fn header(r: &Response, name: &str) -> Option<String> {
+    r.headers().get(name).and_then(|v| v.to_str().ok()).map(str::to_string)
+}
+
+/// A problem+json response: its status and body.
+fn problem(r: Response) -> (u16, Value) {
+    let status = r.status().as_u16();
+    assert_eq!(essence(&r), "application/problem+json", "status {status}");
+    let body: Value = r.json().unwrap();
+    assert_eq!(body["status"], status);
+    assert!(body["type"].as_str().unwrap().starts_with("https://facesynth.invalid/problems/"), "{body}");
+    assert!(body["title"].is_string() && body["detail"].is_string(), "{body}");
+    (status, body)
+}
+
+fn problem_type(body: &Value) -> &str {
+    body["type"].as_str().unwrap().rsplit('/').next().unwrap()
+}
+
+// ---------------------------------------------------------------------------------------
+// GLB
+
+struct Glb {
+    json: Value,
+    bin: Vec<u8>,
+}
+
+impl Glb {
+    fn parse(bytes: &[u8]) -> Glb {
+        let u32_at = |i: usize| u32::from_le_bytes(bytes[i..i + 4].try_into().unwrap()) as usize;
+        assert_eq!(&bytes[..4], b"glTF");
+        assert_eq!(u32_at(4), 2);
+        assert_eq!(u32_at(8), bytes.len());
+        let json_len = u32_at(12);
+        assert_eq!(&bytes[16..20], b"JSON");
+        let json: Value = serde_json::from_slice(&bytes[20..20 + json_len]).unwrap();
+        let bin_at = 20 + json_len;
+        let bin_len = u32_at(bin_at);
+        assert_eq!(&bytes[bin_at + 4..bin_at + 8], b"BIN\0");
+        Glb { json, bin: bytes[bin_at + 8..bin_at + 8 + bin_len].to_vec() }
+    }
+
+    fn view(&self, index: usize) -> &[u8] {
+        let v = &self.json["bufferViews"][index];
+        let start = v["byteOffset"].as_u64().unwrap_or(0) as usize;
+        &self.bin[start..start + v["byteLength"].as_u64().unwrap() as usize]
+    }
+
+    fn primitive(&self) -> &Value {
+        &self.json["meshes"][0]["primitives"][0]
+    }
+
+    fn accessor(&self, index: &Value) -> &Value {
+        &self.json["accessors"][index.as_u64().unwrap() as usize]
+    }
+
+    /// POSITION in millimetres.
+    fn positions_mm(&self) -> Vec<[f32; 3]> {
+        let a = self.accessor(&self.primitive()["attributes"]["POSITION"]);
+        let data =
+            &self.view(a["bufferView"].as_u64().unwrap() as usize)[a["byteOffset"].as_u64().unwrap_or(0) as usize..];
+        (0..a["count"].as_u64().unwrap() as usize)
+            .map(|i| {
+                let f = |k: usize| f32::from_le_bytes(data[i * 12 + k * 4..i * 12 + k * 4 + 4].try_into().unwrap());
+                [f(0) * 1000.0, f(1) * 1000.0, f(2) * 1000.0]
+            })
+            .collect()
+    }
+
+    fn triangle_count(&self) -> usize {
+        self.accessor(&self.primitive()["indices"])["count"].as_u64().unwrap() as usize / 3
+    }
+
+    fn image(&self) -> (String, image::DynamicImage) {
+        let img = &self.json["images"][0];
+        let bytes = self.view(img["bufferView"].as_u64().unwrap() as usize);
+        (img["mimeType"].as_str().unwrap().to_string(), image::load_from_memory(bytes).unwrap())
+    }
+
+    fn provenance(&self) -> &Value {
+        &self.json["asset"]["extras"]["facesynth"]
+    }
+}
+
+fn distance(a: [f32; 3], b: [f32; 3]) -> f64 {
+    (0..3).map(|k| ((a[k] - b[k]) as f64).powi(2)).sum::<f64>().sqrt()
+}
+
+/// Runs the Khronos glTF-Validator over files; panics with its report on any error.
+fn validate_glb(files: &[PathBuf]) {
+    let tool = Path::new(ROOT).join("tools/gltf-validator");
+    static INSTALL: OnceLock<()> = OnceLock::new();
+    INSTALL.get_or_init(|| {
+        if !tool.join("node_modules/gltf-validator").exists() {
+            let out = Command::new("npm")
+                .args(["ci", "--no-audit", "--no-fund", "--prefix", tool.to_str().unwrap()])
+                .output()
+                .expect("npm (Node.js) is needed to install the glTF-Validator");
+            assert!(out.status.success(), "npm ci: {}", String::from_utf8_lossy(&out.stderr));
+        }
+    });
+    let out = Command::new("node").arg(tool.join("validate.mjs")).args(files).output().unwrap();
+    let report = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "glTF-Validator:\n{report}{}", String::from_utf8_lossy(&out.stderr));
+}
+
+// ---------------------------------------------------------------------------------------
+// openapi.yaml
+
+fn python(script: &str, args: &[&str], stdin: &[u8]) -> Vec<u8> {
+    let mut child = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python3 (with PyYAML and jsonschema) is needed to read and check openapi.yaml");
+    child.stdin.take().unwrap().write_all(stdin).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "python3: {}", String::from_utf8_lossy(&out.stderr));
+    out.stdout
+}
+
+fn spec() -> &'static Value {
+    static SPEC: OnceLock<Value> = OnceLock::new();
+    SPEC.get_or_init(|| {
+        let json = python(
+            "import json, sys, yaml; json.dump(yaml.safe_load(open(sys.argv[1], encoding='utf-8')), sys.stdout)",
+            &[&format!("{ROOT}/openapi.yaml")],
+            b"",
+        );
+        serde_json::from_slice(&json).unwrap()
+    })
+}
+
+const VALIDATE: &str = r#"
+import json, sys
+from jsonschema import Draft202012Validator
+from referencing import Registry, Resource
+from referencing.jsonschema import DRAFT202012
+data = json.load(sys.stdin)
+registry = Registry().with_resource("urn:openapi", Resource.from_contents(data["spec"], default_specification=DRAFT202012))
+out = []
+for item in data["items"]:
+    v = Draft202012Validator({"$ref": "urn:openapi#" + item["pointer"]}, registry=registry)
+    errors = sorted(v.iter_errors(item["instance"]), key=lambda e: list(e.absolute_path))
+    out.append(["/" + "/".join(map(str, e.absolute_path)) + ": " + e.message for e in errors[:5]])
+json.dump(out, sys.stdout)
+"#;
+
+/// Validates instances against schemas of the spec (by JSON pointer); panics listing
+/// every failure.
+fn validate_json(items: &[(String, Value, String)]) {
+    if items.is_empty() {
+        return;
+    }
+    let payload = json!({
+        "spec": spec(),
+        "items": items.iter().map(|(p, v, _)| json!({"pointer": uri_fragment(p), "instance": v})).collect::<Vec<_>>(),
+    });
+    let out: Vec<Vec<String>> = serde_json::from_slice(&python(VALIDATE, &[], payload.to_string().as_bytes())).unwrap();
+    let failures: Vec<String> = items
+        .iter()
+        .zip(out)
+        .filter(|(_, e)| !e.is_empty())
+        .map(|((pointer, _, what), errors)| format!("{what} against {pointer}:\n    {}", errors.join("\n    ")))
+        .collect();
+    assert!(failures.is_empty(), "schema violations:\n{}", failures.join("\n"));
+}
+
+fn uri_fragment(pointer: &str) -> String {
+    pointer.replace('%', "%25").replace('{', "%7B").replace('}', "%7D").replace(' ', "%20")
+}
+
+fn token(s: &str) -> String {
+    s.replace('~', "~0").replace('/', "~1")
+}
+
+/// Follows a `$ref` within the spec: (pointer, value).
+fn deref(pointer: String, value: &Value) -> (String, &Value) {
+    match value.get("$ref").and_then(Value::as_str) {
+        Some(r) => {
+            let p = r.trim_start_matches('#').to_string();
+            let v = spec().pointer(&p).unwrap_or_else(|| panic!("dangling $ref {r}"));
+            deref(p, v)
+        }
+        None => (pointer, value),
+    }
+}
+
+/// An operation's responses: status → (pointer, response object).
+fn responses(path: &str, method: &str) -> BTreeMap<String, (String, &'static Value)> {
+    let base = format!("/paths/{}/{method}/responses", token(path));
+    spec()
+        .pointer(&base)
+        .unwrap()
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(status, r)| (status.clone(), deref(format!("{base}/{}", token(status)), r)))
+        .collect()
+}
+
+/// The status whose response has an example named `name`, with that example's value
+/// (200 when none has).
+fn expected_for(path: &str, method: &str, name: &str) -> (u16, Option<Value>) {
+    let mut found = Vec::new();
+    for (status, (_, response)) in responses(path, method) {
+        for media in response["content"].as_object().into_iter().flat_map(|c| c.values()) {
+            if let Some(example) = media["examples"].get(name) {
+                found.push((status.parse().unwrap(), Some(deref(String::new(), example).1["value"].clone())));
+            }
+        }
+    }
+    assert!(found.len() <= 1, "{method} {path}: example {name} has more than one response");
+    // A request example that no response example names is answered 200.
+    found.pop().unwrap_or((200, None))
+}
+
+/// Checks one response against the operation's documentation; returns the schema checks
+/// to run on its JSON body.
+fn check_documented(
+    path: &str,
+    method: &str,
+    what: &str,
+    r: Response,
+    expected: Option<(u16, Option<Value>)>,
+) -> Vec<(String, Value, String)> {
+    let status = r.status().as_u16();
+    let docs = responses(path, method);
+    let (pointer, response) =
+        docs.get(&status.to_string()).unwrap_or_else(|| panic!("{what}: status {status} is not documented"));
+    assert!(header(&r, "x-request-id").is_some(), "{what}: no X-Request-Id");
+    if let Some((want, _)) = &expected {
+        assert_eq!(status, *want, "{what}: {}", r.text().unwrap_or_default());
+        return check_body(pointer, response, what, r, expected.and_then(|e| e.1));
+    }
+    check_body(pointer, response, what, r, None)
+}
+
+fn check_body(
+    pointer: &str,
+    response: &Value,
+    what: &str,
+    r: Response,
+    example: Option<Value>,
+) -> Vec<(String, Value, String)> {
+    let content = essence(&r);
+    let Some(media) = response.get("content").and_then(Value::as_object) else {
+        assert!(r.bytes().unwrap().is_empty(), "{what}: a body where none is documented");
+        return Vec::new();
+    };
+    assert!(media.contains_key(&content), "{what}: content type {content} is not one of {:?}", media.keys());
+    if !content.ends_with("json") {
+        assert!(!r.bytes().unwrap().is_empty(), "{what}: empty body");
+        return Vec::new();
+    }
+    let body: Value = r.json().unwrap_or_else(|e| panic!("{what}: body is not JSON: {e}"));
+    if let (Some(example), true) = (example, content == "application/problem+json") {
+        for key in ["type", "status", "pointer"] {
+            assert_eq!(body.get(key), example.get(key), "{what}: `{key}` differs from the documented example: {body}");
+        }
+    }
+    vec![(format!("{pointer}/content/{}/schema", token(&content)), body, what.to_string())]
+}
+
+#[test]
+fn the_spec_is_valid_openapi_and_served_verbatim() {
+    let have_validator = Command::new("python3")
+        .args(["-c", "import openapi_spec_validator"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if have_validator {
+        let out = Command::new("python3")
+            .args(["-m", "openapi_spec_validator", &format!("{ROOT}/openapi.yaml")])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    } else {
+        eprintln!("openapi_spec_validator is not installed: the spec's structure is not checked");
+    }
+    assert_eq!(spec()["openapi"], "3.1.0");
+    let server = Server::start(&[]);
+    let r = server.get("/openapi.yaml");
+    assert_eq!(essence(&r), "application/yaml");
+    assert_eq!(r.text().unwrap(), std::fs::read_to_string(format!("{ROOT}/openapi.yaml")).unwrap());
+}
+
+/// Every documented example (and the examples' schemas) against the running server.
+#[test]
+fn the_server_keeps_the_contract_of_openapi_yaml() {
+    let server = Server::start(&[]);
+    let mut checks = Vec::new();
+    let paths = spec()["paths"].as_object().unwrap();
+    for (path, item) in paths {
+        for (method, op) in item.as_object().unwrap() {
+            let m = method.to_uppercase();
+            let request_examples = op.pointer("/requestBody/content/application~1json/examples");
+            let param_examples: Vec<(&String, &Value)> = op["parameters"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .filter(|p| p["in"] == "path")
+                .flat_map(|p| p["examples"].as_object().into_iter().flatten())
+                .collect();
+            if let Some(examples) = request_examples {
+                let schema = format!("/paths/{}/{method}/requestBody/content/application~1json/schema", token(path));
+                for (name, example) in examples.as_object().unwrap() {
+                    let what = format!("{m} {path} example {name}");
+                    let expected = expected_for(path, method, name);
+                    let body = match (example.get("value"), example.get("x-raw-body")) {
+                        (Some(v), _) => {
+                            if expected.0 < 300 {
+                                checks.push((schema.clone(), v.clone(), format!("{what} (request)")));
+                            }
+                            v.to_string()
+                        }
+                        (None, Some(raw)) => raw.as_str().unwrap().to_string(),
+                        _ => panic!("{what}: neither value nor x-raw-body"),
+                    };
+                    let r = client()
+                        .request(m.parse().unwrap(), server.url(path))
+                        .header("content-type", "application/json")
+                        .body(body)
+                        .send()
+                        .unwrap();
+                    if expected.0 == 200 && path.starts_with("/v1/") && m == "POST" {
+                        assert_eq!(header(&r, "cache-control").as_deref(), Some(facesynth::http::IMMUTABLE), "{what}");
+                        let etag = header(&r, "etag").unwrap();
+                        assert!(etag.len() == 66 && etag.starts_with('"'), "{what}: ETag {etag}");
+                        let disposition = header(&r, "content-disposition").unwrap();
+                        assert_eq!(disposition, format!("inline; filename=\"face-{}.glb\"", &etag[1..13]));
+                    }
+                    checks.extend(check_documented(path, method, &what, r, Some(expected)));
+                }
+            } else if !param_examples.is_empty() {
+                for (name, example) in param_examples {
+                    let value = example["value"].as_str().unwrap();
+                    let concrete = path.replace("{id}", value);
+                    let what = format!("{m} {concrete} example {name}");
+                    let expected = expected_for(path, method, name);
+                    let r = client().request(m.parse().unwrap(), server.url(&concrete)).send().unwrap();
+                    checks.extend(check_documented(path, method, &what, r, Some(expected)));
+                }
+            } else {
+                let what = format!("{m} {path}");
+                let r = client().request(m.parse().unwrap(), server.url(path)).send().unwrap();
+                assert_eq!(r.status(), 200, "{what}");
+                checks.extend(check_documented(path, method, &what, r, None));
+            }
+            // Documented response examples are instances of their schemas.
+            for (status, (pointer, response)) in responses(path, method) {
+                for (ct, media) in response["content"].as_object().into_iter().flatten() {
+                    let schema = format!("{pointer}/content/{}/schema", token(ct));
+                    if let Some(e) = media.get("example") {
+                        checks.push((schema.clone(), e.clone(), format!("{m} {path} {status} example")));
+                    }
+                    for (name, e) in media["examples"].as_object().into_iter().flatten() {
+                        checks.push((
+                            schema.clone(),
+                            e["value"].clone(),
+                            format!("{m} {path} {status} example {name}"),
+                        ));
+                    }
+                }
+            }
+        }
+    }
+    // Routes and methods the spec does not have answer with documented problems.
+    let problem_schema = "/components/schemas/Problem".to_string();
+    for (method, path, status) in
+        [("GET", "/v2/synthesize", 404), ("GET", "/v1/synthesize", 405), ("DELETE", "/v1/model", 405)]
+    {
+        let r = client().request(method.parse().unwrap(), server.url(path)).send().unwrap();
+        assert_eq!(r.status(), status, "{method} {path}");
+        if status == 405 {
+            assert!(header(&r, "allow").is_some(), "{method} {path}: no Allow");
+        }
+        let (_, body) = problem(r);
+        checks.push((problem_schema.clone(), body, format!("{method} {path}")));
+    }
+    let r = client().get(server.url("/v1/model")).send().unwrap();
+    let etag = header(&r, "etag").unwrap();
+    let r = client().get(server.url("/v1/model")).header("if-none-match", &etag).send().unwrap();
+    checks.extend(check_documented("/v1/model", "get", "GET /v1/model revalidated", r, Some((304, None))));
+    validate_json(&checks);
+}
+
+// ---------------------------------------------------------------------------------------
+// Synthesis
+
+#[test]
+fn the_average_head_at_each_level_matches_the_model_and_validates() {
+    let server = Server::start(&[]);
+    let description: Value = server.get("/v1/model").json().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut files = Vec::new();
+    for level in 0..=2u64 {
+        let bytes = server.synthesize(&json!({"output": {"level": level}}));
+        let glb = Glb::parse(&bytes);
+        let info = &description["levels"][level as usize];
+        assert_eq!(info["level"], level);
+        let vertices = info["vertices"].as_u64().unwrap() as usize;
+        let positions = glb.positions_mm();
+        // The seam duplicates follow the level's own vertices.
+        assert!(positions.len() >= vertices && positions.len() < vertices + vertices / 5, "level {level}");
+        assert_eq!(glb.triangle_count() as u64, info["triangles"].as_u64().unwrap(), "level {level}");
+        let (mime, image) = glb.image();
+        assert_eq!(mime, "image/png");
+        assert_eq!((image.width(), image.height()), (800, 505));
+        assert_eq!(glb.provenance()["bundle"], description["bundle"]);
+        assert_eq!(glb.json["asset"]["generator"], facesynth::http::GENERATOR);
+        let file = dir.path().join(format!("average-{level}.glb"));
+        std::fs::write(&file, &bytes).unwrap();
+        files.push(file);
+    }
+    let jpeg = server.synthesize(&json!({"output": {"level": 1, "texture": {"format": "jpeg", "quality": 70}}}));
+    let (mime, image) = Glb::parse(&jpeg).image();
+    assert_eq!((mime.as_str(), image.width(), image.height()), ("image/jpeg", 800, 505));
+    let file = dir.path().join("jpeg.glb");
+    std::fs::write(&file, &jpeg).unwrap();
+    files.push(file);
+    let transfer = server.post(
+        "/v1/transfer",
+        &json!({"source": {"base": "S012"}, "features": [{"feature": "nose", "from": {"example": "S003"}, "mode": "exact"}]}),
+    );
+    assert_eq!(transfer.status(), 200);
+    let file = dir.path().join("transfer.glb");
+    std::fs::write(&file, transfer.bytes().unwrap()).unwrap();
+    files.push(file);
+    validate_glb(&files);
+}
+
+fn measurement_stats(description: &Value, id: &str) -> Value {
+    description["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|f| f["measurements"].as_array().unwrap())
+        .find(|m| m["id"] == id)
+        .unwrap()
+        .clone()
+}
+
+#[test]
+fn a_nose_one_sd_wider_is_measured_so_and_leaves_the_eyes_alone() {
+    let server = Server::start(&[]);
+    let model = model();
+    let stats = measurement_stats(model.description(), "nose_width");
+    let (mean, sd) = (stats["mean"].as_f64().unwrap(), stats["sd"].as_f64().unwrap());
+    let range = stats["max"].as_f64().unwrap() - stats["min"].as_f64().unwrap();
+    let target = mean + sd;
+    let wide = Glb::parse(&server.synthesize(&json!({"features": {"nose": {"measurements": {"nose_width": target}}}})));
+    let average = Glb::parse(&server.synthesize(&json!({})));
+    let n = model.level(2).vertex_count;
+    let measured = model.measure_positions(&wide.positions_mm()[..n]).unwrap();
+    let j = facesynth::anthropometry::MEASUREMENTS.iter().position(|m| m.id == "nose_width").unwrap();
+    assert!(
+        (measured[j] - target).abs() <= 0.05 * range,
+        "nose width {:.2} mm for a target of {target:.2} (range {range:.2})",
+        measured[j]
+    );
+    let (a, b) = (average.positions_mm(), wide.positions_mm());
+    let eyes = model.region_vertices(2, "eyes").unwrap();
+    assert!(!eyes.is_empty());
+    let moved = eyes.iter().filter(|&&v| distance(a[v as usize], b[v as usize]) > 1e-3).count();
+    assert_eq!(moved, 0, "{moved} of {} eye-region vertices moved", eyes.len());
+    let nose = model.region_vertices(2, "nose").unwrap();
+    assert!(nose.iter().any(|&v| distance(a[v as usize], b[v as usize]) > 0.1), "the nose did not change");
+}
+
+#[test]
+fn an_exact_nose_transfer_copies_the_nose_and_nothing_else() {
+    let server = Server::start(&[]);
+    let model = model();
+    let source = Glb::parse(&server.synthesize(&json!({"base": "S012"}))).positions_mm();
+    let target = Glb::parse(&server.synthesize(&json!({"base": "S003"}))).positions_mm();
+    let r = server.post(
+        "/v1/transfer",
+        &json!({"source": {"base": "S012"}, "features": [{"feature": "nose", "from": {"example": "S003"}, "mode": "exact"}]}),
+    );
+    assert_eq!(r.status(), 200);
+    let result = Glb::parse(&r.bytes().unwrap()).positions_mm();
+    let nose = model.region_vertices(2, "nose").unwrap();
+    let worst = nose.iter().map(|&v| distance(result[v as usize], target[v as usize])).fold(0.0, f64::max);
+    assert!(worst <= 0.1, "the nose is {worst:.3} mm from S003's");
+    let mut touched = vec![false; model.level(2).vertex_count];
+    for &v in nose.iter().chain(model.blend_zone(2, "nose").unwrap()) {
+        touched[v as usize] = true;
+    }
+    let moved: Vec<usize> =
+        (0..touched.len()).filter(|&v| !touched[v] && distance(result[v], source[v]) > 1e-3).collect();
+    assert!(moved.is_empty(), "{} vertices outside the nose and its blend zone moved", moved.len());
+}
+
+#[test]
+fn the_same_seed_gives_the_same_bytes_and_another_seed_another_face() {
+    let server = Server::start(&[]);
+    let r1 = server.post("/v1/synthesize", &json!({"random": {"seed": 7}}));
+    let etag1 = header(&r1, "etag").unwrap();
+    let a = r1.bytes().unwrap();
+    let r2 = server.post("/v1/synthesize", &json!({"random": {"seed": 7}}));
+    assert_eq!(header(&r2, "etag").unwrap(), etag1);
+    assert!(r2.bytes().unwrap() == a, "the same seed gave different bytes");
+    let r3 = server.post("/v1/synthesize", &json!({"random": {"seed": 8}}));
+    assert_ne!(header(&r3, "etag").unwrap(), etag1);
+    let c = Glb::parse(&r3.bytes().unwrap()).positions_mm();
+    let moved = Glb::parse(&a).positions_mm().iter().zip(&c).filter(|(p, q)| distance(**p, **q) > 0.1).count();
+    assert!(moved > 100, "another seed gave (nearly) the same face: {moved} vertices moved");
+    // Posting the recorded request again gives the same file.
+    let glb = Glb::parse(&a);
+    let request = &glb.provenance()["request"];
+    assert_eq!(glb.provenance()["kind"], "synthesize");
+    assert!(server.synthesize(request) == a.to_vec(), "posting the recorded request gave other bytes");
+}
+
+// ---------------------------------------------------------------------------------------
+// Errors
+
+#[test]
+fn every_error_names_its_status_type_and_pointer() {
+    let server = Server::start(&[]);
+    let big = format!("{{\"base\": \"{}\"}}", "x".repeat(70 * 1024));
+    let deep = format!("{}{}", "[".repeat(5000), "]".repeat(5000));
+    let nan = r#"{"features": {"nose": {"measurements": {"nose_width": NaN}}}}"#;
+    // (route, Content-Type, body, status, problem type, pointer)
+    type Case<'a> = (&'a str, Option<&'a str>, String, u16, &'a str, Option<&'a str>);
+    let cases: Vec<Case> = vec![
+        ("/v1/synthesize", Some("application/json"), "{".into(), 400, "malformed-json", None),
+        ("/v1/synthesize", Some("application/json"), "".into(), 400, "malformed-json", None),
+        ("/v1/synthesize", Some("application/json"), "{} {}".into(), 400, "malformed-json", None),
+        ("/v1/synthesize", Some("application/json"), deep, 400, "malformed-json", None),
+        ("/v1/synthesize", Some("application/json"), big, 413, "body-too-large", None),
+        ("/v1/synthesize", None, "{}".into(), 415, "unsupported-media-type", None),
+        ("/v1/synthesize", Some("text/plain"), "{}".into(), 415, "unsupported-media-type", None),
+        ("/v1/synthesize", Some("application/json; charset=latin1"), "{}".into(), 415, "unsupported-media-type", None),
+        (
+            "/v1/synthesize",
+            Some("application/json; charset=utf-8"),
+            nan.into(),
+            422,
+            "out-of-range",
+            Some("/features/nose/measurements/nose_width"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"features": {"mouth": {"caricature": -Infinity}}}"#.into(),
+            422,
+            "out-of-range",
+            Some("/features/mouth/caricature"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"features": {"chin": {"texture": {"chin_skin_dark": Infinity}}}}"#.into(),
+            422,
+            "out-of-range",
+            Some("/features/chin/texture/chin_skin_dark"),
+        ),
+        ("/v1/synthesize", Some("application/json"), r#"{"bsae": 1}"#.into(), 422, "invalid-field", Some("/bsae")),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"features": {"nose": {"measurments": {}}}}"#.into(),
+            422,
+            "invalid-field",
+            Some("/features/nose/measurments"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"output": {"texture": {"format": "gif"}}}"#.into(),
+            422,
+            "invalid-field",
+            Some("/output/texture/format"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"output": {"texture": {"format": "jpeg", "quality": 0}}}"#.into(),
+            422,
+            "out-of-range",
+            Some("/output/texture/quality"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"output": {"level": 300}}"#.into(),
+            422,
+            "out-of-range",
+            Some("/output/level"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"output": {"level": 3}}"#.into(),
+            422,
+            "out-of-range",
+            Some("/output/level"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"output": [1]}"#.into(),
+            422,
+            "invalid-field",
+            Some("/output"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"random": {"seed": -1}}"#.into(),
+            422,
+            "out-of-range",
+            Some("/random/seed"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"random": {}}"#.into(),
+            422,
+            "invalid-field",
+            Some("/random/seed"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"features": {"nose": {"measurements": {"nose_width": 36, "nose_width": 37}}}}"#.into(),
+            422,
+            "invalid-field",
+            Some("/features/nose/measurements/nose_width"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"features": {"nose": {"measurements": {"nose_width": 36}, "normalized": {"nose_width": 0.8}}}}"#.into(),
+            422,
+            "invalid-field",
+            Some("/features/nose/normalized/nose_width"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"features": {"nose": {"measurements": {"nose_width": 1e999}}}}"#.into(),
+            422,
+            "out-of-range",
+            Some("/features/nose/measurements/nose_width"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"features": {"nose": {"measurements": {"nose_width": 90}}}}"#.into(),
+            422,
+            "out-of-range",
+            Some("/features/nose/measurements/nose_width"),
+        ),
+        (
+            "/v1/synthesize",
+            Some("application/json"),
+            r#"{"features": {"ears": {}}}"#.into(),
+            422,
+            "invalid-field",
+            Some("/features/ears"),
+        ),
+        ("/v1/synthesize", Some("application/json"), r#"{"base": "S999"}"#.into(), 404, "not-found", Some("/base")),
+        ("/v1/transfer", Some("application/json"), "{}".into(), 422, "invalid-field", Some("/features")),
+        (
+            "/v1/transfer",
+            Some("application/json"),
+            r#"{"features": [{"feature": "nose", "from": {"example": "S999"}}]}"#.into(),
+            404,
+            "not-found",
+            Some("/features/0/from/example"),
+        ),
+        (
+            "/v1/transfer",
+            Some("application/json"),
+            r#"{"features": [{"feature": "nose", "from": {"example": "S003"}, "mode": "copy"}]}"#.into(),
+            422,
+            "invalid-field",
+            Some("/features/0/mode"),
+        ),
+        (
+            "/v1/transfer",
+            Some("application/json"),
+            r#"{"source": {"features": {"nose": {"caricature": NaN}}}, "features": []}"#.into(),
+            422,
+            "out-of-range",
+            Some("/source/features/nose/caricature"),
+        ),
+    ];
+    for (path, content_type, body, status, kind, pointer) in cases {
+        let mut request = client().post(server.url(path)).body(body.clone());
+        if let Some(ct) = content_type {
+            request = request.header("content-type", ct);
+        }
+        let (got, problem) = problem(request.send().unwrap());
+        let shown: String = body.chars().take(80).collect();
+        assert_eq!(got, status, "{path} {shown}: {problem}");
+        assert_eq!(problem_type(&problem), kind, "{path} {shown}: {problem}");
+        assert_eq!(problem["pointer"].as_str(), pointer, "{path} {shown}: {problem}");
+    }
+    let (status, body) = problem(server.get("/v1/examples/S999"));
+    assert_eq!((status, problem_type(&body)), (404, "not-found"));
+    let (status, body) = problem(server.get("/nope"));
+    assert_eq!((status, problem_type(&body)), (404, "not-found"));
+    let r = server.get("/v1/transfer");
+    assert_eq!(header(&r, "allow").as_deref(), Some("POST"));
+    let (status, body) = problem(r);
+    assert_eq!((status, problem_type(&body)), (405, "method-not-allowed"));
+}
+
+/// A small bounded fuzz: mutated requests never get a 5xx (or crash the server).
+#[test]
+fn mutated_requests_never_get_a_server_error() {
+    let server = Server::start(&[]);
+    let values = [
+        json!(null),
+        json!(true),
+        json!(-1),
+        json!(0),
+        json!(1e308),
+        json!(-1e308),
+        json!(18446744073709551615u64),
+        json!(0.5),
+        json!(""),
+        json!("S001"),
+        json!("x".repeat(5000)),
+        json!([]),
+        json!([1, "a"]),
+        json!({}),
+        json!({"a": 1}),
+    ];
+    let templates = [
+        json!({"base": "S001", "features": {"nose": {"measurements": {"nose_width": 36.0}, "normalized": {"nose_height": 0.9},
+               "texture": {"nose_redness": 0.5}, "caricature": 1.2}}, "random": {"seed": 3, "features": ["eyes"]},
+               "output": {"level": 1, "texture": {"format": "jpeg", "quality": 50}}}),
+    ];
+    let transfer = json!({"source": {"base": "S002"}, "features": [{"feature": "mouth", "from": {"preset": "mouth-2"},
+                          "shape": true, "texture": false, "mode": "exact"}], "output": {"level": 0}});
+    fn leaves(v: &Value, pointer: String, out: &mut Vec<String>) {
+        match v {
+            Value::Object(o) => o.iter().for_each(|(k, c)| leaves(c, format!("{pointer}/{k}"), out)),
+            Value::Array(a) => a.iter().enumerate().for_each(|(i, c)| leaves(c, format!("{pointer}/{i}"), out)),
+            _ => {}
+        }
+        out.push(pointer);
+    }
+    let mut sent = 0;
+    for (path, template) in [("/v1/synthesize", &templates[0]), ("/v1/transfer", &transfer)] {
+        let mut pointers = Vec::new();
+        leaves(template, String::new(), &mut pointers);
+        for pointer in pointers.iter().filter(|p| !p.is_empty()) {
+            for value in &values {
+                let mut body = template.clone();
+                *body.pointer_mut(pointer).unwrap() = value.clone();
+                let r = server.post(path, &body);
+                assert!(r.status().as_u16() < 500, "{path} with {pointer} = {value}: {}", r.status());
+                sent += 1;
+            }
+        }
+    }
+    assert!(sent > 100);
+    assert_eq!(server.get("/healthz").status(), 200);
+}
+
+// ---------------------------------------------------------------------------------------
+// Operations
+
+#[test]
+fn etags_are_computed_without_synthesizing_and_304_carries_no_body() {
+    let server = Server::start(&[]);
+    let r = server.post("/v1/synthesize", &json!({}));
+    let etag = header(&r, "etag").unwrap();
+    assert!(r.bytes().unwrap().len() > 1000);
+    // The same request spelt with its defaults has the same ETag.
+    let spelt = json!({"base": "average", "features": {}, "output": {"level": 2, "texture": {"format": "png"}}});
+    for body in [json!({}), spelt] {
+        let r = client()
+            .post(server.url("/v1/synthesize"))
+            .header("content-type", "application/json")
+            .header("if-none-match", format!("\"other\", {etag}"))
+            .body(body.to_string())
+            .send()
+            .unwrap();
+        assert_eq!(r.status(), 304, "{body}");
+        assert_eq!(header(&r, "etag").as_deref(), Some(etag.as_str()));
+        assert_eq!(header(&r, "cache-control").as_deref(), Some(facesynth::http::IMMUTABLE));
+        assert!(r.bytes().unwrap().is_empty());
+    }
+    let metrics = server.get("/metrics").text().unwrap();
+    let count = metrics.lines().find(|l| l.starts_with("synthesis_stage_seconds_count{stage=\"shape\"}")).unwrap();
+    assert!(count.ends_with(" 1"), "a 304 ran the synthesis: {count}");
+    let other = server.post("/v1/synthesize", &json!({"output": {"level": 1}}));
+    assert_ne!(header(&other, "etag").unwrap(), etag);
+    let r = client().get(server.url("/v1/examples/S001")).send().unwrap();
+    let tag = header(&r, "etag").unwrap();
+    assert_eq!(header(&r, "cache-control").as_deref(), Some("no-cache"));
+    let r = client().get(server.url("/v1/examples/S001")).header("if-none-match", &tag).send().unwrap();
+    assert_eq!(r.status(), 304);
+}
+
+#[test]
+fn overload_is_refused_with_retry_after_and_the_server_recovers() {
+    let server = Server::start(&[("FACESYNTH_MAX_CONCURRENCY", "2"), ("FACESYNTH_WORKERS", "1")]);
+    let url = server.url("/v1/synthesize");
+    let barrier = Arc::new(Barrier::new(40));
+    let threads: Vec<_> = (0..40)
+        .map(|i| {
+            let (url, barrier) = (url.clone(), barrier.clone());
+            std::thread::spawn(move || {
+                let client = client();
+                let body = json!({"random": {"seed": i}}).to_string();
+                barrier.wait();
+                let r = client.post(&url).header("content-type", "application/json").body(body).send().unwrap();
+                let status = r.status().as_u16();
+                let retry = header(&r, "retry-after");
+                let kind = if status == 503 { Some(problem_type(&problem(r).1).to_string()) } else { None };
+                (status, retry, kind)
+            })
+        })
+        .collect();
+    let results: Vec<_> = threads.into_iter().map(|t| t.join().unwrap()).collect();
+    let ok = results.iter().filter(|r| r.0 == 200).count();
+    let refused: Vec<_> = results.iter().filter(|r| r.0 == 503).collect();
+    assert_eq!(ok + refused.len(), 40, "other statuses: {results:?}");
+    assert!(ok >= 1, "nothing was served");
+    assert!(!refused.is_empty(), "40 concurrent requests with 2 slots were all served");
+    for r in &refused {
+        assert_eq!(r.1.as_deref(), Some("1"));
+        assert_eq!(r.2.as_deref(), Some("overloaded"));
+    }
+    assert_eq!(server.get("/healthz").status(), 200);
+    assert_eq!(server.post("/v1/synthesize", &json!({})).status(), 200);
+    let metrics = server.get("/metrics").text().unwrap();
+    let line = metrics.lines().find(|l| l.starts_with("overload_rejections_total")).unwrap();
+    assert_eq!(line, format!("overload_rejections_total {}", refused.len()));
+    assert!(metrics.contains("synthesis_jobs_in_flight 0"), "{metrics}");
+}
+
+#[test]
+fn api_keys_guard_v1_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let keys = dir.path().join("keys");
+    std::fs::write(&keys, "# the service's keys\nkey-one\n\n  key-two  \n#key-three\n").unwrap();
+    let server = Server::start(&[("FACESYNTH_API_KEYS_FILE", keys.to_str().unwrap())]);
+    for path in ["/v1/model", "/v1/examples/S001"] {
+        let (status, body) = problem(server.get(path));
+        assert_eq!((status, problem_type(&body)), (401, "unauthorized"), "{path}");
+        for (name, value) in
+            [("authorization", "Bearer key-three"), ("authorization", "Bearer key-on"), ("x-api-key", "key-twoo")]
+        {
+            let r = client().get(server.url(path)).header(name, value).send().unwrap();
+            assert_eq!(r.status(), 401, "{path} {name}: {value}");
+            assert_eq!(header(&r, "www-authenticate").as_deref(), Some("Bearer"));
+        }
+        for (name, value) in
+            [("authorization", "Bearer key-one"), ("authorization", "bearer key-two"), ("x-api-key", "key-two")]
+        {
+            let r = client().get(server.url(path)).header(name, value).send().unwrap();
+            assert_eq!(r.status(), 200, "{path} {name}: {value}");
+        }
+    }
+    let r = server.post("/v1/synthesize", &json!({}));
+    assert_eq!(r.status(), 401);
+    let r = client()
+        .post(server.url("/v1/synthesize"))
+        .header("content-type", "application/json")
+        .header("authorization", "Bearer key-one")
+        .body("{}")
+        .send()
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    for path in ["/healthz", "/readyz", "/metrics", "/openapi.yaml", "/"] {
+        assert_eq!(server.get(path).status(), 200, "{path}");
+    }
+    // A keys file without a key is refused at start.
+    std::fs::write(&keys, "# none\n").unwrap();
+    let mut cmd = Command::new(EXE);
+    for var in SERVICE_VARS {
+        cmd.env_remove(var);
+    }
+    let out = cmd
+        .args(["serve", "--bundle", bundle().to_str().unwrap(), "--addr", "127.0.0.1:0"])
+        .env("FACESYNTH_API_KEYS_FILE", &keys)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("holds no key"));
+}
+
+#[test]
+fn cors_preflight_and_exposed_headers() {
+    let server = Server::start(&[("FACESYNTH_CORS_ORIGINS", "http://app.test, https://other.test:8443")]);
+    let r = client()
+        .request(reqwest::Method::OPTIONS, server.url("/v1/synthesize"))
+        .header("origin", "http://app.test")
+        .header("access-control-request-method", "POST")
+        .header("access-control-request-headers", "content-type, authorization")
+        .send()
+        .unwrap();
+    assert!(r.status().is_success(), "{}", r.status());
+    assert_eq!(header(&r, "access-control-allow-origin").as_deref(), Some("http://app.test"));
+    let methods = header(&r, "access-control-allow-methods").unwrap().to_ascii_uppercase();
+    assert!(methods.contains("POST") && methods.contains("GET"), "{methods}");
+    let allowed = header(&r, "access-control-allow-headers").unwrap().to_ascii_lowercase();
+    assert!(allowed.contains("content-type") && allowed.contains("authorization"), "{allowed}");
+    let r = client()
+        .post(server.url("/v1/synthesize"))
+        .header("origin", "https://other.test:8443")
+        .header("content-type", "application/json")
+        .body("{}")
+        .send()
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(header(&r, "access-control-allow-origin").as_deref(), Some("https://other.test:8443"));
+    let exposed = header(&r, "access-control-expose-headers").unwrap().to_ascii_lowercase();
+    assert!(exposed.contains("etag") && exposed.contains("x-request-id"), "{exposed}");
+    let r = client().get(server.url("/v1/model")).header("origin", "http://evil.test").send().unwrap();
+    assert!(header(&r, "access-control-allow-origin").is_none());
+    // Without configuration there are no CORS headers.
+    let plain = Server::start(&[]);
+    let r = client().get(plain.url("/v1/model")).header("origin", "http://app.test").send().unwrap();
+    assert!(header(&r, "access-control-allow-origin").is_none());
+}
+
+/// A request whose body is still arriving: headers and half the body sent.
+fn start_slow_request(addr: &str, body: &str) -> TcpStream {
+    let mut stream = TcpStream::connect(addr).unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let head = format!(
+        "POST /v1/synthesize HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nX-Request-Id: slow-1\r\nConnection: close\r\n\r\n",
+        body.len()
+    );
+    stream.write_all(head.as_bytes()).unwrap();
+    stream.write_all(&body.as_bytes()[..body.len() / 2]).unwrap();
+    stream.flush().unwrap();
+    stream
+}
+
+fn finish_slow_request(mut stream: TcpStream, body: &str) -> (u16, Vec<u8>) {
+    stream.write_all(&body.as_bytes()[body.len() / 2..]).unwrap();
+    let mut response = Vec::new();
+    stream.read_to_end(&mut response).unwrap();
+    let end = response.windows(4).position(|w| w == b"\r\n\r\n").expect("a response head") + 4;
+    let head = String::from_utf8_lossy(&response[..end]).to_string();
+    let status = head.split(' ').nth(1).unwrap().parse().unwrap();
+    (status, response[end..].to_vec())
+}
+
+#[test]
+fn sigterm_lets_the_request_in_flight_finish_then_exits_0() {
+    let mut server = Server::start(&[]);
+    let body = json!({"features": {"nose": {"caricature": 1.4}}}).to_string();
+    let stream = start_slow_request(&server.addr(), &body);
+    std::thread::sleep(Duration::from_millis(300));
+    server.signal("TERM");
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(server.wait_exit(Duration::ZERO).is_none(), "the server exited with a request in flight");
+    let (status, glb) = finish_slow_request(stream, &body);
+    assert_eq!(status, 200);
+    Glb::parse(&glb);
+    let exit = server.wait_exit(Duration::from_secs(20)).expect("the server did not exit after SIGTERM");
+    assert_eq!(exit.code(), Some(0), "{}", server.logs().join("\n"));
+    std::thread::sleep(Duration::from_millis(100));
+    let logs = server.logs().join("\n");
+    assert!(logs.contains("SIGTERM") && logs.contains("stopped"), "{logs}");
+}
+
+#[test]
+fn a_request_over_the_timeout_gets_504() {
+    let server = Server::start(&[("FACESYNTH_REQUEST_TIMEOUT_MS", "400")]);
+    let body = json!({"base": "average"}).to_string();
+    let mut stream = start_slow_request(&server.addr(), &body);
+    std::thread::sleep(Duration::from_millis(900));
+    // The rest of the body never comes: the answer is already there (or comes at once).
+    stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    let mut response = Vec::new();
+    let _ = stream.read_to_end(&mut response);
+    let text = String::from_utf8_lossy(&response);
+    assert!(text.starts_with("HTTP/1.1 504"), "{text}");
+    assert!(text.contains("application/problem+json") && text.contains("problems/timeout"), "{text}");
+    assert_eq!(server.post("/v1/synthesize", &json!({"output": {"level": 0}})).status(), 200);
+}
+
+#[test]
+fn a_truncated_bundle_stops_the_server_with_a_clear_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let cut = dir.path().join("cut.facesynth");
+    let bytes = std::fs::read(bundle()).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let (status, log) = match Server::spawn(&cut, &[]) {
+        Ok(mut server) => {
+            let status = server.wait_exit(Duration::from_secs(30));
+            std::thread::sleep(Duration::from_millis(100));
+            (status, server.logs())
+        }
+        Err(e) => e,
+    };
+    let status = status.expect("the server kept running on a truncated bundle");
+    assert!(!status.success());
+    let log = log.join("\n");
+    assert!(log.contains("truncated") && log.contains("cut.facesynth"), "{log}");
+    let missing = Server::spawn(&dir.path().join("missing.facesynth"), &[]);
+    let (status, _) = match missing {
+        Ok(mut server) => (server.wait_exit(Duration::from_secs(30)), Vec::new()),
+        Err(e) => e,
+    };
+    assert!(!status.expect("kept running without a bundle").success());
+}
+
+#[test]
+fn request_ids_metrics_and_json_logs() {
+    let server = Server::start(&[("FACESYNTH_LOG", "json")]);
+    let r = client()
+        .post(server.url("/v1/synthesize"))
+        .header("content-type", "application/json")
+        .header("x-request-id", "test-id-42")
+        .body("{}")
+        .send()
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(header(&r, "x-request-id").as_deref(), Some("test-id-42"));
+    let a = header(&server.get("/healthz"), "x-request-id").unwrap();
+    let b = header(&server.get("/healthz"), "x-request-id").unwrap();
+    assert!(a != b && a.len() >= 16, "{a} {b}");
+    let bad = client().get(server.url("/healthz")).header("x-request-id", "x".repeat(200)).send().unwrap();
+    assert_ne!(header(&bad, "x-request-id").unwrap(), "x".repeat(200));
+    let metrics = server.get("/metrics");
+    assert!(essence(&metrics).contains("openmetrics"), "{}", essence(&metrics));
+    let text = metrics.text().unwrap();
+    for needle in [
+        r#"http_requests_total{route="/v1/synthesize",method="POST",status="200"} 1"#,
+        r#"http_request_duration_seconds_count{route="/v1/synthesize"} 1"#,
+        r#"synthesis_stage_seconds_count{stage="shape"} 1"#,
+        r#"synthesis_stage_seconds_count{stage="texture"} 1"#,
+        r#"synthesis_stage_seconds_count{stage="encode_texture"} 1"#,
+        r#"synthesis_stage_seconds_count{stage="write_glb"} 1"#,
+        "glb_bytes_count 1",
+        "http_requests_in_flight 1",
+        "overload_rejections_total 0",
+    ] {
+        assert!(text.contains(needle), "{needle} missing from\n{text}");
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let logs = server.logs();
+    let parsed: Vec<Value> = logs
+        .iter()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("a log line is not JSON ({e}): {l}")))
+        .collect();
+    assert!(parsed.iter().any(|l| l["message"].as_str().unwrap_or("").starts_with("ready")));
+    let served = parsed
+        .iter()
+        .find(|l| l["span"]["id"] == "test-id-42" && l["message"] == "served")
+        .unwrap_or_else(|| panic!("no access log line with the request id:\n{}", logs.join("\n")));
+    assert_eq!(served["status"], 200);
+}
+
+// ---------------------------------------------------------------------------------------
+// In process: readiness before the model is loaded
+
+#[test]
+fn readiness_waits_for_the_model_while_health_answers_at_once() {
+    use facesynth::http::{serve, Config, ModelSlot};
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let listener = runtime.block_on(tokio::net::TcpListener::bind("127.0.0.1:0")).unwrap();
+    let base = format!("http://{}", listener.local_addr().unwrap());
+    let slot = ModelSlot::default();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = runtime.spawn(serve(listener, Config::default(), slot.clone(), async move {
+        let _ = stopped.await;
+    }));
+    let client = client();
+    assert_eq!(client.get(format!("{base}/healthz")).send().unwrap().status(), 200);
+    let r = client.get(format!("{base}/readyz")).send().unwrap();
+    assert_eq!(header(&r, "retry-after").as_deref(), Some("1"));
+    let (status, body) = problem(r);
+    assert_eq!((status, problem_type(&body)), (503, "not-ready"));
+    let post = |body: &str| {
+        client
+            .post(format!("{base}/v1/synthesize"))
+            .header("content-type", "application/json")
+            .body(body.to_string())
+            .send()
+            .unwrap()
+    };
+    let (status, body) = problem(post("{}"));
+    assert_eq!((status, problem_type(&body)), (503, "not-ready"));
+    // A request that is wrong whatever the model is refused for what it is.
+    assert_eq!(problem(post(r#"{"bsae": 1}"#)).0, 422);
+    assert_eq!(problem(client.get(format!("{base}/v1/model")).send().unwrap()).0, 503);
+    let _ = slot.set(Arc::new(Model::open(bundle()).unwrap()));
+    assert_eq!(client.get(format!("{base}/readyz")).send().unwrap().status(), 200);
+    assert_eq!(post("{}").status(), 200);
+    stop.send(()).unwrap();
+    runtime.block_on(server).unwrap().unwrap();
+}

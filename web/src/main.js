@@ -1,0 +1,643 @@
+// The facesynth editor (paper §8): builds the controls from GET v1/model, keeps the page
+// state as one request (state.js), sends it (api.js), shows the answer (viewer.js).
+
+import './style.css';
+import * as S from './state.js';
+import { getJson, postGlb, ProblemError, ResponseCache, Scheduler, apiKey, setApiKey } from './api.js';
+import { glbJsonText, provenanceOf } from './glb.js';
+import { Viewer, parseGlb, disposeMesh } from './viewer.js';
+import { ThumbRenderer, thumbRequest } from './thumbs.js';
+
+const $ = (id) => document.getElementById(id);
+const el = (tag, attrs = {}, ...children) => {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (v === undefined || v === null || v === false) continue;
+    if (k === 'class') e.className = v;
+    else if (k === 'text') e.textContent = v;
+    else e.setAttribute(k, v === true ? '' : v);
+  }
+  e.append(...children);
+  return e;
+};
+const FEATURE_NAMES = { eyes: 'Eyes', nose: 'Nose', mouth: 'Mouth', chin: 'Chin' };
+const PLURALS = { eyes: 'eyes', nose: 'noses', mouth: 'mouths', chin: 'chins' };
+const HISTORY_LIMIT = 500;
+
+// Test and debugging hook (the e2e test reads it; nothing in the page depends on it).
+const hook = (window.__facesynth = { ready: false, renders: 0, responses: 0, errors: 0, thumbs: { done: 0, total: 0 }, timings: {} });
+
+const app = {
+  model: null,
+  history: [], // committed states
+  index: -1,
+  current: null, // the state on the controls (committed, or live while dragging)
+  shown: null, // { state, res, provenance, draft }
+  resolvedByKey: new Map(),
+  lastResolved: {},
+  wide: new Set(), // features whose sliders span the accepted range
+  controls: new Map(), // control id -> { kind, feature, spec, range, number, row, err }
+  errorTargets: [],
+  // While dragging: level 1 (8.7 k triangles, 0.4 MB instead of 1.1 MB). PNG, not JPEG:
+  // the service encodes PNG faster (measured about 15 ms a face against 25 ms for JPEG).
+  draftOutput: { level: 1, texture: { format: 'png' } },
+  finalOutput: { level: 2, texture: { format: 'png' } },
+};
+const cache = new ResponseCache(32);
+
+let viewer;
+let scheduler;
+
+// ---------------------------------------------------------------- history
+
+const committed = () => app.history[app.index];
+const resolvedFor = (state) => app.resolvedByKey.get(S.stateKey(state)) ?? app.lastResolved;
+
+/** Resolved values fit to be sent back (baked): inside the accepted ranges. The service's
+ * random draws can fall just outside them (e.g. a slightly negative chin prominence), and
+ * it refuses such values as input. */
+function bakeable(resolved) {
+  const out = {};
+  for (const f of app.model?.features ?? []) {
+    const r = resolved?.[f.id];
+    if (!r) continue;
+    const clampAll = (values, specs) => {
+      if (!values) return values;
+      const o = { ...values };
+      for (const x of specs) {
+        if (typeof o[x.id] === 'number' && x.accepted) o[x.id] = Math.min(x.accepted.max, Math.max(x.accepted.min, o[x.id]));
+      }
+      return o;
+    };
+    out[f.id] = { ...r, measurements: clampAll(r.measurements, f.measurements), attributes: clampAll(r.attributes, f.attributes) };
+  }
+  return out;
+}
+const bakeFor = (state) => bakeable(resolvedFor(state));
+
+function commit(state) {
+  const top = committed();
+  if (top && S.stateKey(top) === S.stateKey(state)) {
+    show(state, false);
+    return;
+  }
+  app.history = app.history.slice(0, app.index + 1);
+  app.history.push(state);
+  if (app.history.length > HISTORY_LIMIT) app.history.shift();
+  app.index = app.history.length - 1;
+  show(state, false);
+}
+
+function preview(state) {
+  show(state, true);
+}
+
+function undo() {
+  if (app.index <= 0) return;
+  app.index--;
+  show(committed(), false);
+}
+
+function redo() {
+  if (app.index >= app.history.length - 1) return;
+  app.index++;
+  show(committed(), false);
+}
+
+function show(state, draft) {
+  app.current = state;
+  app.failedKey = null;
+  clearErrors();
+  renderControls();
+  scheduler.request({ state, draft });
+}
+
+// ---------------------------------------------------------------- requests
+
+async function send(job, signal, isCurrent) {
+  const body = S.toBody(job.state, job.draft ? app.draftOutput : app.finalOutput);
+  let res = cache.get(body);
+  const fromCache = !!res;
+  if (!res) {
+    res = await postGlb(S.endpoint(job.state), body, signal);
+    cache.set(body, res);
+  }
+  if (!isCurrent()) return null;
+  const provenance = provenanceOf(res.bytes);
+  const t0 = performance.now();
+  const mesh = await parseGlb(res.bytes);
+  hook.timings.parse = performance.now() - t0;
+  return { res, provenance, mesh, fromCache };
+}
+
+function onResult(job, result) {
+  if (!result) return;
+  hook.responses++;
+  const { res, provenance, mesh, fromCache } = result;
+  viewer.setMesh(mesh);
+  app.shown = { state: job.state, res, provenance, draft: job.draft };
+  const resolved = provenance?.resolved?.features ?? {};
+  app.lastResolved = resolved;
+  app.resolvedByKey.set(S.stateKey(job.state), resolved);
+  if (app.resolvedByKey.size > 1000) app.resolvedByKey.delete(app.resolvedByKey.keys().next().value);
+  renderControls();
+  const mb = (res.bytes.byteLength / 1e6).toFixed(2);
+  const level = job.draft ? app.draftOutput.level : app.finalOutput.level;
+  $('rtt').textContent = fromCache
+    ? `from memory (level ${level}, ${mb} MB)`
+    : `round trip ${Math.round(res.ms)} ms (level ${level}, ${mb} MB)`;
+  if (!job.draft) {
+    $('provenance').textContent = JSON.stringify(provenance, null, 2);
+    $('download').disabled = false;
+    setStatus(`Face shown: ${describe(job.state)}.`);
+  }
+}
+
+function onDrop(result) {
+  if (result?.mesh) disposeMesh(result.mesh);
+}
+
+function onError(job, err) {
+  hook.errors++;
+  app.failedKey = S.stateKey(job.state);
+  if (err instanceof ProblemError && err.status === 401) {
+    $('api-key-group').hidden = false;
+    showError({ where: 'global' }, `${err.message} Enter an API key above.`);
+    return;
+  }
+  if (err instanceof ProblemError && err.status === 503 && !job.retried) {
+    setStatus(`The service is busy; trying again…`);
+    setTimeout(() => {
+      if (app.current === job.state) scheduler.request({ ...job, draft: false, retried: true });
+    }, Math.min(Math.max(err.retryAfter, 0.3), 3) * 1000);
+    return;
+  }
+  const where = err instanceof ProblemError ? S.locatePointer(job.state, err.pointer) : { where: 'global' };
+  const what = err instanceof ProblemError ? `${err.problem.title || 'Refused'} (${err.status}): ${err.message}` : `Failed: ${err.message}`;
+  showError(where, what);
+  setStatus(`The face was not updated: ${err.message}`);
+}
+
+function describe(state) {
+  const sp = S.synthPart(state);
+  const parts = [sp.base && sp.base !== 'average' ? `base ${sp.base}` : 'average base'];
+  const edited = Object.keys(sp.features ?? {});
+  if (edited.length) parts.push(`edited ${edited.join(', ')}`);
+  const rnd = S.randomFeatures(sp);
+  if (rnd.length) parts.push(`random ${rnd.length === 4 ? 'face' : rnd.join(', ')} (seed ${sp.random.seed})`);
+  if (state.kind === 'transfer') {
+    for (const it of state.request.features) parts.push(`${it.feature} from ${it.from.preset ?? it.from.example}`);
+  }
+  return parts.join('; ');
+}
+
+// ---------------------------------------------------------------- errors and status
+
+function setStatus(text) {
+  $('status').textContent = text;
+}
+
+function clearErrors() {
+  for (const { err, inputs } of app.errorTargets) {
+    err.textContent = '';
+    for (const input of inputs) input?.removeAttribute('aria-invalid');
+  }
+  app.errorTargets = [];
+  $('error').textContent = '';
+}
+
+function errorTarget(where) {
+  const byId = (errId, inputId) => ({ err: $(errId), inputs: inputId ? [$(inputId), $(`n-${inputId}`)].filter(Boolean) : [] });
+  switch (where.where) {
+    case 'measurement':
+    case 'attribute': {
+      const id = `${where.where === 'measurement' ? 'm' : 'a'}-${where.feature}-${where.id}`;
+      if (app.controls.has(id)) return byId(`err-${id}`, id);
+      return byId(`err-feature-${where.feature}`);
+    }
+    case 'caricature':
+      return byId(`err-c-${where.feature}`, `c-${where.feature}`);
+    case 'feature':
+      return byId(`err-feature-${where.feature}`);
+    case 'base':
+      return byId('err-base', 'base');
+    case 'seed':
+      return byId('err-seed', 'seed');
+    case 'transfer':
+      return byId('err-import');
+    default:
+      return null;
+  }
+}
+
+function showError(where, message) {
+  const t = errorTarget(where);
+  if (t?.err) {
+    t.err.textContent = message;
+    for (const input of t.inputs) input.setAttribute('aria-invalid', 'true');
+    app.errorTargets.push(t);
+    const details = t.err.closest('details');
+    if (details) details.open = true;
+  }
+  $('error').textContent = message;
+}
+
+function localError(errId, message) {
+  const err = $(errId);
+  err.textContent = message;
+  app.errorTargets.push({ err, inputs: [] });
+}
+
+// ---------------------------------------------------------------- building the controls
+
+const pct = (v, lo, hi) => (hi > lo ? ((v - lo) / (hi - lo)) * 100 : 50);
+const decimals = (spec) => (spec.kind === 'attribute' ? 3 : spec.kind === 'caricature' ? 2 : 1);
+const stepOf = (spec) => (spec.kind === 'attribute' ? 0.005 : spec.kind === 'caricature' ? 0.05 : spec.unit === 'degrees' ? 0.5 : 0.1);
+const unitOf = (spec) => (spec.unit === 'degrees' ? '°' : spec.unit === 'mm' ? 'mm' : '');
+
+function sliderRow(id, label, spec, feature) {
+  const range = el('input', { type: 'range', id, step: stepOf(spec), 'aria-describedby': `err-${id}` });
+  const number = el('input', { type: 'number', id: `n-${id}`, step: 'any', class: 'num', 'aria-describedby': `err-${id}` });
+  const track = el('div', { class: 'slider' }, range);
+  const row = el(
+    'div',
+    { class: 'row' },
+    el('label', { for: id, text: label, title: spec.title ?? label }),
+    track,
+    el('label', { for: `n-${id}`, class: 'sr-only', text: `${label}${spec.unit ? `, ${spec.unit}` : ''}, exact value` }),
+    number,
+    el('span', { class: 'unit', text: unitOf(spec) }),
+    el('p', { class: 'err', id: `err-${id}` }),
+  );
+  if (spec.mean !== undefined) {
+    const dl = el('datalist', { id: `dl-${id}` }, el('option', { value: spec.mean, label: 'mean' }));
+    track.append(dl);
+    range.setAttribute('list', `dl-${id}`);
+  }
+  const c = { id, spec, feature, range, number, row, track };
+  app.controls.set(id, c);
+  range.addEventListener('input', () => preview(apply(c, Number(range.value))));
+  range.addEventListener('change', () => commit(apply(c, Number(range.value))));
+  number.addEventListener('change', () => {
+    const v = Number(number.value);
+    if (number.value.trim() === '' || !Number.isFinite(v)) {
+      localError(`err-${id}`, 'Enter a number.');
+      return;
+    }
+    commit(apply(c, v));
+  });
+  return row;
+}
+
+/** The state with control c set to v (from the committed state: drags don't pile up). */
+function apply(c, v) {
+  const base = committed();
+  const res = bakeFor(base);
+  if (c.spec.kind === 'measurement') return S.setMeasurement(base, res, c.feature, c.spec.id, v);
+  if (c.spec.kind === 'attribute') return S.setAttribute(base, res, c.feature, c.spec.id, v);
+  return S.setCaricature(base, res, c.feature, v);
+}
+
+function buildFeature(f) {
+  const name = FEATURE_NAMES[f.id] ?? f.id;
+  const lower = name.toLowerCase();
+  const section = el('details', { class: 'feature', id: `feature-${f.id}`, open: true });
+  section.append(
+    el('summary', {}, el('h2', { text: name }), el('span', { class: 'badge', id: `badge-${f.id}` })),
+  );
+  const tools = el('div', { class: 'feature-tools' });
+  const rnd = el('button', { type: 'button', id: `random-${f.id}`, text: `Random ${lower}` });
+  const reset = el('button', { type: 'button', id: `reset-${f.id}`, text: `Reset ${lower}` });
+  const wide = el('input', { type: 'checkbox', id: `wide-${f.id}` });
+  tools.append(rnd, reset, el('span', { class: 'check' }, wide, el('label', { for: `wide-${f.id}`, text: 'Sliders over the accepted range' })));
+  rnd.addEventListener('click', () => commit(S.randomFeature(committed(), bakeFor(committed()), f.id, newSeed())));
+  reset.addEventListener('click', () => commit(S.resetFeature(committed(), bakeFor(committed()), f.id)));
+  wide.addEventListener('change', () => {
+    if (wide.checked) app.wide.add(f.id);
+    else app.wide.delete(f.id);
+    renderControls();
+  });
+  section.append(tools, el('p', { class: 'err', id: `err-feature-${f.id}` }));
+
+  const shape = el('fieldset', { class: 'group-shape' }, el('legend', { text: 'Shape' }));
+  for (const m of f.measurements) {
+    const unitLabel = m.unit === 'degrees' ? '°' : m.unit;
+    shape.append(sliderRow(`m-${f.id}-${m.id}`, m.label, { ...m, kind: 'measurement', title: `${m.label} (${unitLabel}; landmarks ${m.landmarks?.join('–')})` }, f.id));
+  }
+  shape.append(sliderRow(`c-${f.id}`, 'Caricature', { kind: 'caricature', id: 'caricature', min: 0.25, max: 3, mean: 1, accepted: { min: 0.25, max: 3 } }, f.id));
+  const texture = el('fieldset', { class: 'group-texture' }, el('legend', { text: 'Texture' }));
+  for (const a of f.attributes) {
+    texture.append(sliderRow(`a-${f.id}-${a.id}`, a.label, { ...a, kind: 'attribute' }, f.id));
+  }
+  const presets = el('fieldset', { class: 'presets' }, el('legend', { text: `Typical ${PLURALS[f.id] ?? `${lower}s`} (import)` }));
+  const row = el('div', { class: 'thumbs' });
+  for (const p of f.presets ?? []) {
+    const short = p.name.split(':')[0];
+    const img = el('img', { alt: '', width: 120, height: 96, id: `thumb-${p.id}` });
+    const btn = el('button', { type: 'button', class: 'thumb', id: `preset-${p.id}`, title: `${p.name} (${p.members} people)`, 'aria-label': `Import ${p.name}` }, img, el('span', { text: short }));
+    btn.addEventListener('click', () => importFrom(f.id, { preset: p.id }));
+    row.append(btn);
+  }
+  presets.append(row);
+  section.append(shape, texture, presets);
+  return section;
+}
+
+function importOptions() {
+  return { shape: $('imp-shape').checked, texture: $('imp-texture').checked, mode: $('imp-mode').value };
+}
+
+function importFrom(feature, from) {
+  const opts = importOptions();
+  if (!opts.shape && !opts.texture) {
+    clearErrors();
+    localError('err-import', 'Choose shape, texture or both to import.');
+    return;
+  }
+  commit(S.importFeature(committed(), feature, from, opts));
+}
+
+function newSeed() {
+  return crypto.getRandomValues(new Uint32Array(1))[0];
+}
+
+function buildStatic(model) {
+  const base = $('base');
+  const ex = $('tr-example');
+  for (const e of model.examples ?? []) {
+    const text = `${e.id} — ${e.sex}, ${e.age}, ${e.ancestry}`;
+    base.append(el('option', { value: e.id, text }));
+    ex.append(el('option', { value: e.id, text }));
+  }
+  for (const f of model.features) $('tr-feature').append(el('option', { value: f.id, text: FEATURE_NAMES[f.id] ?? f.id }));
+  const box = $('features');
+  for (const f of model.features) box.append(buildFeature(f));
+
+  const levels = (model.levels ?? []).map((l) => l.level);
+  if (levels.length) {
+    const max = Math.max(...levels);
+    app.finalOutput.level = levels.includes(2) ? 2 : max;
+    app.draftOutput.level = levels.includes(1) ? Math.min(1, app.finalOutput.level) : app.finalOutput.level;
+  }
+
+  base.addEventListener('change', () => commit(S.setBase(committed(), base.value)));
+  $('random').addEventListener('click', () => commit(S.randomFace(committed(), newSeed())));
+  const useSeed = () => {
+    const raw = $('seed').value.trim();
+    if (!/^\d+$/.test(raw) || !Number.isSafeInteger(Number(raw))) {
+      clearErrors();
+      localError('err-seed', `A seed is a whole number from 0 to ${Number.MAX_SAFE_INTEGER}.`);
+      return;
+    }
+    commit(S.setSeed(committed(), Number(raw)));
+  };
+  $('use-seed').addEventListener('click', useSeed);
+  $('seed').addEventListener('keydown', (e) => {
+    if (e.key === 'Enter') useSeed();
+  });
+  $('undo').addEventListener('click', undo);
+  $('redo').addEventListener('click', redo);
+  $('reset-all').addEventListener('click', () => commit(S.resetAll(committed())));
+  $('download').addEventListener('click', download);
+  $('tr-go').addEventListener('click', () => importFrom($('tr-feature').value, { example: $('tr-example').value }));
+  $('restore').addEventListener('click', () => restore($('restore-text').value));
+  $('restore-file').addEventListener('change', async (e) => {
+    const file = e.target.files?.[0];
+    if (!file) return;
+    try {
+      const text = glbJsonText(await file.arrayBuffer());
+      if (!JSON.parse(text)?.asset?.extras?.facesynth) throw new Error('this .glb has no facesynth provenance');
+      restore(text);
+    } catch (err) {
+      clearErrors();
+      localError('err-restore', err.message);
+    }
+  });
+}
+
+function restore(text) {
+  let state;
+  try {
+    state = S.stateFromProvenance(text);
+  } catch (err) {
+    clearErrors();
+    localError('err-restore', `Cannot restore: ${err.message}`);
+    return;
+  }
+  commit(state);
+  setStatus('Restored from provenance.');
+}
+
+function download() {
+  const shown = app.shown;
+  if (!shown) return;
+  const url = URL.createObjectURL(new Blob([shown.res.bytes], { type: 'model/gltf-binary' }));
+  const a = el('a', { href: url, download: shown.res.filename });
+  document.body.append(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 10_000);
+}
+
+// ---------------------------------------------------------------- showing the state
+
+function setRange(c, value, completed) {
+  const { spec, range, number } = c;
+  const wide = app.wide.has(c.feature);
+  const acc = spec.accepted ?? { min: spec.min, max: spec.max };
+  let lo = wide ? acc.min : spec.min;
+  let hi = wide ? acc.max : spec.max;
+  if (Number.isFinite(value)) {
+    lo = Math.min(lo, Math.max(value, acc.min));
+    hi = Math.max(hi, Math.min(value, acc.max));
+  }
+  if (range.min !== String(lo)) range.min = lo;
+  if (range.max !== String(hi)) range.max = hi;
+  const shownValue = Number.isFinite(value) ? value : (spec.mean ?? lo);
+  if (document.activeElement !== range || Math.abs(Number(range.value) - shownValue) > Number(range.step)) range.value = shownValue;
+  if (document.activeElement !== number) number.value = Number.isFinite(value) ? Number(value.toFixed(decimals(spec))) : '';
+  const t = c.track.style;
+  t.setProperty('--mean', `${pct(spec.mean, lo, hi)}`);
+  t.setProperty('--p10', `${pct(spec.p10 ?? spec.mean, lo, hi)}`);
+  t.setProperty('--p90', `${pct(spec.p90 ?? spec.mean, lo, hi)}`);
+  c.row.classList.toggle('completed', completed);
+  const unit = spec.unit === 'degrees' ? ' degrees' : spec.unit ? ` ${spec.unit}` : '';
+  range.setAttribute('aria-valuetext', `${Number.isFinite(value) ? value.toFixed(decimals(spec)) : '?'}${unit}${completed ? ', completed by the model' : ''}`);
+}
+
+function renderControls() {
+  const t0 = performance.now();
+  renderControlsNow();
+  hook.timings.controls = performance.now() - t0;
+}
+
+function renderControlsNow() {
+  const state = app.current;
+  if (!state || !app.model) return;
+  const sp = S.synthPart(state);
+  const res = resolvedFor(state);
+  if (document.activeElement !== $('base')) $('base').value = sp.base ?? 'average';
+  if (document.activeElement !== $('seed')) $('seed').value = sp.random?.seed ?? '';
+  for (const f of app.model.features) {
+    const r = res?.[f.id] ?? {};
+    for (const m of f.measurements) {
+      const spec = S.specifiedMeasurement(state, f.id, m);
+      setRange(app.controls.get(`m-${f.id}-${m.id}`), spec ?? r.measurements?.[m.id] ?? m.mean, spec === undefined);
+    }
+    for (const a of f.attributes) {
+      const spec = S.specifiedAttribute(state, f.id, a.id);
+      setRange(app.controls.get(`a-${f.id}-${a.id}`), spec ?? r.attributes?.[a.id] ?? a.mean, spec === undefined);
+    }
+    const car = S.specifiedCaricature(state, f.id);
+    setRange(app.controls.get(`c-${f.id}`), car ?? r.caricature ?? 1, car === undefined);
+    const items = state.kind === 'transfer' ? state.request.features.filter((it) => it.feature === f.id) : [];
+    const from = items.map((it) => `${it.from.preset ?? it.from.example} (${[it.shape !== false && 'shape', it.texture !== false && 'texture'].filter(Boolean).join('+')}, ${it.mode ?? 'measurements'})`);
+    const random = S.randomFeatures(sp).includes(f.id);
+    const badge = [r.shape ? `shape ${r.shape}` : '', r.texture ? `texture ${r.texture}` : '', random ? 'random' : '', from.length ? `from ${from.join(', ')}` : '']
+      .filter(Boolean)
+      .join(' · ');
+    $(`badge-${f.id}`).textContent = badge;
+    for (const p of f.presets ?? []) {
+      const active = items.some((it) => it.from.preset === p.id);
+      const btn = $(`preset-${p.id}`);
+      btn.classList.toggle('active', active);
+      if (active) btn.setAttribute('aria-current', 'true');
+      else btn.removeAttribute('aria-current');
+    }
+  }
+  $('undo').disabled = app.index <= 0;
+  $('redo').disabled = app.index >= app.history.length - 1;
+}
+
+// ---------------------------------------------------------------- thumbnails
+
+async function loadThumbnails(model) {
+  const presets = model.features.flatMap((f) => (f.presets ?? []).map((p) => ({ ...p, feature: p.feature ?? f.id })));
+  hook.thumbs.total = presets.length;
+  let renderer;
+  try {
+    renderer = new ThumbRenderer();
+  } catch {
+    hook.thumbs.failed = true;
+    return; // no second WebGL context: the buttons keep their names
+  }
+  for (const p of presets) {
+    try {
+      const { bytes } = await postGlb('v1/transfer', thumbRequest(p), undefined, { 'X-Request-Id': `thumb-${p.id}` });
+      $(`thumb-${p.id}`).src = await renderer.render(bytes, p.feature);
+      $(`preset-${p.id}`).classList.add('has-image');
+    } catch (err) {
+      if (err instanceof ProblemError && err.status === 401) break;
+    }
+    hook.thumbs.done++;
+  }
+  renderer.dispose();
+}
+
+// ---------------------------------------------------------------- keys
+
+function isTyping(target) {
+  if (target instanceof HTMLTextAreaElement || target instanceof HTMLSelectElement) return true;
+  if (target instanceof HTMLInputElement) return !['range', 'checkbox', 'radio', 'button', 'file'].includes(target.type);
+  return target?.isContentEditable === true;
+}
+
+function onKey(e) {
+  const typing = isTyping(e.target);
+  const k = e.key.toLowerCase();
+  if ((e.ctrlKey || e.metaKey) && !e.altKey) {
+    if (typing) return; // the field's own undo
+    if (k === 'z' && !e.shiftKey) {
+      e.preventDefault();
+      undo();
+    } else if ((k === 'z' && e.shiftKey) || (k === 'y' && !e.shiftKey)) {
+      e.preventDefault();
+      redo();
+    }
+    return;
+  }
+  if (typing || e.altKey || e.shiftKey) return;
+  if (k === 'f') viewer.front();
+  else if (k === 'p') viewer.profile();
+  else if (k === 'r') viewer.resetView();
+  else if (k === 't') {
+    $('textured').checked = !$('textured').checked;
+    viewer.setTextured($('textured').checked);
+  } else return;
+  e.preventDefault();
+}
+
+// ---------------------------------------------------------------- start
+
+async function loadModel(attempt = 0) {
+  try {
+    return await getJson('v1/model');
+  } catch (err) {
+    if (err instanceof ProblemError && err.status === 503 && attempt < 120) {
+      setStatus('The service is opening its model bundle…');
+      await new Promise((r) => setTimeout(r, Math.min(Math.max(err.retryAfter, 0.5), 5) * 1000));
+      return loadModel(attempt + 1);
+    }
+    if (err instanceof ProblemError && err.status === 401) {
+      $('api-key-group').hidden = false;
+      setStatus('This service needs an API key: enter it above.');
+      await new Promise((resolve) => $('api-key-use').addEventListener('click', resolve, { once: true }));
+      return loadModel();
+    }
+    throw err;
+  }
+}
+
+async function start() {
+  $('api-key').value = apiKey();
+  $('api-key-group').addEventListener('submit', (e) => e.preventDefault());
+  $('api-key-use').addEventListener('click', () => {
+    setApiKey($('api-key').value.trim());
+    if (app.current) show(app.current, false);
+  });
+  try {
+    viewer = new Viewer($('view'), {
+      onRender: () => {
+        hook.renders++;
+        hook.timings.render = viewer.renderMs;
+        if (viewer.mesh && !hook.ready) {
+          hook.ready = true;
+          loadThumbnails(app.model);
+        }
+      },
+    });
+  } catch (err) {
+    setStatus(`This browser cannot show the 3D view (WebGL): ${err.message}`);
+    throw err;
+  }
+  $('front').addEventListener('click', () => viewer.front());
+  $('profile').addEventListener('click', () => viewer.profile());
+  $('reset-view').addEventListener('click', () => viewer.resetView());
+  $('textured').addEventListener('change', () => viewer.setTextured($('textured').checked));
+  document.addEventListener('keydown', onKey);
+
+  scheduler = new Scheduler({
+    send,
+    onResult,
+    onError,
+    onDrop,
+    onBusy: (busy) => document.body.classList.toggle('busy', busy),
+  });
+  app.model = await loadModel();
+  buildStatic(app.model);
+  setStatus('Synthesizing the average head…');
+  commit(S.initialState());
+
+  hook.state = () => structuredClone(app.current);
+  hook.history = () => ({ index: app.index, length: app.history.length });
+  hook.provenance = () => structuredClone(app.shown?.provenance ?? null);
+  hook.settled = () =>
+    ((!!app.shown && !app.shown.draft && S.stateKey(app.shown.state) === S.stateKey(app.current)) || app.failedKey === S.stateKey(app.current)) &&
+    scheduler.inFlight.size === 0 && !scheduler.pending && !scheduler.timer && !viewer.pending;
+}
+
+start().catch((err) => {
+  hook.failed = String(err?.message ?? err);
+  setStatus(`The editor could not start: ${hook.failed}`);
+  $('error').textContent = hook.failed;
+});

@@ -1,0 +1,296 @@
+// The page state: the ONE request that produces the face, and the operations on it.
+//
+// A state is either
+//   { kind: 'synthesize', request: SynthesizeRequest }                  (POST /v1/synthesize)
+//   { kind: 'transfer',   request: { source?: SynthesizeRequest,        (POST /v1/transfer)
+//                                    features: TransferItem[] } }
+// always without `output` (added when sending: level 1 while dragging, level 2 after).
+//
+// Every operation is a pure function (state, resolved, ...) -> new state. `resolved` is
+// `asset.extras.facesynth.resolved.features` of the face on screen: operations that would
+// otherwise change what the user sees elsewhere "bake" it into explicit values (e.g. a
+// transferred nose becomes its measurements when one of its sliders is moved; the other
+// random features keep their look when one feature is re-drawn).
+
+export const FEATURES = ['eyes', 'nose', 'mouth', 'chin'];
+
+export const initialState = () => ({ kind: 'synthesize', request: {} });
+
+const clone = (x) => structuredClone(x);
+const isEmpty = (o) => o == null || (typeof o === 'object' && Object.keys(o).length === 0);
+
+/** The synthesize part of a state: the request itself, or a transfer's `source`. */
+export function synthPart(state) {
+  return state.kind === 'transfer' ? state.request.source ?? {} : state.request;
+}
+
+/** Mutable synthesize part of a cloned state. */
+function synthOf(s) {
+  if (s.kind === 'synthesize') return s.request;
+  s.request.source ??= {};
+  return s.request.source;
+}
+
+function featureOf(sp, f) {
+  sp.features ??= {};
+  return (sp.features[f] ??= {});
+}
+
+/** Drops empty members; a transfer with no items left becomes a plain synthesize. */
+function tidy(s) {
+  const sp = synthOf(s);
+  if (sp.features) {
+    for (const f of Object.keys(sp.features)) {
+      const fe = sp.features[f];
+      for (const k of ['measurements', 'normalized', 'texture']) if (isEmpty(fe[k])) delete fe[k];
+      if (isEmpty(fe)) delete sp.features[f];
+    }
+    if (isEmpty(sp.features)) delete sp.features;
+  }
+  if (s.kind === 'transfer') {
+    s.request.features = (s.request.features ?? []).filter((it) => it.shape !== false || it.texture !== false);
+    if (s.request.features.length === 0) return { kind: 'synthesize', request: s.request.source ?? {} };
+    if (isEmpty(s.request.source)) delete s.request.source;
+  }
+  return s;
+}
+
+/** The features drawn at random by the request (in FEATURES order). */
+export function randomFeatures(sp) {
+  if (!sp.random) return [];
+  return sp.random.features ? FEATURES.filter((f) => sp.random.features.includes(f)) : [...FEATURES];
+}
+
+/** Writes the feature's current shape (all measurements, as resolved) into the request. */
+function bakeShape(sp, f, resolved) {
+  const r = resolved?.[f];
+  if (!r?.measurements) return;
+  const fe = featureOf(sp, f);
+  const norm = fe.normalized ?? {};
+  const baked = {};
+  for (const [id, v] of Object.entries(r.measurements)) if (!(id in norm)) baked[id] = v;
+  fe.measurements = { ...baked, ...(fe.measurements ?? {}) };
+}
+
+/** Writes the feature's current texture attributes (as resolved) into the request. */
+function bakeTexture(sp, f, resolved) {
+  const r = resolved?.[f];
+  if (!r?.attributes) return;
+  const fe = featureOf(sp, f);
+  fe.texture = { ...r.attributes, ...(fe.texture ?? {}) };
+}
+
+/** A transferred aspect ('shape' | 'texture') of feature f becomes explicit source values. */
+function detach(s, sp, f, aspect, resolved) {
+  if (s.kind !== 'transfer') return;
+  for (const it of s.request.features) {
+    if (it.feature !== f || it[aspect] === false) continue;
+    if (aspect === 'shape') bakeShape(sp, f, resolved);
+    else bakeTexture(sp, f, resolved);
+    it[aspect] = false;
+  }
+}
+
+/** Changes the random draw to `draw` with `seed`; features that were random and are not
+ * re-drawn (or `drop`ped) keep their look (their values are baked). */
+function redraw(sp, resolved, draw, seed, drop = []) {
+  const before = randomFeatures(sp);
+  for (const f of before) {
+    if (draw.includes(f) || drop.includes(f)) continue;
+    bakeShape(sp, f, resolved);
+    bakeTexture(sp, f, resolved);
+  }
+  if (draw.length === 0) delete sp.random;
+  else if (draw.length === FEATURES.length) sp.random = { seed };
+  else sp.random = { seed, features: FEATURES.filter((f) => draw.includes(f)) };
+}
+
+export function setMeasurement(state, resolved, f, id, value) {
+  const s = clone(state);
+  const sp = synthOf(s);
+  detach(s, sp, f, 'shape', resolved);
+  const fe = featureOf(sp, f);
+  if (fe.normalized) delete fe.normalized[id];
+  (fe.measurements ??= {})[id] = value;
+  return tidy(s);
+}
+
+export function setAttribute(state, resolved, f, id, value) {
+  const s = clone(state);
+  const sp = synthOf(s);
+  detach(s, sp, f, 'texture', resolved);
+  (featureOf(sp, f).texture ??= {})[id] = value;
+  return tidy(s);
+}
+
+export function setCaricature(state, resolved, f, value) {
+  const s = clone(state);
+  const sp = synthOf(s);
+  detach(s, sp, f, 'shape', resolved);
+  const fe = featureOf(sp, f);
+  if (value === 1) delete fe.caricature;
+  else fe.caricature = value;
+  return tidy(s);
+}
+
+export function setBase(state, base) {
+  const s = clone(state);
+  const sp = synthOf(s);
+  if (!base || base === 'average') delete sp.base;
+  else sp.base = base;
+  return tidy(s);
+}
+
+/** The feature back to the base's own: no values, no transfer, not random. */
+export function resetFeature(state, resolved, f) {
+  let s = clone(state);
+  const sp = synthOf(s);
+  if (sp.features) delete sp.features[f];
+  if (sp.random) {
+    const rest = randomFeatures(sp).filter((g) => g !== f);
+    if (rest.length !== randomFeatures(sp).length) redraw(sp, resolved, [], 0, [f]);
+  }
+  if (s.kind === 'transfer') s.request.features = s.request.features.filter((it) => it.feature !== f);
+  return tidy(s);
+}
+
+/** Everything back to the base (the base itself is kept). */
+export function resetAll(state) {
+  const base = synthPart(state).base;
+  return { kind: 'synthesize', request: base && base !== 'average' ? { base } : {} };
+}
+
+/** A whole random face on the current base. */
+export function randomFace(state, seed) {
+  const base = synthPart(state).base;
+  const request = { random: { seed } };
+  if (base && base !== 'average') request.base = base;
+  return { kind: 'synthesize', request };
+}
+
+/** A new random draw of feature f only (other features keep their look). */
+export function randomFeature(state, resolved, f, seed) {
+  const s = clone(state);
+  const sp = synthOf(s);
+  redraw(sp, resolved, [f], seed);
+  if (sp.features) delete sp.features[f];
+  if (s.kind === 'transfer') s.request.features = s.request.features.filter((it) => it.feature !== f);
+  return tidy(s);
+}
+
+/** Reuses a seed: the features drawn at random now (all four when none) with this seed. */
+export function setSeed(state, seed) {
+  const s = clone(state);
+  const sp = synthOf(s);
+  const draw = randomFeatures(sp);
+  sp.random = draw.length === 0 || draw.length === FEATURES.length ? { seed } : { seed, features: draw };
+  return tidy(s);
+}
+
+/** Imports feature f from `{preset}` or `{example}`: a transfer item (shape and/or texture,
+ * mode 'measurements' | 'exact'), replacing what the feature had for those aspects. */
+export function importFeature(state, f, from, { shape = true, texture = true, mode = 'measurements' } = {}) {
+  if (!shape && !texture) throw new Error('choose shape, texture or both');
+  const s = clone(state);
+  const t = s.kind === 'transfer' ? s : { kind: 'transfer', request: { source: s.request, features: [] } };
+  const sp = synthOf(t);
+  const fe = sp.features?.[f];
+  if (fe) {
+    if (shape) for (const k of ['measurements', 'normalized', 'caricature']) delete fe[k];
+    if (texture) delete fe.texture;
+  }
+  for (const it of t.request.features) {
+    if (it.feature !== f) continue;
+    if (shape) it.shape = false;
+    if (texture) it.texture = false;
+  }
+  t.request.features.push({ feature: f, from: { ...from }, shape, texture, mode });
+  return tidy(t);
+}
+
+/** A state from pasted text: `asset.extras.facesynth` (with `.request` and `.kind`), the
+ * whole glTF JSON, or a bare synthesize or transfer request. Throws Error on nonsense. */
+export function stateFromProvenance(value) {
+  if (typeof value === 'string') {
+    // Seeds are unsigned 64-bit; a JavaScript number holds integers exactly only to 2^53.
+    for (const m of value.matchAll(/"seed"\s*:\s*(\d+)/g)) {
+      if (!Number.isSafeInteger(Number(m[1]))) throw new Error(`seed ${m[1]} is larger than this page can keep exactly (${Number.MAX_SAFE_INTEGER})`);
+    }
+  }
+  let v = typeof value === 'string' ? JSON.parse(value) : value;
+  if (v?.asset?.extras?.facesynth) v = v.asset.extras.facesynth;
+  if (!v || typeof v !== 'object' || Array.isArray(v)) throw new Error('expected a JSON object');
+  let kind;
+  let request;
+  if (v.request && typeof v.request === 'object') {
+    kind = v.kind ?? (isTransferRequest(v.request) ? 'transfer' : 'synthesize');
+    request = clone(v.request);
+  } else {
+    kind = isTransferRequest(v) ? 'transfer' : 'synthesize';
+    request = clone(v);
+  }
+  if (kind !== 'synthesize' && kind !== 'transfer') throw new Error(`unknown kind "${kind}"`);
+  delete request.output;
+  if (kind === 'transfer' && !Array.isArray(request.features)) throw new Error('a transfer request needs a features array');
+  return { kind, request };
+}
+
+function isTransferRequest(r) {
+  return 'source' in r || Array.isArray(r.features);
+}
+
+/** The body to POST. */
+export function toBody(state, output) {
+  return output ? { ...state.request, output } : { ...state.request };
+}
+
+export const endpoint = (state) => (state.kind === 'transfer' ? 'v1/transfer' : 'v1/synthesize');
+
+/** A canonical string of any JSON value (object keys sorted): equal requests, equal keys. */
+export function canonical(v) {
+  if (Array.isArray(v)) return `[${v.map(canonical).join(',')}]`;
+  if (v && typeof v === 'object') {
+    return `{${Object.keys(v).sort().map((k) => `${JSON.stringify(k)}:${canonical(v[k])}`).join(',')}}`;
+  }
+  return JSON.stringify(v);
+}
+
+export const stateKey = (state) => `${state.kind} ${canonical(state.request)}`;
+
+/** The value of measurement `id` the user set in the state (real units), or undefined. */
+export function specifiedMeasurement(state, f, m) {
+  const fe = synthPart(state).features?.[f];
+  if (!fe) return undefined;
+  if (fe.measurements && m.id in fe.measurements) return fe.measurements[m.id];
+  if (fe.normalized && m.id in fe.normalized) return fe.normalized[m.id] * m.maximum;
+  return undefined;
+}
+
+export function specifiedAttribute(state, f, id) {
+  return synthPart(state).features?.[f]?.texture?.[id];
+}
+
+export function specifiedCaricature(state, f) {
+  return synthPart(state).features?.[f]?.caricature;
+}
+
+/** Where a problem's JSON pointer lands: { feature, control } or { transferItem } etc. */
+export function locatePointer(state, pointer) {
+  if (typeof pointer !== 'string' || pointer === '') return { where: 'global' };
+  let parts = pointer.split('/').slice(1).map((p) => p.replace(/~1/g, '/').replace(/~0/g, '~'));
+  if (state.kind === 'transfer') {
+    if (parts[0] === 'source') parts = parts.slice(1);
+    else if (parts[0] === 'features') return { where: 'transfer', item: Number(parts[1]) };
+    else return { where: 'global' };
+  }
+  if (parts[0] === 'base') return { where: 'base' };
+  if (parts[0] === 'random') return { where: 'seed' };
+  if (parts[0] === 'features' && FEATURES.includes(parts[1])) {
+    const f = parts[1];
+    if ((parts[2] === 'measurements' || parts[2] === 'normalized') && parts[3]) return { where: 'measurement', feature: f, id: parts[3] };
+    if (parts[2] === 'texture' && parts[3]) return { where: 'attribute', feature: f, id: parts[3] };
+    if (parts[2] === 'caricature') return { where: 'caricature', feature: f };
+    return { where: 'feature', feature: f };
+  }
+  return { where: 'global' };
+}
