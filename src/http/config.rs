@@ -25,7 +25,7 @@ pub struct ServeArgs {
     /// Address to listen on; port 0 takes a free port (the "listening on" log line names it).
     #[arg(long, env = "FACESYNTH_ADDR", default_value = "127.0.0.1:8080")]
     pub addr: String,
-    /// Synthesis requests served at once; more are refused with 503 [default: 2 × cores].
+    /// Synthesis requests served at once; more are refused with 503 at once [default: 8 × cores: the pool runs `workers` at a time and the rest wait a few milliseconds in a bounded queue].
     #[arg(long, env = "FACESYNTH_MAX_CONCURRENCY")]
     pub max_concurrency: Option<usize>,
     /// Threads of the synthesis pool [default: cores].
@@ -72,7 +72,7 @@ pub fn cores() -> usize {
 impl Default for Config {
     fn default() -> Self {
         Config {
-            max_concurrency: 2 * cores(),
+            max_concurrency: 8 * cores(),
             workers: cores(),
             request_timeout: Duration::from_millis(10_000),
             api_keys: None,
@@ -143,7 +143,7 @@ mod tests {
         assert_eq!(cli.serve.addr, "127.0.0.1:0");
         let config = Config::from_args(&cli.serve).unwrap();
         assert_eq!(config.workers, cores());
-        assert_eq!(config.max_concurrency, 2 * cores());
+        assert_eq!(config.max_concurrency, 8 * cores());
         assert_eq!(config.request_timeout, Duration::from_secs(10));
         assert!(matches!(config.cors, Cors::Origins(ref o) if o.len() == 2));
         assert_eq!(Cors::parse(&["*".into()]).unwrap(), Cors::Any);
