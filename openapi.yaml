@@ -69,7 +69,7 @@ paths:
         Every member is optional: `{}` is the average head at level 2 with a PNG texture.
         A feature listed in `features` is re-synthesized from its controls; the others keep
         the base's shape and texture. `random` draws the unspecified controls of the listed
-        features from the examples' joint Gaussian (conditioned on the specified ones).
+        features' measurements from the examples' joint Gaussian (conditioned on the specified ones).
       parameters:
         - $ref: '#/components/parameters/IfNoneMatch'
         - $ref: '#/components/parameters/RequestId'
@@ -907,13 +907,13 @@ components:
           description: |
             Measurement id → value in its unit (mm or degrees), within the measurement's
             `accepted` range. Unspecified measurements are completed by their conditional
-            mean given the specified ones (or drawn, when the feature is random).
+            mean given the specified ones (or drawn, when the feature is random; random faces are shapes, their textures stay the base's unless attributes are given).
           $ref: '#/components/schemas/Controls'
         normalized:
           description: Measurement id → value divided by the population maximum (eq. 4). A measurement may appear in only one of `measurements` and `normalized`.
           $ref: '#/components/schemas/Controls'
         texture:
-          description: Texture attribute id → value in its accepted range within (0, 1]. The region's texture is re-synthesized only when this is given (or the feature is random).
+          description: Texture attribute id → value in its accepted range within (0, 1]. The region's texture is re-synthesized only when this is given.
           $ref: '#/components/schemas/Controls'
         caricature:
           description: The caricature factor η on the feature's shape coefficients (§6.3). Alone, it exaggerates the base's own feature.

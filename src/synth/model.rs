@@ -838,11 +838,6 @@ impl Model {
                         unknown.push(j);
                     }
                 }
-                for (q, &j) in self.texture[fi].attributes.iter().enumerate() {
-                    if !specified_attributes[fi].iter().any(|s| s.0 == q) {
-                        unknown.push(MEASUREMENTS.len() + j);
-                    }
-                }
             }
             joint_known.sort_by_key(|k| k.0);
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(r.seed);
@@ -902,26 +897,16 @@ impl Model {
             resolved["specified"] = json!(sm.iter().map(|s| sf.controls[s.0].id).collect::<Vec<_>>());
             resolved["caricature"] = json!(eta);
             // Texture.
-            let (texture_plan, attrs) = if !sa.is_empty() || random[fi] {
-                let values: Vec<f64> = if random[fi] {
-                    tf.attributes
-                        .iter()
-                        .enumerate()
-                        .map(|(q, &j)| {
-                            sa.iter().find(|s| s.0 == q).map(|s| s.1).unwrap_or_else(|| {
-                                let c = &tf.controls[q];
-                                drawn[&(MEASUREMENTS.len() + j)].clamp(c.min, c.max)
-                            })
-                        })
-                        .collect()
-                } else {
-                    let c = tf
-                        .gaussian
-                        .complete(sa)
-                        .map_err(|e| RequestError::invalid(format!("{at}/texture"), format!("{e}")))?;
-                    c.iter().map(|v| v.clamp(ATTRIBUTE_FLOOR, 1.0)).collect()
-                };
-                resolved["texture"] = json!(if random[fi] { "random" } else { "synthesized" });
+            // Random faces draw shapes only (issue: "measurements drawn from the
+            // Gaussian"): random skin colours in the features alone would show as patches
+            // against the base's skin around them. Attributes are synthesized when given.
+            let (texture_plan, attrs) = if !sa.is_empty() {
+                let c = tf
+                    .gaussian
+                    .complete(sa)
+                    .map_err(|e| RequestError::invalid(format!("{at}/texture"), format!("{e}")))?;
+                let values: Vec<f64> = c.iter().map(|v| v.clamp(ATTRIBUTE_FLOOR, 1.0)).collect();
+                resolved["texture"] = json!("synthesized");
                 (TexturePlan::Coefficients(tf.map.eval(&values)), values)
             } else {
                 resolved["texture"] = json!("base");
