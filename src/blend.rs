@@ -234,8 +234,10 @@ impl ShapeBlend {
 // Texture blending (appendix C)
 // ---------------------------------------------------------------------------------------
 
-/// Number of blending rings (appendix C).
-pub const TEXTURE_RINGS: usize = 10;
+/// Number of blending rings. Appendix C uses 10; on the 800 × 505 texture a ring is
+/// about 0.7 mm of skin, and 10 rings (7 mm) still showed a hard edge where a transferred
+/// feature's skin tone differs from the base's, so the change fades over 20.
+pub const TEXTURE_RINGS: usize = 20;
 /// κ of eq. 13.
 pub const TEXTURE_KAPPA: f64 = 0.2;
 
@@ -320,7 +322,11 @@ pub struct TextureBlendArrays {
 
 impl TextureBlend {
     /// Offline: `pixel_region` per pixel (from [`pixel_regions`]), `n` rings, `kappa` of
-    /// eq. 13. Rings grow by 8-adjacency with the u wrap, over covered `Rest` pixels only.
+    /// eq. 13. Rings grow by 8-adjacency with the u wrap over the covered pixels outside
+    /// the feature, the neighbouring features' regions included: a feature region that
+    /// touches another (the nose the eyes) would otherwise meet it in a hard edge. When
+    /// the neighbour is edited too, its own colours win there (the caller re-sets every
+    /// edited region after blending, see `apply_texture_blends`).
     pub fn new(
         feature: Region,
         pixel_region: &[Option<Region>],
@@ -356,7 +362,7 @@ impl TextureBlend {
             let mut ring: Vec<u32> = Vec::new();
             for &p in &pixels[start..end] {
                 for q in neighbours8(p as usize, width, height) {
-                    if ring_of[q] == UNSET && pixel_region[q] == Some(Region::Rest) {
+                    if ring_of[q] == UNSET && pixel_region[q].is_some_and(|r| r != feature) {
                         ring_of[q] = j as u32;
                         ring.push(q as u32);
                     }
@@ -523,7 +529,21 @@ impl TextureBlend {
 /// its last ring, so no step at the edge of the overlap) and amplitude
 /// `A = 1 − Π (1 − f(j_F))` (= f(j_F) for one feature, never above 1). Next to another
 /// feature's region its own change dominates, so nothing steps there either.
-pub fn apply_texture_blends(blends: &[&TextureBlend], delta: &mut [[f32; 3]]) {
+///
+/// Rings may run into a neighbouring feature's region (see [`TextureBlend::new`]);
+/// `kept` lists the region pixels of every edited feature, whose change is the caller's
+/// and is restored after blending, so an edited neighbour keeps its own colours.
+pub fn apply_texture_blends(blends: &[&TextureBlend], kept: &[&[u32]], delta: &mut [[f32; 3]]) {
+    let saved: Vec<Vec<[f32; 3]>> = kept.iter().map(|px| px.iter().map(|&p| delta[p as usize]).collect()).collect();
+    blend_rings(blends, delta);
+    for (px, values) in kept.iter().zip(saved) {
+        for (&p, v) in px.iter().zip(values) {
+            delta[p as usize] = v;
+        }
+    }
+}
+
+fn blend_rings(blends: &[&TextureBlend], delta: &mut [[f32; 3]]) {
     #[derive(Clone, Copy)]
     struct Acc {
         weighted: [f64; 3],
@@ -814,10 +834,10 @@ mod tests {
         // The u wrap: the first ring reaches column 39.
         assert!(nose.ring(1).iter().any(|&p| p as usize % w == w - 1));
         assert!(nose.ring(3).iter().any(|&p| p as usize % w == w - 3));
-        // Rings never enter another region nor uncovered pixels.
-        for b in [&nose, &eyes] {
+        // Rings never enter their own region nor uncovered pixels.
+        for (b, own) in [(&nose, Region::Nose), (&eyes, Region::Eyes)] {
             for &p in &b.pixels[b.ring_starts[1] as usize..] {
-                assert_eq!(regions[p as usize], Some(Region::Rest));
+                assert!(regions[p as usize].is_some_and(|r| r != own));
             }
         }
         let mut delta = vec![[0.0f32; 3]; w * h];
@@ -838,23 +858,26 @@ mod tests {
         }
         assert!(nose.ring(n).iter().all(|&p| single[p as usize] == [0.0; 3]));
         let mut both = delta.clone();
-        apply_texture_blends(&[&nose, &eyes], &mut both);
+        let region_pixels =
+            |f: Region| -> Vec<u32> { (0..w * h).filter(|&p| regions[p] == Some(f)).map(|p| p as u32).collect() };
+        let (nose_px, eyes_px) = (region_pixels(Region::Nose), region_pixels(Region::Eyes));
+        apply_texture_blends(&[&nose, &eyes], &[&nose_px, &eyes_px], &mut both);
         for p in 0..w * h {
             match regions[p] {
                 Some(Region::Eyes) => assert_eq!(both[p], [0.0; 3], "eyes pixel {p} changed"),
                 Some(Region::Nose) => assert_eq!(both[p], [30.0; 3]),
                 _ => assert!(both[p][0] >= 0.0 && both[p][0] <= 30.0),
             }
-            // Outside the eyes' rings the combination is eq. 12 itself.
-            if !eyes.pixels.contains(&(p as u32)) {
+            // Outside the eyes' region and rings the combination is eq. 12 itself.
+            if !eyes.pixels.contains(&(p as u32)) && regions[p] != Some(Region::Eyes) {
                 assert_eq!(both[p], single[p]);
             }
         }
-        // Next to the unchanged eyes block the nose's change has (almost) died out: under
-        // one colour level where eq. 12 alone would leave 30 · f(8) = 2.3.
+        // Next to the edited-but-unchanged eyes block the nose's change is pulled down to
+        // well under half of what eq. 12 alone leaves there (30 · f(8)).
         let beside_eyes = 12 * w + 10;
         assert!(
-            both[beside_eyes][0] < 1.0 && single[beside_eyes][0] > 2.0,
+            both[beside_eyes][0] < 0.5 * single[beside_eyes][0] && single[beside_eyes][0] > 2.0,
             "{:?} {:?}",
             both[beside_eyes],
             single[beside_eyes]
@@ -924,7 +947,12 @@ mod tests {
         }
         let mut single = delta.clone();
         nose.apply(&mut single);
-        apply_texture_blends(&blends.iter().collect::<Vec<_>>(), &mut delta);
+        let region_pixels: Vec<Vec<u32>> = Region::FEATURES
+            .iter()
+            .map(|&f| (0..w * h).filter(|&p| regions[p] == Some(f)).map(|p| p as u32).collect())
+            .collect();
+        let kept: Vec<&[u32]> = region_pixels.iter().map(Vec::as_slice).collect();
+        apply_texture_blends(&blends.iter().collect::<Vec<_>>(), &kept, &mut delta);
         for (p, r) in regions.iter().enumerate() {
             if matches!(r, Some(Region::Eyes | Region::Mouth | Region::Chin) | None) {
                 assert_eq!(delta[p], [0.0; 3], "pixel {p} of {r:?} changed");
@@ -932,7 +960,11 @@ mod tests {
         }
         for j in 1..=n {
             let want = 30.0 * ring_profile(j as f64, n, kappa) as f32;
-            for &p in nose.ring(j).iter().filter(|&&p| ring_count[p as usize] == 1) {
+            for &p in nose
+                .ring(j)
+                .iter()
+                .filter(|&&p| ring_count[p as usize] == 1 && regions[p as usize] == Some(Region::Rest))
+            {
                 assert!((delta[p as usize][0] - want).abs() < 1e-3 && delta[p as usize] == single[p as usize]);
             }
         }

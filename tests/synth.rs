@@ -189,8 +189,12 @@ fn texture_attributes_caricature_and_transfer() {
     let dark = model.synthesize(&request(json!({"features": {"mouth": {"texture": {"mouth_mustache_upper": 0.95}}}})));
     let (light, dark) = (light.unwrap(), dark.unwrap());
     assert!(luminance(&dark) < luminance(&light), "a darker mustache must darken the mouth");
+    // Outside the mouth and its blend rings nothing changes (the rings may reach into a
+    // neighbouring feature's region, so that no hard edge shows there).
+    let zone = model.texture_blend_zone("mouth").unwrap();
+    let mouth = model.texture_pixels("mouth").unwrap();
     for feature in ["eyes", "nose", "chin"] {
-        for &p in model.texture_pixels(feature).unwrap() {
+        for &p in model.texture_pixels(feature).unwrap().iter().filter(|p| !zone.contains(p) && !mouth.contains(p)) {
             let p = p as usize;
             assert_eq!(dark.texture.as_raw()[3 * p..3 * p + 3], average.texture.as_raw()[3 * p..3 * p + 3]);
         }

@@ -1111,6 +1111,7 @@ impl Model {
             let mut delta = vec![[0.0f32; 3]; WIDTH * HEIGHT];
             let mut blends = Vec::new();
             let mut touched: Vec<u32> = Vec::new();
+            let mut kept: Vec<&[u32]> = Vec::new();
             for &fi in &edited {
                 let f = &self.texture[fi];
                 let pixels = self.bundle.u32(&format!("texture/{}/pixels", f.region.name())).expect("checked").1;
@@ -1138,9 +1139,10 @@ impl Model {
                 }
                 touched.extend_from_slice(pixels);
                 touched.extend_from_slice(&f.blend.pixels);
+                kept.push(pixels);
                 blends.push(&f.blend);
             }
-            crate::blend::apply_texture_blends(&blends, &mut delta);
+            crate::blend::apply_texture_blends(&blends, &kept, &mut delta);
             for &p in &touched {
                 let p = p as usize;
                 for c in 0..3 {
@@ -1203,6 +1205,13 @@ impl Model {
     /// Number of (shape, texture) eigenmodes per feature.
     pub fn modes(&self) -> Vec<(&'static str, usize, usize)> {
         self.shape.iter().zip(&self.texture).map(|(s, t)| (s.region.name(), s.modes, t.modes)).collect()
+    }
+
+    /// The pixels a feature's texture blend may change outside its region (appendix C's
+    /// rings; they may reach into a neighbouring feature's region).
+    pub fn texture_blend_zone(&self, feature: &str) -> Option<&[u32]> {
+        let blend = &self.texture[feature_index(feature)?].blend;
+        Some(&blend.pixels[blend.ring_starts[1] as usize..])
     }
 
     /// Region pixels of a feature's texture.
