@@ -52,6 +52,34 @@ fn benches(c: &mut Criterion) {
         b.iter(|| model.synthesize(&r).unwrap())
     });
     group.finish();
+
+    // The response: texture encoding and the .glb around it (what the service adds).
+    let face = model.synthesize(&full).unwrap();
+    let mut group = c.benchmark_group("glb");
+    group.bench_function("encode the 800 × 505 texture as PNG", |b| {
+        b.iter(|| facesynth::gltf::encode_texture(&face.texture, facesynth::synth::TextureOutput::Png).unwrap())
+    });
+    group.bench_function("encode the texture as JPEG (quality 90)", |b| {
+        let jpeg = facesynth::synth::TextureOutput::Jpeg { quality: 90 };
+        b.iter(|| facesynth::gltf::encode_texture(&face.texture, jpeg).unwrap())
+    });
+    let (png, mime) = facesynth::gltf::encode_texture(&face.texture, facesynth::synth::TextureOutput::Png).unwrap();
+    group.bench_function("write the level-2 .glb (PNG given)", |b| {
+        let level = model.level(face.level);
+        b.iter(|| {
+            facesynth::gltf::write_glb(&facesynth::gltf::GlbInput {
+                positions_mm: &face.positions,
+                triangles: &level.triangles,
+                split: &level.split,
+                image: &png,
+                image_mime: mime,
+                generator: "facesynth bench",
+                provenance: &face.provenance,
+            })
+            .unwrap()
+        })
+    });
+    group.finish();
     c.bench_function("open the bundle (verified) and load the model", |b| b.iter(|| Model::open(&path).unwrap()));
 }
 

@@ -104,15 +104,34 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
     let cv_path = opts.work.join("cross-validation.facesynth");
     write_bundle(&generic, &train, json!({"cross_validation": "training set"}), &cv_path, progress)?;
     drop(train);
-    let cv = Model::open(&cv_path)?;
+    let mut cv = Model::open(&cv_path)?;
+    // The paper's method is the RBF alone; the corrected shape is reported beside it.
+    cv.set_correction(false);
 
     progress("synthesizing the left-out examples");
     let mut shape_rows = vec![Vec::new(); 4];
     let mut texture_rows = vec![Vec::new(); 4];
+    let mut corrected_rows = vec![Vec::new(); 4];
     let mut diagonals = Vec::new();
     for e in &test {
         let measured = crate::synth::measure(&generic, &hierarchy, &e.positions)?;
-        let face = cv.synthesize(&request_for(&measured, &e.attributes)).map_err(|err| anyhow::anyhow!("{err}"))?;
+        let ask = request_for(&measured, &e.attributes);
+        let face = cv.synthesize(&ask).map_err(|err| anyhow::anyhow!("{err}"))?;
+        cv.set_correction(true);
+        let corrected = cv.synthesize(&ask).map_err(|err| anyhow::anyhow!("{err}"))?;
+        cv.set_correction(false);
+        for (fi, region) in Region::FEATURES.iter().enumerate() {
+            let errors: Vec<f64> = cv
+                .region_vertices(2, region.name())
+                .expect("a feature")
+                .iter()
+                .map(|&v| {
+                    let (p, q) = (corrected.positions[v as usize], e.positions[v as usize]);
+                    ((p[0] as f64 - q.x).powi(2) + (p[1] as f64 - q.y).powi(2) + (p[2] as f64 - q.z).powi(2)).sqrt()
+                })
+                .collect();
+            corrected_rows[fi].push(summary(&errors));
+        }
         diagonals.push(diagonal(&face.positions));
         for (fi, region) in Region::FEATURES.iter().enumerate() {
             let errors: Vec<f64> = cv
@@ -194,7 +213,9 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         "Left out: {} ({} examples); model rebuilt from the other {}. Each left-out example's 52 measurements and \
          30 attributes were fed to the average head; errors are over each feature region at level 2 (vertex to \
          corresponding vertex) and over its texture pixels (Euclidean RGB, 0–255), averaged over the left-out \
-         examples. Percentages are of the output head's bounding-box diagonal ({diag:.0} mm).\n",
+         examples. Percentages are of the output head's bounding-box diagonal ({diag:.0} mm). The comparison \
+         with the paper is the paper's method, the RBF alone; the correction step, which pulls the specified \
+         measurements onto their targets, is shown beside it.\n",
         ids.join(", "),
         ids.len(),
         m - ids.len()
@@ -208,7 +229,9 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
             })
             .collect();
         let paper: Vec<String> = (0..4).map(|fi| format!("{:.2}", PAPER_SHAPE[fi][k])).collect();
-        let _ = writeln!(md, "| shape, average {name} (mm) | facesynth | {} |", ours.join(" | "));
+        let corrected: Vec<String> = (0..4).map(|fi| format!("{:.2}", average(&corrected_rows[fi], k))).collect();
+        let _ = writeln!(md, "| shape, average {name} (mm) | facesynth (RBF, as the paper) | {} |", ours.join(" | "));
+        let _ = writeln!(md, "| | facesynth with the correction step | {} |", corrected.join(" | "));
         let _ = writeln!(md, "| | paper | {} |", paper.join(" | "));
     }
     for (k, name) in ["max", "mean", "RMS"].iter().enumerate() {
