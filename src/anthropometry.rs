@@ -631,7 +631,6 @@ fn inclination(d: Vector3<f64>, reference: Reference, side: f64) -> f64 {
 /// The mesh with the adjacency the tangential walk needs (built once per face).
 struct Surface<'m> {
     mesh: &'m Mesh,
-    normals: Vec<Vector3<f64>>,
     topology: std::borrow::Cow<'m, Topology>,
     /// Points known to lie on a triangle (the landmarks of a level mesh), so that
     /// [`Surface::locate`] need not search.
@@ -705,7 +704,6 @@ impl Measurer {
         let lm = |name: &str| map.get(name).copied();
         let mut surface = Some(Surface {
             mesh,
-            normals: mesh.vertex_normals(),
             topology: std::borrow::Cow::Borrowed(&self.topology),
             hints: &hints,
         });
@@ -778,10 +776,23 @@ impl<'m> Surface<'m> {
     fn new(mesh: &'m Mesh) -> Surface<'m> {
         Surface {
             mesh,
-            normals: mesh.vertex_normals(),
             topology: std::borrow::Cow::Owned(Topology::new(mesh.positions.len(), &mesh.triangles)),
             hints: &[],
         }
+    }
+
+    /// The area-weighted normal at a vertex (as `Mesh::vertex_normals`), computed only
+    /// where a measurement needs one: the whole mesh's would cost more than the rest of a
+    /// re-measurement.
+    fn vertex_normal(&self, v: u32) -> Vector3<f64> {
+        let n: Vector3<f64> = self.topology.vertex_triangles[v as usize]
+            .iter()
+            .map(|&t| {
+                let [a, b, c] = self.mesh.corners(t as usize);
+                (b - a).cross(&(c - a))
+            })
+            .sum();
+        n.try_normalize(0.0).unwrap_or(n)
     }
 
     /// The triangle nearest to `p` and p's barycentric coordinates in it.
@@ -805,7 +816,7 @@ impl<'m> Surface<'m> {
 
     fn normal_at(&self, t: usize, w: [f64; 3]) -> Vector3<f64> {
         let tri = self.mesh.triangles[t];
-        let n: Vector3<f64> = (0..3).map(|k| self.normals[tri[k] as usize] * w[k]).sum();
+        let n: Vector3<f64> = (0..3).map(|k| self.vertex_normal(tri[k]) * w[k]).sum();
         n.try_normalize(1e-12).unwrap_or(n)
     }
 
