@@ -47,6 +47,11 @@ fn benches(c: &mut Criterion) {
     group.bench_function("all four features edited (shape + texture), level 2", |b| {
         b.iter(|| model.synthesize(&full).unwrap())
     });
+    let mut uncorrected = Model::open(&path).unwrap();
+    uncorrected.set_correction(false);
+    group.bench_function("all four features edited, without the correction step", |b| {
+        b.iter(|| uncorrected.synthesize(&full).unwrap())
+    });
     group.bench_function("random face (joint Gaussian draw), level 2", |b| {
         let r = request(json!({"random": {"seed": 42}}));
         b.iter(|| model.synthesize(&r).unwrap())
@@ -81,6 +86,9 @@ fn benches(c: &mut Criterion) {
     });
     group.finish();
     c.bench_function("open the bundle (verified) and load the model", |b| b.iter(|| Model::open(&path).unwrap()));
+    c.bench_function("open the bundle (structure checked, hash not recomputed) and load the model", |b| {
+        b.iter(|| Model::from_bundle(facesynth::bundle::Bundle::open_unverified(&path).unwrap()).unwrap())
+    });
 }
 
 criterion_group!(name = synth; config = Criterion::default().sample_size(30); targets = benches);
