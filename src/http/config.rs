@@ -7,6 +7,7 @@ use anyhow::Context;
 use axum::http::HeaderValue;
 
 use crate::http::auth::ApiKeys;
+use crate::http::web::Site;
 
 /// Log line format.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -40,6 +41,9 @@ pub struct ServeArgs {
     /// Origins allowed by CORS, comma-separated, or `*` for any; none by default.
     #[arg(long, env = "FACESYNTH_CORS_ORIGINS", value_delimiter = ',')]
     pub cors_origins: Vec<String>,
+    /// Folder of the built web page served at `/` (index.html, assets/); it must hold one [default: web/dist; when that is missing and web/package.json is next to it, it is built with npm in the background and `/` serves a placeholder page meanwhile].
+    #[arg(long, env = "FACESYNTH_WEB_DIR")]
+    pub web_dir: Option<PathBuf>,
     /// Log format (lines on stderr; the level is set with RUST_LOG, default info).
     #[arg(long, env = "FACESYNTH_LOG", value_enum, default_value_t = LogFormat::Text)]
     pub log: LogFormat,
@@ -63,6 +67,8 @@ pub struct Config {
     pub request_timeout: Duration,
     pub api_keys: Option<ApiKeys>,
     pub cors: Cors,
+    /// What `/` and `/assets/*` serve (the placeholder page by default).
+    pub web: Site,
 }
 
 pub fn cores() -> usize {
@@ -77,6 +83,7 @@ impl Default for Config {
             request_timeout: Duration::from_millis(10_000),
             api_keys: None,
             cors: Cors::Off,
+            web: Site::placeholder(),
         }
     }
 }
@@ -120,6 +127,7 @@ impl Config {
             request_timeout: Duration::from_millis(args.request_timeout_ms),
             api_keys: args.api_keys_file.as_deref().map(ApiKeys::load).transpose()?,
             cors: Cors::parse(&args.cors_origins)?,
+            web: Site::from_arg(args.web_dir.as_deref())?,
         })
     }
 }

@@ -106,7 +106,7 @@ fn router(state: AppState) -> Router {
         .route("/openapi.yaml", get(handlers::openapi));
     let mut router = v1
         .merge(ops)
-        .merge(web::routes())
+        .merge(web::routes(state.config().web.clone()))
         .fallback(handlers::not_found)
         .method_not_allowed_fallback(handlers::method_not_allowed)
         .layer(DefaultBodyLimit::max(body::MAX_BODY_BYTES))
@@ -319,6 +319,8 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
             api_keys = config.api_keys.as_ref().map_or(0, |k| k.len()),
             "listening on http://{addr}"
         );
+        let web = config.web.clone();
+        web.build_in_background();
         let slot = ModelSlot::default();
         let (failed_tx, failed_rx) = tokio::sync::oneshot::channel::<anyhow::Error>();
         let loading = slot.clone();
@@ -349,7 +351,9 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
                 }
             }
         };
-        serve(listener, config, slot, shutdown).await.context("serving")?;
+        let served = serve(listener, config, slot, shutdown).await.context("serving");
+        web.stop_build();
+        served?;
         if let Some(e) = failure.lock().ok().and_then(|mut f| f.take()) {
             return Err(e);
         }
