@@ -19,7 +19,8 @@ ARG NODE_IMAGE=node:20-bookworm-slim
 ARG RUNTIME_IMAGE=debian:bookworm-slim
 
 ########################################################################################
-# web: `npm ci && npm run build` in web/ produces web/dist/, which the Rust build embeds.
+# web: `npm ci && npm run build` in web/ produces web/dist/, which the runtime stage copies
+# and the service serves from FACESYNTH_WEB_DIR (it reads the files at start).
 # GUARD: until web/ (with package.json and package-lock.json) exists this stage yields an
 # empty web/dist/, so the image builds before and after the page lands. The whole context
 # is bind-mounted (not copied) so the build may read files outside web/ (e.g. the
@@ -86,8 +87,11 @@ COPY --from=builder --chown=0:0 --chmod=0755 /out/facesynth /usr/local/bin/faces
 COPY --chown=0:0 --chmod=0755 docker/healthcheck.sh /usr/local/bin/facesynth-healthcheck
 # Read-only and owned by root: the service only memory-maps it (and cannot modify it).
 COPY --from=builder --chown=0:0 --chmod=0444 /models/default.facesynth /models/default.facesynth
+# The web page (the service serves it at /), read-only (0555: the folders must stay searchable).
+COPY --from=web --chown=0:0 --chmod=0555 /src/web/dist/ /srv/web/
 ENV FACESYNTH_ADDR=0.0.0.0:8080 \
     FACESYNTH_BUNDLE=/models/default.facesynth \
+    FACESYNTH_WEB_DIR=/srv/web \
     FACESYNTH_LOG=json
 WORKDIR /tmp
 USER 10001:10001
