@@ -554,7 +554,10 @@ fn blend_rings(blends: &[&TextureBlend], delta: &mut [[f32; 3]]) {
     }
     let empty = Acc { weighted: [0.0; 3], weight: 0.0, keep: 1.0, count: 0, single: [0.0; 3] };
     let propagated: Vec<Vec<[f32; 3]>> = blends.par_iter().map(|b| b.propagate(delta)).collect();
-    let mut acc: std::collections::HashMap<u32, Acc> = std::collections::HashMap::new();
+    // Dense slots instead of a hash map: this runs on the request path, over some
+    // 10⁵ ring pixels.
+    let mut slot = vec![u32::MAX; delta.len()];
+    let mut acc: Vec<(u32, Acc)> = Vec::new();
     for (blend, values) in blends.iter().zip(&propagated) {
         let n = blend.rings;
         for j in 1..=n {
@@ -562,7 +565,11 @@ fn blend_rings(blends: &[&TextureBlend], delta: &mut [[f32; 3]]) {
             let omega = 1.0 / j as f64 - 1.0 / n as f64;
             let (a, b) = (blend.ring_starts[j] as usize, blend.ring_starts[j + 1] as usize);
             for (&p, v) in blend.pixels[a..b].iter().zip(&values[a..b]) {
-                let e = acc.entry(p).or_insert(empty);
+                if slot[p as usize] == u32::MAX {
+                    slot[p as usize] = acc.len() as u32;
+                    acc.push((p, empty));
+                }
+                let e = &mut acc[slot[p as usize] as usize].1;
                 e.count += 1;
                 e.single = *v;
                 e.keep *= 1.0 - f;
