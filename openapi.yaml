@@ -216,9 +216,10 @@ paths:
         '422':
           description: |
             The body is JSON but not an acceptable request: an unknown member, feature,
-            measurement or attribute; a wrong type; a number that is not finite or outside
-            its accepted range; a measurement given twice; a caricature factor outside
-            (0, 4]. `type` is `invalid-field` or `out-of-range`, `pointer` names the member.
+            measurement or attribute; a wrong type (`null` included: leave a member out
+            for its default); a number that is not finite or outside its accepted range; a
+            measurement given twice; a caricature factor outside (0, 4]. `type` is
+            `invalid-field` or `out-of-range`, `pointer` names the member.
           content:
             application/problem+json:
               schema:
@@ -613,11 +614,13 @@ paths:
       security: []
       responses:
         '200':
-          description: The OpenAPI document.
+          description: The OpenAPI document (this file, byte for byte).
           content:
             application/yaml:
               schema:
-                type: string
+                description: An OpenAPI 3.1 document, in YAML.
+                type: object
+                required: [openapi, info, paths]
   /:
     get:
       tags: [operations]
@@ -647,17 +650,23 @@ components:
       name: If-None-Match
       in: header
       required: false
-      description: An ETag from an earlier response; when it matches, the answer is `304` without a body.
+      description: |
+        An ETag from an earlier response (or a comma-separated list of them); when one
+        matches, the answer is `304` without a body. `*` matches on the GET routes; on
+        `POST /v1/synthesize` and `POST /v1/transfer` it does not (whether a request has a
+        representation at all is known only once it is resolved), so the request is served.
       schema:
         type: string
     RequestId:
       name: X-Request-Id
       in: header
       required: false
-      description: The caller's request id (1–128 visible ASCII characters), echoed in the response and the logs.
+      description: |
+        The caller's request id. A value of 1–128 visible ASCII characters (`^[!-~]{1,128}$`)
+        is echoed in the response and the logs; any other value is not refused but replaced
+        by a new id, as when the header is absent.
       schema:
         type: string
-        pattern: '^[!-~]{1,128}$'
   headers:
     ETag:
       description: Strong validator from the program version, the bundle id and the canonical request.

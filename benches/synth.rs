@@ -62,13 +62,13 @@ fn benches(c: &mut Criterion) {
     let face = model.synthesize(&full).unwrap();
     let mut group = c.benchmark_group("glb");
     group.bench_function("encode the 800 × 505 texture as PNG", |b| {
-        b.iter(|| facesynth::gltf::encode_texture(&face.texture, facesynth::synth::TextureOutput::Png).unwrap())
+        b.iter(|| facesynth::gltf::encode_texture(&face.texture, facesynth::synth::TextureOutput::Png {}).unwrap())
     });
     group.bench_function("encode the texture as JPEG (quality 90)", |b| {
         let jpeg = facesynth::synth::TextureOutput::Jpeg { quality: 90 };
         b.iter(|| facesynth::gltf::encode_texture(&face.texture, jpeg).unwrap())
     });
-    let (png, mime) = facesynth::gltf::encode_texture(&face.texture, facesynth::synth::TextureOutput::Png).unwrap();
+    let (png, mime) = facesynth::gltf::encode_texture(&face.texture, facesynth::synth::TextureOutput::Png {}).unwrap();
     group.bench_function("write the level-2 .glb (PNG given)", |b| {
         let level = model.level(face.level);
         b.iter(|| {

@@ -13,17 +13,21 @@
 #
 # Mode "load" (default):
 #   start   the release server on 127.0.0.1:PORT, time spawn → first 200 from /readyz
+#   (0)     capacity: CAPACITY_DURATION s closed loop over CONNS connections, no rate limit,
+#           the same mix; its 200/s is the capacity C that (b) is sized from
 #   (a)     DURATION s at RATE req/s over CONNS connections (oha -q, latency-corrected),
 #           POST /v1/synthesize with a mix of bodies, one picked at random per request
 #           from a file of distinct lines (oha -Z): 10 % average head `{}`, 30 % varied
 #           nose widths, 60 % seeded random faces with distinct seeds, so that almost no
 #           two requests are the same; p50/p90/p99, status codes, errors (a 503 here is
 #           reported as a missed target, any other status or error fails)
-#   (b)     OVERLOAD_DURATION s with OVERLOAD_CONNS connections, no rate limit unless
-#           --overload-rate; only 200 and 503 are expected. oha does not show headers, so a curl probe posts
+#   (b)     OVERLOAD_DURATION s over OVERLOAD_CONNS connections at 4 × C req/s (issue 7:
+#           "4× capacity"; --overload-rate N fixes the rate, 0 = as fast as the answers
+#           come back); only 200 and 503 are expected. oha does not show headers, so a curl probe posts
 #           alongside every PROBE_INTERVAL s and records status, Retry-After and
 #           Content-Type, and also GETs /healthz and /readyz (they must not be shed)
 #   (c)     after (b) stops, poll /readyz and a synthesize request: time to the first 200
+#           (≤ 1 s is required: "full recovery within a second")
 #   memory  VmRSS, RssAnon, RssFile, RssShmem of the server from /proc/PID/status every
 #           SAMPLE_INTERVAL s, and /proc/PID/smaps_rollup (Pss, Pss_Anon, Pss_File) before,
 #           after each phase and at the end; RssFile is mostly the memory-mapped bundle
@@ -56,7 +60,9 @@ usage: bash docker/loadtest.sh [options]
   --duration S                phase (a) seconds (default: 60)           [LOADTEST_DURATION]
   --overload-conns N          phase (b) connections (default: 64)       [LOADTEST_OVERLOAD_CONNS]
   --overload-duration S       phase (b) seconds (default: 60)           [LOADTEST_OVERLOAD_DURATION]
-  --overload-rate N           phase (b) requests per second, 0 = unlimited (default: 0) [LOADTEST_OVERLOAD_RATE]
+  --overload-rate N|auto      phase (b) requests per second: auto = 4 × the capacity measured in (0),
+                              0 = unlimited (default: auto)             [LOADTEST_OVERLOAD_RATE]
+  --capacity-duration S       phase (0) seconds (default: 10)           [LOADTEST_CAPACITY_DURATION]
   --recovery-timeout S        phase (c) give-up time (default: 30)      [LOADTEST_RECOVERY_TIMEOUT]
   --ready-timeout S           start → ready give-up time (default: 60)  [LOADTEST_READY_TIMEOUT]
   --sample-interval S         RSS sampling period (default: 1)          [LOADTEST_SAMPLE_INTERVAL]
@@ -95,7 +101,8 @@ CONNS=${LOADTEST_CONNS:-8}
 DURATION=${LOADTEST_DURATION:-60}
 OVER_CONNS=${LOADTEST_OVERLOAD_CONNS:-64}
 OVER_DURATION=${LOADTEST_OVERLOAD_DURATION:-60}
-OVER_RATE=${LOADTEST_OVERLOAD_RATE:-0}
+OVER_RATE=${LOADTEST_OVERLOAD_RATE:-auto}
+CAP_DURATION=${LOADTEST_CAPACITY_DURATION:-10}
 RECOVERY_TIMEOUT=${LOADTEST_RECOVERY_TIMEOUT:-30}
 READY_TIMEOUT=${LOADTEST_READY_TIMEOUT:-60}
 SAMPLE_INTERVAL=${LOADTEST_SAMPLE_INTERVAL:-1}
@@ -123,6 +130,7 @@ while [ "$#" -gt 0 ]; do
         --overload-conns) need_arg "$@"; OVER_CONNS=$2; shift 2 ;;
         --overload-duration) need_arg "$@"; OVER_DURATION=$2; shift 2 ;;
         --overload-rate) need_arg "$@"; OVER_RATE=$2; shift 2 ;;
+        --capacity-duration) need_arg "$@"; CAP_DURATION=$2; shift 2 ;;
         --recovery-timeout) need_arg "$@"; RECOVERY_TIMEOUT=$2; shift 2 ;;
         --ready-timeout) need_arg "$@"; READY_TIMEOUT=$2; shift 2 ;;
         --sample-interval) need_arg "$@"; SAMPLE_INTERVAL=$2; shift 2 ;;
@@ -134,7 +142,7 @@ while [ "$#" -gt 0 ]; do
         --url) need_arg "$@"; URL=${2%/}; shift 2 ;;
         --pid) need_arg "$@"; TARGET_PID=$2; shift 2 ;;
         --out) need_arg "$@"; OUT=$2; shift 2 ;;
-        --smoke) DURATION=5; OVER_DURATION=5; RECOVERY_TIMEOUT=10; SETTLE=1; shift ;;
+        --smoke) DURATION=5; OVER_DURATION=5; CAP_DURATION=3; RECOVERY_TIMEOUT=10; SETTLE=1; shift ;;
         --no-build) BUILD=0; shift ;;
         -h | --help) usage; exit 0 ;;
         *) usage >&2; die "unknown argument: $1" ;;
@@ -145,16 +153,17 @@ is_uint() { [[ $1 =~ ^[0-9]+$ ]]; }
 is_num() { [[ $1 =~ ^[0-9]+([.][0-9]+)?$ ]]; }
 case $MODE in load | compare | all) ;; *) die "--mode must be load, compare or all, not '$MODE'" ;; esac
 for pair in "port:$PORT" "rate:$RATE" "conns:$CONNS" "duration:$DURATION" \
-    "overload-conns:$OVER_CONNS" "overload-duration:$OVER_DURATION" "overload-rate:$OVER_RATE" "recovery-timeout:$RECOVERY_TIMEOUT" \
-    "ready-timeout:$READY_TIMEOUT" "seed:$SEED" "oha-threads:$OHA_THREADS"; do
+    "overload-conns:$OVER_CONNS" "overload-duration:$OVER_DURATION" "recovery-timeout:$RECOVERY_TIMEOUT" \
+    "ready-timeout:$READY_TIMEOUT" "seed:$SEED" "oha-threads:$OHA_THREADS" "capacity-duration:$CAP_DURATION"; do
     is_uint "${pair#*:}" || die "--${pair%%:*} must be a whole number, not '${pair#*:}'"
 done
+[ "$OVER_RATE" = auto ] || is_uint "$OVER_RATE" || die "--overload-rate must be auto or a whole number, not '$OVER_RATE'"
 for pair in "sample-interval:$SAMPLE_INTERVAL" "probe-interval:$PROBE_INTERVAL" "settle:$SETTLE"; do
     is_num "${pair#*:}" || die "--${pair%%:*} must be a number of seconds, not '${pair#*:}'"
 done
 if [ "$PORT" -lt 1 ] || [ "$PORT" -gt 65534 ]; then die "--port must be in 1..65534"; fi
 for pair in "rate:$RATE" "conns:$CONNS" "duration:$DURATION" "overload-conns:$OVER_CONNS" \
-    "overload-duration:$OVER_DURATION" "oha-threads:$OHA_THREADS"; do
+    "overload-duration:$OVER_DURATION" "oha-threads:$OHA_THREADS" "capacity-duration:$CAP_DURATION"; do
     [ "${pair#*:}" -ge 1 ] || die "--${pair%%:*} must be at least 1"
 done
 if [ -n "$URL" ]; then
@@ -441,6 +450,10 @@ def cmd_gen_bodies(path, n, seed, model_json):
           f"[{lo:.2f}, {hi:.2f}] mm (p10-p90 of /v1/model when it lists them), {kinds['random']} random faces "
           f"with distinct seeds (seed {seed})")
 
+def cmd_capacity(path):
+    s = oha_summary(path)
+    print(f"{s['codes'].get('200', 0) / s['duration']:.1f}" if s and s['duration'] else '1')
+
 def cmd_snap(pid, label, out):
     rec = {'label': label, **snapshot(pid)}
     with open(out, 'a') as f:
@@ -534,11 +547,15 @@ def cmd_report(work):
       f"Load: oha {meta.get('oha_version')} with {meta.get('oha_threads')} worker thread(s), "
       f"on the same machine as the server (it takes CPU from it).")
     w('')
+    w(f"Load average (1, 5, 15 min) at the start: {meta.get('loadavg_start', '?')}; at the end: "
+      f"{meta.get('loadavg_end', '?')} (the end includes this run's own load: server and oha).")
+    w('')
     w(f"Command: `{meta.get('invocation')}`")
     w('')
     mode = meta.get('mode', 'load')
 
     if mode in ('load', 'all'):
+        c0 = oha_summary(os.path.join(work, 'phase-0.json'))
         a = oha_summary(os.path.join(work, 'phase-a.json'))
         b = oha_summary(os.path.join(work, 'phase-b.json'))
         mix = meta.get('mix', '')
@@ -553,9 +570,14 @@ def cmd_report(work):
             w('')
         w('| phase | connections | rate | duration | requests | req/s | 200/s | 200 | 503 | other status | errors | p50 ms | p90 ms | p99 ms | max ms |')
         w('|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|')
-        for name, s, conns, rate in (('(a) target rate', a, meta.get('conns'), meta.get('rate') + '/s'),
-                                     ('(b) overload', b, meta.get('over_conns'),
-                                      'unlimited' if meta.get('over_rate', '0') == '0' else meta['over_rate'] + '/s')):
+        rate_b = 'unlimited' if meta.get('over_rate', '0') == '0' else meta['over_rate'] + '/s'
+        if meta.get('over_rate_rule'):
+            rate_b += f" ({meta['over_rate_rule']})"
+        for name, s, conns, rate in (('(0) capacity', c0, meta.get('conns'), 'closed loop'),
+                                     ('(a) target rate', a, meta.get('conns'), meta.get('rate') + '/s'),
+                                     ('(b) overload', b, meta.get('over_conns'), rate_b)):
+            if s is None and name.startswith('(0)'):
+                continue
             if not s:
                 w(f'| {name} | {conns} | {rate} | – | (no oha output) | | | | | | | | | | |')
                 continue
@@ -564,8 +586,9 @@ def cmd_report(work):
               f"{s['codes'].get('200', 0) / s['duration']:.1f} | {s['codes'].get('200', 0)} | {s['codes'].get('503', 0)} | {other} | {sum(s['errors'].values())} | "
               f"{ms(s['p50'])} | {ms(s['p90'])} | {ms(s['p99'])} | {ms(s['max'])} |")
         w('')
-        w("200/s is the goodput. oha's connections send the next request as soon as an answer arrives and ignore "
-          "Retry-After, so in (b) the 503s come as fast as the server can refuse them and take CPU from synthesis "
+        w("200/s is the goodput. (0) measures the capacity C: every connection sends its next request as soon as "
+          "the answer arrives. (b) offers 4 × C (unless --overload-rate says otherwise); oha ignores Retry-After, "
+          "so the 503s are answered as fast as the server can refuse them and take some CPU from synthesis "
           "(oha runs on the same cores).")
         w('')
         if b and (b['ok_pct'] or b['bad_pct']):
@@ -631,7 +654,7 @@ def cmd_report(work):
         rec = read_kv(os.path.join(work, 'recovery.env'))
         for key, label in (('readyz_ms', '/readyz'), ('synth_ms', 'POST /v1/synthesize')):
             v = rec.get(key, '')
-            check(f'(c) {label} answers 200 after the overload stops', v.isdigit(),
+            check(f'(c) {label} answers 200 within 1 s after the overload stops', v.isdigit() and int(v) <= 1000,
                   f'first 200 after {v} ms' if v.isdigit() else f'no 200 within {meta.get("recovery_timeout")} s')
 
         samples = [l.split('\t') for l in read_lines(os.path.join(work, 'rss.tsv'))]
@@ -647,7 +670,7 @@ def cmd_report(work):
             for p in points:
                 w(f"| {p['label']} | {mib(p.get('VmRSS'))} | {mib(p.get('RssAnon'))} | {mib(p.get('RssFile'))} | "
                   f"{mib(p.get('RssShmem'))} | {mib(p.get('rollup_Pss'))} | {mib(p.get('rollup_Pss_Anon'))} | {mib(p.get('rollup_Pss_File'))} |")
-            for phase, label in (('a', 'max during (a)'), ('b', 'max during (b)'), ('c', 'max during (c)')):
+            for phase, label in (('0', 'max during (0)'), ('a', 'max during (a)'), ('b', 'max during (b)'), ('c', 'max during (c)')):
                 ss = [s for s in samples if s[1] == phase]
                 if ss:
                     mx = lambda i: max(int(s[i]) for s in ss)
@@ -659,6 +682,16 @@ def cmd_report(work):
                     grow = (last['RssAnon'] - first['RssAnon']) / 1024
                     w(f'RssAnon from the first to the last snapshot: {grow:+.1f} MiB.')
                     w('')
+                after_a = next((p for p in points if p['label'] == 'after (a)'), None)
+                if after_a and after_a.get('RssAnon') is not None and last.get('RssAnon') is not None:
+                    grow = (last['RssAnon'] - after_a['RssAnon']) / 1024
+                    check('no per-request growth: RssAnon after (a) → after recovery ≤ +16 MiB '
+                          f"({b['codes'].get('200', 0) if b else 0} more syntheses in (b))",
+                          grow <= 16, f'{grow:+.1f} MiB', hard=False)
+            if samples:
+                peak = max(int(s[3]) for s in samples) / 1024
+                check('resident memory beyond the mapped bundle (max RssAnon over all samples) ≤ 150 MiB (design §6)',
+                      peak <= 150, f'{peak:.1f} MiB', hard=False)
 
     if mode in ('compare', 'all'):
         w('## Two processes on one bundle (mode compare)')
@@ -726,7 +759,7 @@ def cmd_report(work):
     print('\n'.join(lines))
     sys.exit(1 if failed else 0)
 
-CMDS = {'gen-bodies': cmd_gen_bodies, 'snap': cmd_snap, 'smaps': cmd_smaps,
+CMDS = {'gen-bodies': cmd_gen_bodies, 'snap': cmd_snap, 'smaps': cmd_smaps, 'capacity': cmd_capacity,
         'model-info': cmd_model_info, 'report': cmd_report}
 if __name__ == '__main__':
     CMDS[sys.argv[1]](*sys.argv[2:])
@@ -745,6 +778,7 @@ meta date "$(date -u +%Y-%m-%dT%H:%MZ)"
 meta cpu "$(awk -F': ' '/^model name/ {print $2; exit}' /proc/cpuinfo 2>/dev/null || echo unknown)"
 meta cores "$(nproc)"
 meta mem "$(awk '/^MemTotal/ {printf "%.0f GiB", $2 / 1048576}' /proc/meminfo)"
+meta loadavg_start "$(cut -d' ' -f1-3 /proc/loadavg)"
 meta commit "$(git rev-parse --short HEAD 2>/dev/null || echo none)$(git diff --quiet HEAD 2>/dev/null || echo ' + local changes')"
 meta bin "${URL:-$BIN}"
 if [ -n "$URL" ]; then meta bundle "(the server's)"; else meta bundle "$BUNDLE"; fi
@@ -823,6 +857,22 @@ run_load() {
 
     local oha_common=(--no-tui -w -t 30s --worker-threads "$OHA_THREADS" --output-format json
         -m POST -T application/json -Z "$WORK/bodies.jsonl" "${AUTH[@]}")
+    # (0) capacity: closed loop, no rate limit; its goodput sizes the overload of (b)
+    set_phase 0
+    echo "loadtest: (0) ${CAP_DURATION}s closed loop over $CONNS connections (capacity)" >&2
+    local cmd_0=("$OHA" -z "${CAP_DURATION}s" -c "$CONNS" "${oha_common[@]}" -o "$WORK/phase-0.json" "$base/v1/synthesize")
+    echo "${cmd_0[*]}" | sed "s|$WORK/|\$WORK/|g; s|$ROOT/||g" >>"$WORK/commands.txt"
+    "${cmd_0[@]}" || die "oha failed in phase (0)"
+    local capacity
+    capacity=$(python3 "$PY" capacity "$WORK/phase-0.json")
+    meta capacity "$capacity"
+    if [ "$OVER_RATE" = auto ]; then
+        OVER_RATE=$(awk -v c="$capacity" 'BEGIN {r = int(4 * c + 0.5); print (r < 1 ? 1 : r)}')
+        meta over_rate "$OVER_RATE"
+        meta over_rate_rule "4 × capacity"
+    fi
+    set_phase idle
+    sleep "$SETTLE"
     # (a) target rate
     set_phase a
     echo "loadtest: (a) ${DURATION}s at $RATE req/s over $CONNS connections" >&2
@@ -836,7 +886,7 @@ run_load() {
 
     # (b) overload, with the header probe alongside
     set_phase b
-    echo "loadtest: (b) ${OVER_DURATION}s over $OVER_CONNS connections, rate ${OVER_RATE/#0/unlimited}" >&2
+    echo "loadtest: (b) ${OVER_DURATION}s over $OVER_CONNS connections, rate $([ "$OVER_RATE" = 0 ] && echo unlimited || echo "$OVER_RATE req/s")" >&2
     rm -f "$WORK/stop-probes"
     probe_loop "$base" &
     probe_pid=$!
@@ -955,6 +1005,7 @@ case $MODE in
     all) run_load && run_compare ;;
 esac
 
+meta loadavg_end "$(cut -d' ' -f1-3 /proc/loadavg)"
 rc=0
 python3 "$PY" report "$WORK" >"$WORK/report.md" || rc=$?
 [ "$rc" -le 1 ] || die "the report could not be written (python exit $rc); raw data in $WORK"

@@ -702,11 +702,7 @@ impl Measurer {
         let map: HashMap<&str, Point3<f64>> =
             self.names.iter().map(String::as_str).zip(hints.iter().map(|h| h.0)).collect();
         let lm = |name: &str| map.get(name).copied();
-        let mut surface = Some(Surface {
-            mesh,
-            topology: std::borrow::Cow::Borrowed(&self.topology),
-            hints: &hints,
-        });
+        let mut surface = Some(Surface { mesh, topology: std::borrow::Cow::Borrowed(&self.topology), hints: &hints });
         indices.iter().map(|&j| measure_with(&MEASUREMENTS[j], &lm, mesh, &mut surface)).collect()
     }
 }

@@ -463,7 +463,7 @@ pub fn encode_texture(image: &image::RgbImage, output: TextureOutput) -> Result<
     let mut bytes = Vec::with_capacity(image.as_raw().len() / 2);
     let (width, height) = image.dimensions();
     match output {
-        TextureOutput::Png => {
+        TextureOutput::Png {} => {
             let encoder = image::codecs::png::PngEncoder::new_with_quality(
                 Cursor::new(&mut bytes),
                 image::codecs::png::CompressionType::Fast,

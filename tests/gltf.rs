@@ -291,7 +291,7 @@ fn normals_point_outward_on_closed_convex_meshes() {
 fn the_glb_holds_the_mesh_in_metres_the_texture_and_the_provenance_and_is_deterministic() {
     let head = head(40, 60);
     let texture = face_like_texture();
-    let (png, mime) = encode_texture(&texture, TextureOutput::Png).unwrap();
+    let (png, mime) = encode_texture(&texture, TextureOutput::Png {}).unwrap();
     assert_eq!(mime, "image/png");
     let provenance = provenance();
     let bytes = glb_of(&head, &png, mime, &provenance);
@@ -375,11 +375,11 @@ fn the_glb_holds_the_mesh_in_metres_the_texture_and_the_provenance_and_is_determ
 #[test]
 fn textures_round_trip_through_png_losslessly_and_jpeg_closely() {
     let texture = face_like_texture();
-    let (png, mime) = encode_texture(&texture, TextureOutput::Png).unwrap();
+    let (png, mime) = encode_texture(&texture, TextureOutput::Png {}).unwrap();
     assert_eq!(mime, "image/png");
     assert_eq!(image::guess_format(&png).unwrap(), image::ImageFormat::Png);
     assert_eq!(image::load_from_memory(&png).unwrap().to_rgb8(), texture);
-    assert_eq!(encode_texture(&texture, TextureOutput::Png).unwrap().0, png, "deterministic");
+    assert_eq!(encode_texture(&texture, TextureOutput::Png {}).unwrap().0, png, "deterministic");
 
     let mut previous = usize::MAX;
     for quality in [100, 90, 50, 10] {
@@ -401,7 +401,7 @@ fn textures_round_trip_through_png_losslessly_and_jpeg_closely() {
 #[test]
 fn inconsistent_input_is_refused() {
     let head = head(8, 12);
-    let (png, _) = encode_texture(&image::RgbImage::new(8, 8), TextureOutput::Png).unwrap();
+    let (png, _) = encode_texture(&image::RgbImage::new(8, 8), TextureOutput::Png {}).unwrap();
     let provenance = provenance();
     let input = |positions: &[[f32; 3]], split: &SeamSplit, mime: &str| {
         write_glb(&GlbInput {
@@ -463,7 +463,7 @@ fn the_khronos_validator_accepts_a_realistic_head() {
     let texture = face_like_texture();
     let dir = tempfile::tempdir().unwrap();
     let mut files = Vec::new();
-    for (name, format) in [("png.glb", TextureOutput::Png), ("jpeg.glb", TextureOutput::Jpeg { quality: 90 })] {
+    for (name, format) in [("png.glb", TextureOutput::Png {}), ("jpeg.glb", TextureOutput::Jpeg { quality: 90 })] {
         let (image, mime) = encode_texture(&texture, format).unwrap();
         let path = dir.path().join(name);
         std::fs::write(&path, glb_of(&head, &image, mime, &provenance())).unwrap();
@@ -508,7 +508,7 @@ fn png_encode_timing() {
         Ok(path) => image::open(path).unwrap().to_rgb8(),
         Err(_) => face_like_texture(),
     };
-    for format in [TextureOutput::Png, TextureOutput::Jpeg { quality: 90 }] {
+    for format in [TextureOutput::Png {}, TextureOutput::Jpeg { quality: 90 }] {
         let _ = encode_texture(&texture, format).unwrap();
         let runs = 20;
         let start = std::time::Instant::now();
@@ -521,7 +521,7 @@ fn png_encode_timing() {
     }
     // The rest of the .glb at level 2's size (36 k triangles).
     let head = head(134, 135);
-    let (png, mime) = encode_texture(&texture, TextureOutput::Png).unwrap();
+    let (png, mime) = encode_texture(&texture, TextureOutput::Png {}).unwrap();
     let provenance = provenance();
     let start = std::time::Instant::now();
     let runs = 20;

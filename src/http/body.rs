@@ -224,6 +224,9 @@ struct ScanState {
     duplicate: Option<String>,
     /// Whether the body holds an array anywhere.
     arrays: bool,
+    /// Pointer of the first `null`: no member takes one (serde would read it as "absent"
+    /// for an optional member but refuse it for others).
+    null: Option<String>,
 }
 
 struct Scan<'s> {
@@ -267,9 +270,11 @@ impl<'de> Visitor<'de> for Scan<'_> {
         Ok(())
     }
     fn visit_unit<E>(self) -> Result<(), E> {
+        self.state.borrow_mut().null.get_or_insert(self.pointer);
         Ok(())
     }
     fn visit_none<E>(self) -> Result<(), E> {
+        self.state.borrow_mut().null.get_or_insert(self.pointer);
         Ok(())
     }
     fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<(), A::Error> {
@@ -302,7 +307,15 @@ fn scan(bytes: &[u8]) -> Result<bool, Problem> {
     let mut de = serde_json::Deserializer::from_slice(bytes);
     let result = Scan { pointer: String::new(), state: &state }.deserialize(&mut de).and_then(|()| de.end());
     let state = state.into_inner();
-    let Err(e) = result else { return Ok(state.arrays) };
+    let Err(e) = result else {
+        if let Some(pointer) = state.null {
+            return Err(Problem::invalid_field(
+                pointer,
+                "`null` is not accepted: leave the member out for its default",
+            ));
+        }
+        return Ok(state.arrays);
+    };
     if let Some(pointer) = state.duplicate {
         let name = pointer.rsplit('/').next().unwrap_or("").replace("~1", "/").replace("~0", "~");
         return Err(Problem::invalid_field(pointer, format!("member `{name}` appears more than once in its object")));
@@ -397,6 +410,10 @@ mod tests {
             (r#"{"random": {}}"#, "/random/seed"),
             (r#"{"base": 1}"#, "/base"),
             (r#"{"base": null}"#, "/base"),
+            (r#"{"random": {"seed": 1, "features": null}}"#, "/random/features"),
+            (r#"{"features": {"nose": {"caricature": null}}}"#, "/features/nose/caricature"),
+            (r#"{"random": null}"#, "/random"),
+            ("null", ""),
             (
                 r#"{"features": {"nose": {"measurements": {"nose_width": 1, "nose_width": 2}}}}"#,
                 "/features/nose/measurements/nose_width",

@@ -42,6 +42,17 @@ pub fn not_modified(headers: &HeaderMap, etag: &HeaderValue) -> bool {
     })
 }
 
+/// Whether `If-None-Match` names `etag` itself. On the synthesis routes `*` does not count:
+/// whether a request has a representation at all (a 200, not a 4xx) is known only once the
+/// model has resolved it, so `*` would answer 304 to an invalid request.
+fn names_etag(headers: &HeaderMap, etag: &HeaderValue) -> bool {
+    let etag = etag.as_bytes();
+    headers.get_all(IF_NONE_MATCH).iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(',')).any(|tag| {
+        let tag = tag.trim();
+        tag.strip_prefix("W/").unwrap_or(tag).as_bytes() == etag
+    })
+}
+
 fn json_response<T: Serialize>(status: StatusCode, value: &T) -> Response {
     match serde_json::to_vec(value) {
         Ok(body) => (status, [(CONTENT_TYPE, JSON_TYPE)], body).into_response(),
@@ -117,7 +128,7 @@ pub async fn transfer(
 async fn produce(state: AppState, headers: &HeaderMap, tagged: serde_json::Value, job: Job) -> Response {
     let Some(model) = state.model() else { return Problem::not_ready().into_response() };
     let etag = entity_tag(&model.cache_key(&tagged));
-    if not_modified(headers, &etag) {
+    if names_etag(headers, &etag) {
         return (StatusCode::NOT_MODIFIED, [(ETAG, etag), (CACHE_CONTROL, HeaderValue::from_static(IMMUTABLE))])
             .into_response();
     }
@@ -270,6 +281,9 @@ mod tests {
         assert!(!not_modified(&h, &tag));
         h.insert(IF_NONE_MATCH, HeaderValue::from_static("*"));
         assert!(not_modified(&h, &tag));
+        assert!(!names_etag(&h, &tag));
+        h.insert(IF_NONE_MATCH, HeaderValue::from_static("*, \"abc123\""));
+        assert!(names_etag(&h, &tag));
     }
 
     #[test]

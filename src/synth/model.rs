@@ -186,6 +186,11 @@ pub struct Model {
     mean_texels: Vec<u8>,
 }
 
+thread_local! {
+    /// See `Model::execute`: the texture change buffer, reused by each worker thread.
+    static DELTA: std::cell::RefCell<Vec<[f32; 3]>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
 /// Gauss–Newton rounds of the correction step.
 pub const CORRECTION_ROUNDS: usize = 3;
 
@@ -1108,7 +1113,11 @@ impl Model {
         let edited: Vec<usize> = (0..plans.len()).filter(|&fi| plans[fi].texture != TexturePlan::Base).collect();
         if !edited.is_empty() {
             let base_colour = self.base_colour(base);
-            let mut delta = vec![[0.0f32; 3]; WIDTH * HEIGHT];
+            // A full-image scratch buffer per worker thread, zero outside the pixels the last
+            // request touched (which are zeroed again below): a fresh 4.8 MB buffer per
+            // request cost more in page faults than the blending itself.
+            let mut delta = DELTA.with(|d| std::mem::take(&mut *d.borrow_mut()));
+            delta.resize(WIDTH * HEIGHT, [0.0; 3]);
             let mut blends = Vec::new();
             let mut touched: Vec<u32> = Vec::new();
             let mut kept: Vec<&[u32]> = Vec::new();
@@ -1146,9 +1155,12 @@ impl Model {
             for &p in &touched {
                 let p = p as usize;
                 for c in 0..3 {
-                    texels[3 * p + c] = (base_colour(3 * p + c) + delta[p][c]).clamp(0.0, 255.0).round() as u8;
+                    // Round half up; the value is in [0, 255].
+                    texels[3 * p + c] = ((base_colour(3 * p + c) + delta[p][c]).clamp(0.0, 255.0) + 0.5) as u8;
                 }
+                delta[p] = [0.0; 3];
             }
+            DELTA.with(|d| *d.borrow_mut() = delta);
         }
         let texture = image::RgbImage::from_raw(WIDTH as u32, HEIGHT as u32, texels).expect("sized");
         let t2 = Instant::now();

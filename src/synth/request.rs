@@ -133,16 +133,25 @@ impl Default for OutputOptions {
 }
 
 /// How the texture is embedded in the .glb.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+///
+/// `Png {}` is a struct variant, not a unit one: serde ignores `deny_unknown_fields` on
+/// the unit variants of an internally tagged enum, so `{"format": "png", "x": 1}` would
+/// otherwise pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(tag = "format", rename_all = "lowercase", deny_unknown_fields)]
 pub enum TextureOutput {
-    #[default]
-    Png,
+    Png {},
     Jpeg {
         /// 1–100.
         #[serde(default = "default_quality")]
         quality: u8,
     },
+}
+
+impl Default for TextureOutput {
+    fn default() -> Self {
+        TextureOutput::Png {}
+    }
 }
 
 fn default_quality() -> u8 {
@@ -247,7 +256,7 @@ mod tests {
         assert_eq!(r, SynthesizeRequest::default());
         assert_eq!(r.base, AVERAGE);
         assert_eq!(r.output.level, 2);
-        assert_eq!(r.output.texture, TextureOutput::Png);
+        assert_eq!(r.output.texture, TextureOutput::Png {});
     }
 
     #[test]
@@ -258,6 +267,7 @@ mod tests {
             r#"{"output": {"levle": 1}}"#,
             r#"{"output": {"texture": {"format": "jpeg", "qualty": 3}}}"#,
             r#"{"random": {"seed": 1, "sed": 2}}"#,
+            r#"{"output": {"texture": {"format": "png", "x": 1}}}"#,
         ] {
             assert!(serde_json::from_str::<SynthesizeRequest>(body).is_err(), "{body} was accepted");
         }
