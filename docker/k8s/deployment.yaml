@@ -82,9 +82,9 @@ spec:
                   containerName: facesynth
                   resource: limits.cpu
                   divisor: "1"
-            # requests in flight before 503 + Retry-After: 2 × limits.cpu
+            # requests admitted before 503 + Retry-After: 8 × limits.cpu, the server default
             - name: FACESYNTH_MAX_CONCURRENCY
-              value: "4"
+              value: "16"
             - name: FACESYNTH_REQUEST_TIMEOUT_MS
               value: "10000"
           resources:
