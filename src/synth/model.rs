@@ -570,7 +570,10 @@ impl Model {
         Some(&self.regions.get(level as usize)?.get(feature_index(feature)?)?.1)
     }
 
-    /// The 52 measurements (`anthropometry::MEASUREMENTS` order) of a level-2 head (mm).
+    /// The 52 measurements (`anthropometry::MEASUREMENTS` order) of a level-2 head (mm),
+    /// by the reference implementation (`anthropometry::measure_all`, which locates every
+    /// landmark by search), not the correction step's shortcut: tests and `validate` check
+    /// the correction with an independent measurement.
     pub fn measure_positions(&self, positions: &[[f32; 3]]) -> anyhow::Result<Vec<f64>> {
         let n = *self.hierarchy.vertex_counts.last().expect("levels");
         anyhow::ensure!(positions.len() == n, "{} positions for a level-2 head of {n} vertices", positions.len());
@@ -1228,8 +1231,8 @@ impl Model {
 
     /// Region pixels of a feature's texture.
     pub fn texture_pixels(&self, feature: &str) -> Option<&[u32]> {
-        feature_index(feature)?;
-        Some(self.bundle.u32(&format!("texture/{feature}/pixels")).ok()?.1)
+        let f = &self.texture[feature_index(feature)?];
+        Some(self.bundle.u32(&format!("texture/{}/pixels", f.region.name())).ok()?.1)
     }
 }
 
