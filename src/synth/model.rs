@@ -335,6 +335,9 @@ impl Model {
             let gaussian = Gaussian::fit(&raw).map_err(|e| bad(format!("{name}: {e}")))?;
             let map = rbf(&sp)?;
             let vertices = u32s(&format!("{sp}/vertices"))?;
+            if bundle.f32(&format!("{sp}/mean"))?.1.len() != vertices.len() * 3 {
+                return Err(bad(format!("{sp}/mean does not match the region's {} vertices", vertices.len())));
+            }
             let (bshape, basis) = bundle.f32(&format!("{sp}/basis"))?;
             let modes = bshape[0];
             if bshape != [modes, vertices.len() * 3] || basis.len() != modes * vertices.len() * 3 {
@@ -390,6 +393,9 @@ impl Model {
             let gaussian = Gaussian::fit(&raw).map_err(|e| bad(format!("{name} attributes: {e}")))?;
             let map = rbf(&tp)?;
             let pixels = bundle.u32(&format!("{tp}/pixels"))?.1;
+            if bundle.f32(&format!("{tp}/mean"))?.1.len() != pixels.len() * 3 {
+                return Err(bad(format!("{tp}/mean does not match the region's {} pixels", pixels.len())));
+            }
             let (bshape, _) = bundle.f32(&format!("{tp}/basis"))?;
             let tmodes = bshape[0];
             if bshape != [tmodes, pixels.len() * 3] || map.weights().ncols() != tmodes {
