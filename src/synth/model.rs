@@ -1161,13 +1161,17 @@ impl Model {
                 blends.push(&f.blend);
             }
             crate::blend::apply_texture_blends(&blends, &kept, &mut delta);
+            // `touched` lists some pixels twice (a region's boundary ring P⁰ is in its region),
+            // so the buffer is cleared only after every pixel is written.
             for &p in &touched {
                 let p = p as usize;
                 for c in 0..3 {
                     // Round half up; the value is in [0, 255].
                     texels[3 * p + c] = ((base_colour(3 * p + c) + delta[p][c]).clamp(0.0, 255.0) + 0.5) as u8;
                 }
-                delta[p] = [0.0; 3];
+            }
+            for &p in &touched {
+                delta[p as usize] = [0.0; 3];
             }
             DELTA.with(|d| *d.borrow_mut() = delta);
         }
