@@ -120,30 +120,21 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         cv.set_correction(true);
         let corrected = cv.synthesize(&ask).map_err(|err| anyhow::anyhow!("{err}"))?;
         cv.set_correction(false);
-        for (fi, region) in Region::FEATURES.iter().enumerate() {
-            let errors: Vec<f64> = cv
-                .region_vertices(2, region.name())
-                .expect("a feature")
-                .iter()
-                .map(|&v| {
-                    let (p, q) = (corrected.positions[v as usize], e.positions[v as usize]);
-                    ((p[0] as f64 - q.x).powi(2) + (p[1] as f64 - q.y).powi(2) + (p[2] as f64 - q.z).powi(2)).sqrt()
-                })
-                .collect();
-            corrected_rows[fi].push(summary(&errors));
-        }
-        diagonals.push(diagonal(&face.positions));
-        for (fi, region) in Region::FEATURES.iter().enumerate() {
-            let errors: Vec<f64> = cv
-                .region_vertices(2, region.name())
+        // Vertex to corresponding vertex over a feature region.
+        let shape_errors = |face: &Face, region: Region| -> Vec<f64> {
+            cv.region_vertices(2, region.name())
                 .expect("a feature")
                 .iter()
                 .map(|&v| {
                     let (p, q) = (face.positions[v as usize], e.positions[v as usize]);
                     ((p[0] as f64 - q.x).powi(2) + (p[1] as f64 - q.y).powi(2) + (p[2] as f64 - q.z).powi(2)).sqrt()
                 })
-                .collect();
-            shape_rows[fi].push(summary(&errors));
+                .collect()
+        };
+        diagonals.push(diagonal(&face.positions));
+        for (fi, region) in Region::FEATURES.iter().enumerate() {
+            corrected_rows[fi].push(summary(&shape_errors(&corrected, *region)));
+            shape_rows[fi].push(summary(&shape_errors(&face, *region)));
             let (a, b) = (face.texture.as_raw(), e.texture.as_raw());
             let errors: Vec<f64> = cv
                 .texture_pixels(region.name())
