@@ -15,6 +15,8 @@
 //! in parallel when two tests need them), or `FACESYNTH_TEST_BUNDLE` /
 //! `FACESYNTH_TEST_BUNDLE_B` to reuse them while iterating (B must differ from A).
 
+mod common;
+use common::{finish_slow_request, start_slow_request};
 use std::io::{BufRead, BufReader, ErrorKind, Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
@@ -255,50 +257,6 @@ fn provenance(glb: &[u8]) -> Value {
     assert_eq!(&glb[16..20], b"JSON");
     let json: Value = serde_json::from_slice(&glb[20..20 + json_len]).unwrap();
     json["asset"]["extras"]["facesynth"].clone()
-}
-
-/// A request whose body is still arriving: the head and half the body sent.
-fn start_slow_request(addr: &str, body: &str, id: usize) -> TcpStream {
-    let mut stream = TcpStream::connect(addr).unwrap();
-    stream.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
-    let head = format!(
-        "POST /v1/synthesize HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\
-         X-Request-Id: slow-{id}\r\nConnection: close\r\n\r\n",
-        body.len()
-    );
-    stream.write_all(head.as_bytes()).unwrap();
-    stream.write_all(&body.as_bytes()[..body.len() / 2]).unwrap();
-    stream.flush().unwrap();
-    stream
-}
-
-/// Sends the rest of the body; the status and body of the answer.
-fn finish_slow_request(mut stream: TcpStream, body: &str) -> (u16, Vec<u8>) {
-    stream.write_all(&body.as_bytes()[body.len() / 2..]).unwrap();
-    let mut response = Vec::new();
-    stream.read_to_end(&mut response).unwrap();
-    let end = response.windows(4).position(|w| w == b"\r\n\r\n").expect("a response head") + 4;
-    let head = String::from_utf8_lossy(&response[..end]).to_string();
-    let status = head.split(' ').nth(1).unwrap().parse().unwrap();
-    let mut body = response[end..].to_vec();
-    if head.to_ascii_lowercase().contains("transfer-encoding: chunked") {
-        body = dechunk(&body);
-    }
-    (status, body)
-}
-
-fn dechunk(mut data: &[u8]) -> Vec<u8> {
-    let mut out = Vec::new();
-    loop {
-        let line_end = data.windows(2).position(|w| w == b"\r\n").expect("a chunk size line");
-        let size = usize::from_str_radix(std::str::from_utf8(&data[..line_end]).unwrap().trim(), 16).unwrap();
-        data = &data[line_end + 2..];
-        if size == 0 {
-            return out;
-        }
-        out.extend_from_slice(&data[..size]);
-        data = &data[size + 2..];
-    }
 }
 
 // ---------------------------------------------------------------------------------------

@@ -6,9 +6,10 @@
 //! `openapi_spec_validator` when present) and `node` (the Khronos glTF-Validator in
 //! tools/gltf-validator, installed with `npm ci` when missing).
 
+mod common;
+use common::{finish_slow_request, start_slow_request};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
@@ -1146,35 +1147,11 @@ fn cors_preflight_and_exposed_headers() {
     assert!(header(&r, "access-control-allow-origin").is_none());
 }
 
-/// A request whose body is still arriving: headers and half the body sent.
-fn start_slow_request(addr: &str, body: &str) -> TcpStream {
-    let mut stream = TcpStream::connect(addr).unwrap();
-    stream.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
-    let head = format!(
-        "POST /v1/synthesize HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nX-Request-Id: slow-1\r\nConnection: close\r\n\r\n",
-        body.len()
-    );
-    stream.write_all(head.as_bytes()).unwrap();
-    stream.write_all(&body.as_bytes()[..body.len() / 2]).unwrap();
-    stream.flush().unwrap();
-    stream
-}
-
-fn finish_slow_request(mut stream: TcpStream, body: &str) -> (u16, Vec<u8>) {
-    stream.write_all(&body.as_bytes()[body.len() / 2..]).unwrap();
-    let mut response = Vec::new();
-    stream.read_to_end(&mut response).unwrap();
-    let end = response.windows(4).position(|w| w == b"\r\n\r\n").expect("a response head") + 4;
-    let head = String::from_utf8_lossy(&response[..end]).to_string();
-    let status = head.split(' ').nth(1).unwrap().parse().unwrap();
-    (status, response[end..].to_vec())
-}
-
 #[test]
 fn sigterm_lets_the_request_in_flight_finish_then_exits_0() {
     let mut server = Server::start(&[]);
     let body = json!({"features": {"nose": {"caricature": 1.4}}}).to_string();
-    let stream = start_slow_request(&server.addr(), &body);
+    let stream = start_slow_request(&server.addr(), &body, 1);
     std::thread::sleep(Duration::from_millis(300));
     server.signal("TERM");
     std::thread::sleep(Duration::from_millis(300));
@@ -1193,7 +1170,7 @@ fn sigterm_lets_the_request_in_flight_finish_then_exits_0() {
 fn a_request_over_the_timeout_gets_504() {
     let server = Server::start(&[("FACESYNTH_REQUEST_TIMEOUT_MS", "400")]);
     let body = json!({"base": "average"}).to_string();
-    let mut stream = start_slow_request(&server.addr(), &body);
+    let mut stream = start_slow_request(&server.addr(), &body, 1);
     std::thread::sleep(Duration::from_millis(900));
     // The rest of the body never comes: the answer is already there (or comes at once).
     stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
