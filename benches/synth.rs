@@ -86,8 +86,11 @@ fn benches(c: &mut Criterion) {
     });
     group.finish();
     c.bench_function("open the bundle (verified) and load the model", |b| b.iter(|| Model::open(&path).unwrap()));
-    c.bench_function("open the bundle (structure checked, hash not recomputed) and load the model", |b| {
+    c.bench_function("open the bundle (header checked, array checksums skipped) and load the model", |b| {
         b.iter(|| Model::from_bundle(facesynth::bundle::Bundle::open_unverified(&path).unwrap()).unwrap())
+    });
+    c.bench_function("open the bundle (every checksum verified), no model", |b| {
+        b.iter(|| facesynth::bundle::Bundle::open(&path).unwrap())
     });
 }
 

@@ -21,27 +21,47 @@
 //! mapping starts on a page boundary, so the typed views need no copy; the cast is
 //! checked all the same and a misaligned array is an error, never undefined behaviour.
 //!
-//! `<manifest>` is a JSON object written in this fixed key order:
+//! `<manifest>` is a JSON object written in this fixed key order (format version 2):
 //!
 //! ```text
-//! {"magic":"facesynth-bundle","format_version":1,"id":"<64 hex digits>","model":<caller manifest>}
+//! {"magic":"facesynth-bundle","format_version":2,"header_crc32":"<8 hex digits>","id":"<64 hex digits>",
+//!  "crc32":{"<array name>":"<8 hex digits>", ...},"model":<caller manifest>}
 //! ```
 //!
-//! where `<caller manifest>` is the caller's JSON with object keys sorted (canonical form).
+//! where `<caller manifest>` is the caller's JSON with object keys sorted (canonical form)
+//! and `crc32` lists every array, in name order.
+//!
+//! # Integrity: checked at every open
+//!
+//! `crc32` holds the CRC-32 (IEEE 802.3, the one of zip, gzip and PNG) of each array's bytes.
+//! `header_crc32` is the CRC-32 of the file's first 8+N bytes (the length, the whole header
+//! with its padding) read with its own eight digits as `00000000`. So every byte of the file is
+//! covered by one checksum, and [`Bundle::open`] checks them all: the header's before it is
+//! parsed, then every array's (on all cores, in 1 MiB pieces joined with the CRC combination
+//! rule, so the values are the plain CRC-32 of each array whatever the thread count). A CRC-32
+//! catches every error burst of up to 32 bits, so any one damaged byte (and any damage within
+//! 4 consecutive bytes) is always refused, with the array named; other damage slips through
+//! with probability 2⁻³² per array. A checksum guards against damage, not forgery: anyone who
+//! can write the file can write its checksums.
+//!
+//! Format version 1 had no checksums and recomputed the BLAKE3 id at open instead (about
+//! 5 GB/s per core, 60 ms for the 279 MB default bundle); it is refused as another version.
 //!
 //! # Bundle id
 //!
 //! `id` is the BLAKE3 hash (hex) of, in order: the domain string `facesynth-bundle/<version>`,
 //! the canonical caller-manifest bytes, then for every array in name order its name, dtype,
 //! shape and bytes (each variable-length item preceded by its length as u64 LE). It is the
-//! content hash, not a hash of the file: same content gives the same id and the same bytes.
-//! [`Bundle::open`] recomputes it, so a flipped bit anywhere in the data or the manifest
-//! is refused at start.
+//! content hash, not a hash of the file: same content gives the same id and the same bytes
+//! (the checksums are functions of the same content). The writer computes it; [`Bundle::open`]
+//! does not recompute it (the checksums prove the bytes it was computed from are intact), and
+//! [`Bundle::verify_id`] does.
 //!
-//! # Cost of opening (measured by the ignored test `measure_open_100mb`)
+//! # Cost of opening (measured by the ignored tests `measure_open_100mb` and `measure_open_default`)
 //!
-//! 100 MB, warm page cache, 2 cores: [`Bundle::open`] about 20 ms (almost all of it hashing),
-//! [`Bundle::open_unverified`] about 0.1 ms. Details in that test's doc comment.
+//! Warm page cache, 2 cores: the 279 MB default bundle in about 20 ms (checksums at memory speed,
+//! the page faults of the first touch included), [`Bundle::open_unverified`] about 1 ms (the header
+//! and its checksum only; no array is paged in). Details in those tests' doc comments.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::{self, File, OpenOptions};
@@ -50,6 +70,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use memmap2::Mmap;
+use rayon::prelude::*;
 use safetensors::tensor::{Dtype, SafeTensors, View};
 use serde_json::Value;
 
@@ -58,8 +79,9 @@ compile_error!(
     "facesynth bundles are little-endian and are viewed without copying: a little-endian target is required"
 );
 
-/// Version of the on-disk format written by [`BundleWriter`] and accepted by [`Bundle::open`].
-pub const FORMAT_VERSION: u32 = 1;
+/// Version of the on-disk format written by [`BundleWriter`] and accepted by [`Bundle::open`]
+/// (2: CRC-32 checksums of the header and of every array; 1 had none).
+pub const FORMAT_VERSION: u32 = 2;
 /// Value of the manifest's `magic` field.
 pub const MAGIC: &str = "facesynth-bundle";
 /// Key of the manifest in the safetensors `__metadata__` map.
@@ -67,10 +89,18 @@ const METADATA_KEY: &str = "facesynth";
 /// Every bundle's file starts, after the 8-byte header length, with these bytes
 /// (safetensors writes `__metadata__` first; a test checks it).
 const HEADER_PREFIX: &str = r#"{"__metadata__":{"facesynth":"{\"magic\":\"facesynth-bundle\","#;
+/// What follows [`HEADER_PREFIX`] in every version: the format version's digits come next.
+const VERSION_KEY: &str = r#"\"format_version\":"#;
+/// What follows the version's digits in this version: the header checksum's 8 digits come next, then `\"`.
+const HEADER_CRC_KEY: &str = r#",\"header_crc32\":\""#;
+/// The header checksum's digits as they are read when it is computed.
+const HEADER_CRC_PLACEHOLDER: &str = "00000000";
 /// safetensors refuses longer headers.
 const MAX_HEADER_BYTES: u64 = 100_000_000;
-/// Arrays larger than this are hashed on all cores.
+/// Arrays larger than this are hashed on all cores (the bundle id).
 const PARALLEL_HASH_BYTES: usize = 1 << 20;
+/// Arrays are checksummed in pieces of this many bytes, on all cores.
+const CRC_PIECE_BYTES: usize = 1 << 20;
 
 const REBUILD: &str = "rebuild it with `facesynth build` (or copy a good one over it)";
 
@@ -91,11 +121,9 @@ pub enum BundleError {
          rebuild it with this version's `facesynth build`, or run the facesynth that built it"
     )]
     WrongVersion { path: PathBuf, found: u64, expected: u32 },
-    #[error(
-        "bundle {path} is corrupt: its content hashes to {found} but its header says {expected}; \
-         the file was damaged on disk or in transit: {REBUILD}"
-    )]
-    Checksum { path: PathBuf, expected: String, found: String },
+    /// `part` names what is damaged (``array `name` ``, `its header`, `its content`), `detail` how it was found.
+    #[error("bundle {path} is corrupt: {part} {detail}; the file was damaged on disk or in transit: {REBUILD}")]
+    Corrupt { path: PathBuf, part: String, detail: String },
     #[error("bundle {path} has no array `{name}`; it was built by a program that does not match this one: {REBUILD}")]
     MissingArray { path: PathBuf, name: String },
     #[error(
@@ -179,7 +207,7 @@ impl BundleWriter {
 
     /// Writes atomically (temp file in the same folder + fsync + rename). Deterministic: same inputs → byte-identical
     /// file (sorted names, no timestamps). The content hash (blake3 over the array bytes and the caller manifest,
-    /// canonical order) is the bundle id, stored in the header. Returns the id.
+    /// canonical order) is the bundle id, stored in the header with the checksums. Returns the id.
     ///
     /// A process that has the previous file at `path` mapped keeps seeing the previous file.
     pub fn write(&self, path: &Path) -> Result<String, BundleError> {
@@ -190,15 +218,26 @@ impl BundleWriter {
             model.as_bytes(),
             self.arrays.iter().map(|(name, a)| (name.as_str(), a.dtype, a.shape.as_slice(), a.bytes.as_slice())),
         );
+        let slices: Vec<&[u8]> = self.arrays.values().map(|a| a.bytes.as_slice()).collect();
+        let crcs: BTreeMap<&str, String> =
+            self.arrays.keys().map(String::as_str).zip(crc32_all(&slices).into_iter().map(hex8)).collect();
         let manifest = format!(
-            r#"{{"magic":{},"format_version":{},"id":"{id}","model":{model}}}"#,
+            r#"{{"magic":{},"format_version":{},"header_crc32":"{HEADER_CRC_PLACEHOLDER}","id":"{id}","crc32":{},"model":{model}}}"#,
             serde_json::to_string(MAGIC).expect("a string serializes"),
             self.format_version,
+            serde_json::to_string(&crcs).expect("a map of strings serializes"),
         );
         let metadata = HashMap::from([(METADATA_KEY.to_string(), manifest)]);
-        let bytes = safetensors::serialize(self.arrays.iter().map(|(name, a)| (name.as_str(), a)), Some(metadata))
+        let mut bytes = safetensors::serialize(self.arrays.iter().map(|(name, a)| (name.as_str(), a)), Some(metadata))
             .map_err(|e| io(std::io::Error::new(std::io::ErrorKind::InvalidInput, e.to_string())))?;
         debug_assert!(bytes[8..].starts_with(HEADER_PREFIX.as_bytes()));
+        let header_end = 8 + u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+        let at = match header_start(&bytes[..header_end]) {
+            Some((_, Some(at))) => at,
+            _ => unreachable!("the header starts as this writer lays it out"),
+        };
+        let crc = header_crc(&bytes[..header_end], at);
+        bytes[at..at + HEADER_CRC_PLACEHOLDER.len()].copy_from_slice(hex8(crc).as_bytes());
         write_atomically(path, &bytes).map_err(io)?;
         Ok(id)
     }
@@ -279,6 +318,74 @@ fn content_hash<'a>(
     h.finalize().to_hex().to_string()
 }
 
+/// The CRC-32 of each slice, on all cores: every slice is cut into [`CRC_PIECE_BYTES`] pieces, the pieces are
+/// checksummed in parallel and each slice's are joined in order, so each value is the plain CRC-32 of its slice.
+fn crc32_all(slices: &[&[u8]]) -> Vec<u32> {
+    let pieces: Vec<(usize, &[u8])> = slices
+        .iter()
+        .enumerate()
+        .flat_map(|(i, s)| {
+            let count = s.len().div_ceil(CRC_PIECE_BYTES).max(1);
+            (0..count).map(move |k| (i, &s[k * CRC_PIECE_BYTES..((k + 1) * CRC_PIECE_BYTES).min(s.len())]))
+        })
+        .collect();
+    let sums: Vec<(usize, crc32fast::Hasher)> = pieces
+        .into_par_iter()
+        .map(|(i, piece)| {
+            let mut h = crc32fast::Hasher::new();
+            h.update(piece);
+            (i, h)
+        })
+        .collect();
+    let mut joined: Vec<Option<crc32fast::Hasher>> = (0..slices.len()).map(|_| None).collect();
+    for (i, h) in sums {
+        match &mut joined[i] {
+            Some(acc) => acc.combine(&h),
+            slot => *slot = Some(h),
+        }
+    }
+    joined.into_iter().map(|h| h.expect("every slice has a piece").finalize()).collect()
+}
+
+/// The CRC-32 of a file's first 8+N bytes (`header`), its checksum digits at `at` read as the placeholder.
+fn header_crc(header: &[u8], at: usize) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(&header[..at]);
+    h.update(HEADER_CRC_PLACEHOLDER.as_bytes());
+    h.update(&header[at + HEADER_CRC_PLACEHOLDER.len()..]);
+    h.finalize()
+}
+
+fn hex8(crc: u32) -> String {
+    format!("{crc:08x}")
+}
+
+fn parse_hex8(s: &[u8]) -> Option<u32> {
+    if s.len() != 8 || !s.iter().all(u8::is_ascii_hexdigit) {
+        return None;
+    }
+    u32::from_str_radix(std::str::from_utf8(s).ok()?, 16).ok()
+}
+
+/// Reads the fixed start of a file's first 8+N bytes (`header`) without parsing the JSON, so that a damaged
+/// header is named as damaged rather than as malformed: the format version (`None` if the header does not start
+/// with one) and, where this version puts it, the offset of the header checksum's digits (`None` if they are not
+/// there).
+fn header_start(header: &[u8]) -> Option<(u64, Option<usize>)> {
+    let rest = header.get(8 + HEADER_PREFIX.len()..)?.strip_prefix(VERSION_KEY.as_bytes())?;
+    let digits = rest.iter().take_while(|b| b.is_ascii_digit()).count();
+    if digits == 0 || digits > 9 {
+        return None;
+    }
+    let version: u64 = std::str::from_utf8(&rest[..digits]).ok()?.parse().ok()?;
+    let at = header.len() - rest.len() + digits + HEADER_CRC_KEY.len();
+    let field = rest[digits..]
+        .strip_prefix(HEADER_CRC_KEY.as_bytes())
+        .and_then(|r| r.get(HEADER_CRC_PLACEHOLDER.len()..))
+        .is_some_and(|r| r.starts_with(br#"\""#));
+    Some((version, field.then_some(at)))
+}
+
 /// Where one array lives in the mapping (absolute file offsets).
 #[derive(Debug)]
 struct Entry {
@@ -286,6 +393,7 @@ struct Entry {
     shape: Vec<usize>,
     start: usize,
     end: usize,
+    crc32: u32,
 }
 
 /// An open, validated bundle. The arrays stay in the mapping; views borrow from it.
@@ -294,6 +402,9 @@ pub struct Bundle {
     path: PathBuf,
     mmap: Mmap,
     manifest: Value,
+    /// The caller manifest exactly as written (the bytes its id hashed: re-serializing parsed floats need not
+    /// reproduce them).
+    model_json: String,
     id: String,
     arrays: BTreeMap<String, Entry>,
 }
@@ -310,14 +421,16 @@ impl std::fmt::Debug for Bundle {
 }
 
 impl Bundle {
-    /// Maps the file, parses ONLY the header (no array is copied), checks magic, version, declared sizes against
-    /// the file length (truncation), and the blake3 hash of the data (corruption).
+    /// Maps the file, checks magic, version, the header's checksum, the declared sizes against the file length
+    /// (truncation), then every array's checksum (corruption; on all cores). Parses ONLY the header: no array is
+    /// copied (every page is read once, for its checksum).
     pub fn open(path: &Path) -> Result<Bundle, BundleError> {
         Self::open_inner(path, true)
     }
 
-    /// Same as [`Bundle::open`] but skips hashing the data (for callers that verified this file before); the
-    /// structure (magic, version, sizes, table) is still checked.
+    /// Same as [`Bundle::open`] but skips the arrays' checksums (for callers that verified this file before): the
+    /// structure (magic, version, the header and its checksum, sizes, table) is still checked, and no array is
+    /// paged in.
     pub fn open_unverified(path: &Path) -> Result<Bundle, BundleError> {
         Self::open_inner(path, false)
     }
@@ -326,6 +439,7 @@ impl Bundle {
         let pb = || path.to_path_buf();
         let io = |source| BundleError::Io { path: pb(), source };
         let not = |reason: String| BundleError::NotABundle { path: pb(), reason };
+        let corrupt = |part: String, detail: String| BundleError::Corrupt { path: pb(), part, detail };
         let file = File::open(path).map_err(io)?;
         let len = file.metadata().map_err(io)?.len();
         if len == 0 {
@@ -355,7 +469,31 @@ impl Bundle {
         }
         let header_end = header_end as usize;
 
-        // 2. Our manifest: magic and version first, so a future format is named as such.
+        // 2. The version, first, so that another format is named as such; then the header's checksum, before the
+        //    header is believed.
+        let (version, crc_at) =
+            header_start(&buf[..header_end]).ok_or_else(|| not("its manifest does not start with a version".into()))?;
+        if version != u64::from(FORMAT_VERSION) {
+            return Err(BundleError::WrongVersion { path: pb(), found: version, expected: FORMAT_VERSION });
+        }
+        let header_part = || "its header".to_string();
+        let crc_at =
+            crc_at.ok_or_else(|| corrupt(header_part(), "has no readable checksum where it should be".into()))?;
+        let header_crc32 = parse_hex8(&buf[crc_at..crc_at + HEADER_CRC_PLACEHOLDER.len()])
+            .ok_or_else(|| corrupt(header_part(), "has an unreadable checksum".into()))?;
+        let found = header_crc(&buf[..header_end], crc_at);
+        if found != header_crc32 {
+            return Err(corrupt(
+                header_part(),
+                format!(
+                    "(its first {header_end} bytes) has CRC-32 {}, not the {} it records",
+                    hex8(found),
+                    hex8(header_crc32)
+                ),
+            ));
+        }
+
+        // 3. Our manifest.
         let header =
             std::str::from_utf8(&buf[8..header_end]).map_err(|e| not(format!("its header is not UTF-8: {e}")))?;
         let header: Value =
@@ -370,12 +508,8 @@ impl Bundle {
         if wrapper.get("magic").and_then(Value::as_str) != Some(MAGIC) {
             return Err(not(format!("its manifest's magic is not \"{MAGIC}\"")));
         }
-        let version = wrapper
-            .get("format_version")
-            .and_then(Value::as_u64)
-            .ok_or_else(|| not("its manifest has no format_version".into()))?;
-        if version != u64::from(FORMAT_VERSION) {
-            return Err(BundleError::WrongVersion { path: pb(), found: version, expected: FORMAT_VERSION });
+        if wrapper.get("format_version").and_then(Value::as_u64) != Some(version) {
+            return Err(not("its manifest's format_version is not the one it starts with".into()));
         }
         let id = wrapper
             .get("id")
@@ -383,15 +517,32 @@ impl Bundle {
             .filter(|s| s.len() == 64 && s.bytes().all(|b| b.is_ascii_hexdigit()))
             .ok_or_else(|| not("its manifest has no 64-hex-digit id".into()))?
             .to_string();
+        let crc_table: BTreeMap<String, String> = wrapper
+            .get("crc32")
+            .and_then(|t| serde_json::from_value(t.clone()).ok())
+            .ok_or_else(|| not("its manifest has no table of array checksums".into()))?;
+        let crcs: BTreeMap<&str, u32> = crc_table
+            .iter()
+            .map(|(k, v)| Some((k.as_str(), parse_hex8(v.as_bytes())?)))
+            .collect::<Option<_>>()
+            .ok_or_else(|| not("its manifest's array checksums are not 8 hex digits each".into()))?;
         let manifest =
             wrapper.get_mut("model").map(Value::take).ok_or_else(|| not("its manifest has no model".into()))?;
-        // The exact bytes the writer hashed (re-serializing parsed floats need not reproduce them).
-        let raw_model = manifest_str
-            .find(r#","model":"#)
-            .map(|i| &manifest_str[i + r#","model":"#.len()..manifest_str.len() - 1])
-            .ok_or_else(|| not("its manifest is not in the written layout".into()))?;
+        // The exact bytes the writer hashed (re-serializing parsed floats need not reproduce them): all that follows
+        // the fields before it, which re-serialize exactly as written.
+        let before_model = format!(
+            r#"{{"magic":{},"format_version":{version},"header_crc32":"{}","id":"{id}","crc32":{},"model":"#,
+            serde_json::to_string(MAGIC).expect("a string serializes"),
+            hex8(header_crc32),
+            serde_json::to_string(&crc_table).expect("a map of strings serializes"),
+        );
+        let model_json = manifest_str
+            .strip_prefix(&before_model)
+            .and_then(|rest| rest.strip_suffix('}'))
+            .ok_or_else(|| not("its manifest is not in the written layout".into()))?
+            .to_string();
 
-        // 3. Declared data size against the file length, then safetensors' own validation of the table.
+        // 4. Declared data size against the file length, then safetensors' own validation of the table.
         let mut declared = 0u64;
         for (name, info) in header.as_object().expect("parsed as an object above") {
             if name == "__metadata__" {
@@ -413,24 +564,66 @@ impl Bundle {
         let mut arrays = BTreeMap::new();
         for (name, info) in metadata.tensors() {
             let (s, e) = info.data_offsets;
+            let crc32 = *crcs
+                .get(name.as_str())
+                .ok_or_else(|| not(format!("its checksum table does not list array `{name}`")))?;
             arrays.insert(
                 name,
-                Entry { dtype: info.dtype, shape: info.shape.clone(), start: header_end + s, end: header_end + e },
+                Entry {
+                    dtype: info.dtype,
+                    shape: info.shape.clone(),
+                    start: header_end + s,
+                    end: header_end + e,
+                    crc32,
+                },
             );
+        }
+        if crcs.len() != arrays.len() {
+            return Err(not("its checksum table lists arrays it does not have".into()));
         }
 
-        // 4. Content hash.
+        // 5. Every array's checksum.
         if verify {
-            let found = content_hash(
-                version as u32,
-                raw_model.as_bytes(),
-                arrays.iter().map(|(name, a)| (name.as_str(), a.dtype, a.shape.as_slice(), &buf[a.start..a.end])),
-            );
-            if found != id {
-                return Err(BundleError::Checksum { path: pb(), expected: id, found });
+            let slices: Vec<&[u8]> = arrays.values().map(|a| &buf[a.start..a.end]).collect();
+            let bad: Vec<(&String, u32, u32)> = arrays
+                .iter()
+                .zip(crc32_all(&slices))
+                .filter(|((_, a), found)| a.crc32 != *found)
+                .map(|((name, a), found)| (name, a.crc32, found))
+                .collect();
+            if let Some(&(name, expected, found)) = bad.first() {
+                let more = match bad.len() {
+                    1 => String::new(),
+                    k => format!(" (and {} more arrays)", k - 1),
+                };
+                return Err(corrupt(
+                    format!("array `{name}`"),
+                    format!("has CRC-32 {}, not the {} its header records{more}", hex8(found), hex8(expected)),
+                ));
             }
         }
-        Ok(Bundle { path: pb(), mmap, manifest, id, arrays })
+        Ok(Bundle { path: pb(), mmap, manifest, model_json, id, arrays })
+    }
+
+    /// Recomputes the bundle id (BLAKE3 over the manifest and every array, about 5 GB/s per core) and compares it
+    /// with the stored one. [`Bundle::open`] does not: its checksums already prove the bytes are the ones the
+    /// writer hashed.
+    pub fn verify_id(&self) -> Result<(), BundleError> {
+        let found = content_hash(
+            FORMAT_VERSION,
+            self.model_json.as_bytes(),
+            self.arrays
+                .iter()
+                .map(|(name, a)| (name.as_str(), a.dtype, a.shape.as_slice(), &self.mmap[a.start..a.end])),
+        );
+        if found != self.id {
+            return Err(BundleError::Corrupt {
+                path: self.path.clone(),
+                part: "its content".into(),
+                detail: format!("hashes to {found}, not to its id {}", self.id),
+            });
+        }
+        Ok(())
     }
 
     /// The bundle id (content hash, 64 hex digits).
@@ -562,6 +755,7 @@ mod tests {
         assert_eq!(b.u32("faces").unwrap(), (&[2usize, 3][..], &[0u32, 1, 2, 2, 3, u32::MAX][..]));
         assert_eq!(b.u32("empty").unwrap(), (&[0usize, 3][..], &[][..]));
         assert_eq!(b.u8("image").unwrap(), (&[1usize, 3][..], &[0u8, 128, 255][..]));
+        b.verify_id().unwrap();
         // The unverified open sees the same thing.
         let u = Bundle::open_unverified(&path).unwrap();
         assert_eq!((u.id(), u.manifest(), u.names()), (b.id(), b.manifest(), b.names()));
@@ -700,41 +894,194 @@ mod tests {
         assert!(matches!(Bundle::open(&cut), Err(BundleError::NotABundle { .. })));
     }
 
+    /// The arrays' file byte ranges, from the header (as any safetensors reader sees them).
+    fn ranges(bytes: &[u8]) -> Vec<(String, std::ops::Range<usize>)> {
+        let (n, meta) = SafeTensors::read_metadata(bytes).unwrap();
+        meta.tensors().into_iter().map(|(name, i)| (name, 8 + n + i.data_offsets.0..8 + n + i.data_offsets.1)).collect()
+    }
+
+    /// `bytes` with the header checksum recomputed after a deliberate change to the header.
+    fn restamp(mut bytes: Vec<u8>) -> Vec<u8> {
+        let header_end = 8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let (_, at) = header_start(&bytes[..header_end]).unwrap();
+        let at = at.unwrap();
+        let crc = header_crc(&bytes[..header_end], at);
+        bytes[at..at + 8].copy_from_slice(hex8(crc).as_bytes());
+        bytes
+    }
+
     #[test]
-    fn flipped_bytes_fail_the_checksum() {
+    fn checksums_are_plain_crc32_of_each_array_and_of_the_header() {
+        let (_d, path) = scratch("m.bundle");
+        write_sample(&path);
+        let bytes = fs::read(&path).unwrap();
+        let b = Bundle::open(&path).unwrap();
+        for (name, range) in ranges(&bytes) {
+            assert_eq!(b.arrays[&name].crc32, crc32fast::hash(&bytes[range]), "{name}");
+        }
+        // The header's, over the length and the header with its own digits as zeros.
+        let header_end = 8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let (version, at) = header_start(&bytes[..header_end]).unwrap();
+        let at = at.unwrap();
+        assert_eq!(version, u64::from(FORMAT_VERSION));
+        let mut zeroed = bytes[..header_end].to_vec();
+        zeroed[at..at + 8].copy_from_slice(b"00000000");
+        assert_eq!(parse_hex8(&bytes[at..at + 8]), Some(crc32fast::hash(&zeroed)));
+        // The piecewise parallel CRC is the plain CRC of the whole, across piece boundaries.
+        let long: Vec<u8> = (0..3 * CRC_PIECE_BYTES + 5).map(|i| (i * 7 % 251) as u8).collect();
+        let cuts = [0, 1, CRC_PIECE_BYTES - 1, CRC_PIECE_BYTES, CRC_PIECE_BYTES + 1, 2 * CRC_PIECE_BYTES, long.len()];
+        let slices: Vec<&[u8]> = cuts.iter().map(|&c| &long[..c]).collect();
+        let expected: Vec<u32> = slices.iter().map(|s| crc32fast::hash(s)).collect();
+        assert_eq!(crc32_all(&slices), expected);
+        assert_eq!(crc32_all(&[]), Vec::<u32>::new());
+    }
+
+    /// Every single flipped byte of a bundle is refused by `open`: a flipped array byte names the array, a flipped
+    /// header byte is named as a damaged header (or, in the first bytes, as another version or not a bundle).
+    #[test]
+    fn every_flipped_byte_is_refused() {
         let (_d, path) = scratch("m.bundle");
         write_sample(&path);
         let bytes = fs::read(&path).unwrap();
         let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let (_, crc_at) = header_start(&bytes[..8 + n]).unwrap();
+        let version_at = 8 + HEADER_PREFIX.len() + VERSION_KEY.len();
+        let ranges = ranges(&bytes);
         let bad = path.with_file_name("bad.bundle");
-        for at in [8 + n, 8 + n + 5, bytes.len() / 2 + n / 2, bytes.len() - 1] {
-            let mut b = bytes.clone();
-            b[at] ^= 0x10;
-            fs::write(&bad, &b).unwrap();
-            let e = Bundle::open(&bad).unwrap_err();
-            assert!(matches!(e, BundleError::Checksum { .. }), "flip at {at}: {e}");
-            assert!(e.to_string().contains("corrupt"));
-            // Skipping the hash trusts the caller.
-            assert!(Bundle::open_unverified(&bad).is_ok());
+        for at in 0..bytes.len() {
+            for mask in [0x01u8, 0x80, 0xff] {
+                let mut b = bytes.clone();
+                b[at] ^= mask;
+                fs::write(&bad, &b).unwrap();
+                let e = Bundle::open(&bad).unwrap_err();
+                let text = e.to_string();
+                let flip = format!("byte {at} ^ {mask:#04x} of {}: {text}", bytes.len());
+                if at < 8 {
+                    // The header length: the header no longer ends where its checksum says, or not in the file.
+                    assert!(
+                        matches!(e, BundleError::Truncated { .. } | BundleError::NotABundle { .. })
+                            || matches!(e, BundleError::Corrupt { ref part, .. } if part == "its header"),
+                        "{flip}"
+                    );
+                } else if at < version_at {
+                    assert!(matches!(e, BundleError::NotABundle { .. }), "{flip}");
+                } else if at == version_at {
+                    assert!(matches!(e, BundleError::WrongVersion { .. } | BundleError::NotABundle { .. }), "{flip}");
+                } else if at < 8 + n {
+                    assert!(matches!(e, BundleError::Corrupt { ref part, .. } if part == "its header"), "{flip}");
+                    assert!(text.contains("is corrupt: its header"), "{flip}");
+                } else {
+                    let (name, _) = ranges.iter().find(|(_, r)| r.contains(&at)).expect("data bytes are in an array");
+                    assert!(
+                        matches!(e, BundleError::Corrupt { ref part, .. } if *part == format!("array `{name}`")),
+                        "{flip}"
+                    );
+                    assert!(text.contains(&format!("is corrupt: array `{name}` has CRC-32")), "{flip}");
+                    // Skipping the arrays' checksums trusts the caller.
+                    assert!(Bundle::open_unverified(&bad).is_ok(), "{flip}");
+                }
+                if at >= 8 + n || crc_at.is_some_and(|c| (c..c + 8).contains(&at)) {
+                    assert!(text.contains("damaged on disk or in transit"), "{flip}");
+                }
+            }
         }
-        // A changed manifest value in the header (same length, still valid JSON) also fails.
+        // A changed manifest value in the header (same length, still valid JSON) is refused by `open_unverified` too.
         let text = String::from_utf8_lossy(&bytes[8..8 + n]).into_owned();
         let at = 8 + text.find("test model").unwrap();
         let mut b = bytes.clone();
         b[at] = b'b';
         fs::write(&bad, &b).unwrap();
-        assert!(matches!(Bundle::open(&bad), Err(BundleError::Checksum { .. })));
+        let e = Bundle::open_unverified(&bad).unwrap_err();
+        assert!(matches!(e, BundleError::Corrupt { ref part, .. } if part == "its header"), "{e}");
+    }
+
+    #[test]
+    fn damage_in_a_large_array_is_found_and_named() {
+        let (_d, path) = scratch("big.bundle");
+        let mut w = sample();
+        let big: Vec<u8> = (0..3 * CRC_PIECE_BYTES + 1000).map(|i| (i % 253) as u8).collect();
+        w.add_u8("big", &[big.len()], &big);
+        w.write(&path).unwrap();
+        let bytes = fs::read(&path).unwrap();
+        let range = ranges(&bytes).into_iter().find(|(n, _)| n == "big").unwrap().1;
+        let bad = path.with_file_name("bad.bundle");
+        // In every piece, at the ends of pieces, and several damaged arrays at once.
+        for at in [0, CRC_PIECE_BYTES - 1, CRC_PIECE_BYTES, 2 * CRC_PIECE_BYTES + 77, big.len() - 1] {
+            let mut b = bytes.clone();
+            b[range.start + at] ^= 0x04;
+            fs::write(&bad, &b).unwrap();
+            let e = Bundle::open(&bad).unwrap_err();
+            assert!(matches!(e, BundleError::Corrupt { ref part, .. } if part == "array `big`"), "{at}: {e}");
+        }
+        let mut b = bytes.clone();
+        b[range.start + 5] ^= 1;
+        b[bytes.len() - 1] ^= 1;
+        fs::write(&bad, &b).unwrap();
+        let e = Bundle::open(&bad).unwrap_err().to_string();
+        assert!(e.contains("array `big`") && e.contains("(and 1 more arrays)"), "{e}");
+        // Four adjacent damaged bytes (a burst of up to 32 bits) are always found.
+        let mut b = bytes.clone();
+        for k in 0..4 {
+            b[range.start + CRC_PIECE_BYTES - 2 + k] = !b[range.start + CRC_PIECE_BYTES - 2 + k];
+        }
+        fs::write(&bad, &b).unwrap();
+        assert!(matches!(Bundle::open(&bad), Err(BundleError::Corrupt { .. })));
+        assert_eq!(Bundle::open(&path).unwrap().u8("big").unwrap().1, &big[..]);
+    }
+
+    #[test]
+    fn the_id_is_the_content_hash_and_verify_id_checks_it() {
+        let (_d, path) = scratch("m.bundle");
+        let id = write_sample(&path);
+        let b = Bundle::open(&path).unwrap();
+        b.verify_id().unwrap();
+        let arrays = sample().arrays;
+        let model = serde_json::to_string(&canonical(&sample_manifest())).unwrap();
+        let hashed = content_hash(
+            FORMAT_VERSION,
+            model.as_bytes(),
+            arrays.iter().map(|(n, a)| (n.as_str(), a.dtype, a.shape.as_slice(), a.bytes.as_slice())),
+        );
+        assert_eq!(hashed, id);
+        // A header whose checksums are right but whose id is not the content's: `open` trusts the checksums (they
+        // prove the bytes are the writer's), `verify_id` recomputes the hash.
+        let bytes = fs::read(&path).unwrap();
+        let text = String::from_utf8_lossy(&bytes).into_owned();
+        let at = text.find(&id).unwrap();
+        let mut b = bytes.clone();
+        b[at] = if b[at] == b'0' { b'1' } else { b'0' };
+        let forged = path.with_file_name("forged.bundle");
+        fs::write(&forged, restamp(b)).unwrap();
+        let f = Bundle::open(&forged).unwrap();
+        assert_ne!(f.id(), id);
+        let e = f.verify_id().unwrap_err();
+        assert!(matches!(e, BundleError::Corrupt { ref part, .. } if part == "its content"), "{e}");
+        assert!(e.to_string().contains(&id), "{e}");
     }
 
     #[test]
     fn other_versions_are_refused() {
-        let (_d, path) = scratch("v2.bundle");
-        let mut w = sample();
-        w.format_version = 2;
-        w.write(&path).unwrap();
+        let (_d, path) = scratch("v.bundle");
+        for version in [0, 1, 3, 12345] {
+            let mut w = sample();
+            w.format_version = version;
+            w.write(&path).unwrap();
+            let e = Bundle::open(&path).unwrap_err();
+            assert!(
+                matches!(e, BundleError::WrongVersion { found, expected: FORMAT_VERSION, .. } if found == u64::from(version)),
+                "{e}"
+            );
+            assert!(e.to_string().contains(&format!("format version {version}, this program reads version 2")), "{e}");
+            assert!(matches!(Bundle::open_unverified(&path), Err(BundleError::WrongVersion { .. })));
+        }
+        // A version-1 file as that version wrote it (no checksums).
+        let a = Array { dtype: Dtype::F32, shape: vec![2], bytes: vec![0; 8] };
+        let v1 = format!(r#"{{"magic":"facesynth-bundle","format_version":1,"id":"{}","model":{{}}}}"#, "0".repeat(64));
+        let meta = HashMap::from([(METADATA_KEY.to_string(), v1)]);
+        fs::write(&path, safetensors::serialize([("x", &a)], Some(meta)).unwrap()).unwrap();
         let e = Bundle::open(&path).unwrap_err();
-        assert!(matches!(e, BundleError::WrongVersion { found: 2, expected: 1, .. }), "{e}");
-        assert!(e.to_string().contains("version 2"), "{e}");
+        assert!(matches!(e, BundleError::WrongVersion { found: 1, expected: 2, .. }), "{e}");
+        assert!(e.to_string().contains("rebuild it with this version's `facesynth build`"), "{e}");
     }
 
     #[test]
@@ -788,10 +1135,22 @@ mod tests {
         assert_eq!(new.manifest(), &json!({"name": "new"}));
     }
 
+    /// The minimum and the median of `runs` timings of `f`, in ms.
+    fn min_median(runs: usize, mut f: impl FnMut()) -> (f64, f64) {
+        let mut t: Vec<f64> = (0..runs)
+            .map(|_| {
+                let start = std::time::Instant::now();
+                f();
+                start.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        t.sort_by(f64::total_cmp);
+        (t[0], t[runs / 2])
+    }
+
     /// Opening a 100 MB bundle (12.5 M f64 in 4 arrays + 2 small ones), warm page cache:
-    /// `cargo test --lib bundle::tests::measure_open_100mb -- --ignored --nocapture`.
-    /// Measured on the project's 2-core machine (test profile): write 0.24 s; `open` (blake3 of the
-    /// 100 MB on both cores) 18–28 ms; `open_unverified` 0.09–0.15 ms (header only, nothing paged in).
+    /// `cargo test --release --lib bundle::tests::measure_open_100mb -- --ignored --nocapture`.
+    /// Measured on the project's 2-core machine: see `measure_open_default` (the same per byte).
     #[test]
     #[ignore]
     fn measure_open_100mb() {
@@ -807,16 +1166,57 @@ mod tests {
         let t = std::time::Instant::now();
         w.write(&path).unwrap();
         println!("write: {:?} for {} bytes", t.elapsed(), fs::metadata(&path).unwrap().len());
-        for _ in 0..3 {
-            let t = std::time::Instant::now();
-            let b = Bundle::open(&path).unwrap();
-            let verified = t.elapsed();
-            drop(b);
-            let t = std::time::Instant::now();
-            let b = Bundle::open_unverified(&path).unwrap();
-            let unverified = t.elapsed();
-            assert_eq!(b.f64("basis3").unwrap().1.len(), 3_125_000);
-            println!("open (hash verified): {verified:?}   open_unverified: {unverified:?}");
-        }
+        let (min, median) = min_median(15, || drop(Bundle::open(&path).unwrap()));
+        println!("open (checksums verified): min {min:.1} ms, median {median:.1} ms");
+        let (min, median) = min_median(15, || drop(Bundle::open_unverified(&path).unwrap()));
+        println!("open_unverified:           min {min:.2} ms, median {median:.2} ms");
+        assert_eq!(Bundle::open(&path).unwrap().f64("basis3").unwrap().1.len(), 3_125_000);
+    }
+
+    /// Where the time of opening the default bundle goes (279 MB, 132 arrays; warm page cache):
+    /// `cargo test --release --lib bundle::tests::measure_open_default -- --ignored --nocapture`
+    /// (`FACESYNTH_BENCH_BUNDLE=FILE` for another bundle). On the project's 2-core machine, 25 runs each,
+    /// min / median, idle: `open` 18.6 / 19.9 ms, `open_unverified` 0.82 / 0.85 ms (three JSON parses of the
+    /// 94 kB header: ours, the manifest inside it, safetensors' own); of `open`, the first touch of every
+    /// page of a fresh mapping (page faults, both cores) 5.1 / 5.6 ms and the CRC-32s on pages already mapped
+    /// 9.8 / 10.5 ms (27 GB/s: memory speed; 26 ms on one core). The BLAKE3 id that format version 1
+    /// recomputed at every open (`verify_id`) takes 27.6 / 28.2 ms on pages already mapped (50 ms on one
+    /// core). `Model::open` (this `open`, then loading the model) 35.6 / 37.7 ms, `Model::from_bundle` after
+    /// `open_unverified` 15.4 / 15.7 ms. With another build taking the cores, `open` took 20–43 ms.
+    #[test]
+    #[ignore]
+    fn measure_open_default() {
+        let path = std::env::var_os("FACESYNTH_BENCH_BUNDLE")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| PathBuf::from(crate::synth::DEFAULT_BUNDLE));
+        let runs = 25;
+        let b = match Bundle::open(&path) {
+            Ok(b) => b,
+            Err(e) => panic!("{e}"),
+        };
+        println!("{}: {} bytes, {} arrays", path.display(), b.bytes().len(), b.names().len());
+        let (min, median) = min_median(runs, || drop(Bundle::open(&path).unwrap()));
+        println!("open (every checksum verified)       min {min:6.2} ms  median {median:6.2} ms");
+        let (min, median) = min_median(runs, || drop(Bundle::open_unverified(&path).unwrap()));
+        println!("open_unverified (header only)        min {min:6.2} ms  median {median:6.2} ms");
+        let file = File::open(&path).unwrap();
+        let (min, median) = min_median(runs, || {
+            // SAFETY: as in `open_inner`.
+            let m = unsafe { Mmap::map(&file) }.unwrap();
+            let touched: usize =
+                m.par_chunks(1 << 20).map(|c| c.iter().step_by(4096).map(|&x| x as usize).sum::<usize>()).sum();
+            std::hint::black_box(touched);
+        });
+        println!("  map + first touch of every page    min {min:6.2} ms  median {median:6.2} ms");
+        let slices: Vec<&[u8]> = b.arrays.values().map(|a| &b.bytes()[a.start..a.end]).collect();
+        let (min, median) = min_median(runs, || drop(std::hint::black_box(crc32_all(&slices))));
+        println!("  CRC-32s, pages already mapped      min {min:6.2} ms  median {median:6.2} ms");
+        let (min, median) = min_median(runs, || b.verify_id().unwrap());
+        println!("verify_id (BLAKE3, pages mapped)     min {min:6.2} ms  median {median:6.2} ms");
+        let (min, median) = min_median(runs, || drop(crate::synth::Model::open(&path).unwrap()));
+        println!("Model::open (open + load the model)  min {min:6.2} ms  median {median:6.2} ms");
+        let (min, median) =
+            min_median(runs, || drop(crate::synth::Model::from_bundle(Bundle::open_unverified(&path).unwrap())));
+        println!("  open_unverified + load the model   min {min:6.2} ms  median {median:6.2} ms");
     }
 }
