@@ -81,9 +81,13 @@ enum Command {
         /// Also write the mean cylindrical texture to this PNG.
         #[arg(long)]
         mean_texture: Option<PathBuf>,
-        /// Warp on the paper's 86 feature points alone, without the cranial anchors.
+        /// Warp on the paper's 86 feature points alone, without the cranial anchors or
+        /// the sliding semilandmarks.
         #[arg(long)]
         paper: bool,
+        /// Keep the warp on the cranial anchors; do not slide semilandmarks.
+        #[arg(long, conflicts_with = "paper")]
+        no_slide: bool,
         #[arg(long)]
         force: bool,
     },
@@ -210,8 +214,13 @@ fn run(command: Command) -> Result<()> {
             }
             Ok(())
         }
-        Command::Fit { population, out, generic, report, sheet, mean_texture, paper, force } => {
-            let params = fit::FitParams { cranial_anchors: !paper, ..Default::default() };
+        Command::Fit { population, out, generic, report, sheet, mean_texture, paper, no_slide, force } => {
+            let defaults = fit::FitParams::default();
+            let params = fit::FitParams {
+                cranial_anchors: !paper,
+                semilandmarks: if paper || no_slide { 0 } else { defaults.semilandmarks },
+                ..defaults
+            };
             let started = Instant::now();
             let (outcomes, summary) = fit::fit_population(&fit::FitOptions {
                 population: population.clone(),
@@ -238,7 +247,13 @@ fn run(command: Command) -> Result<()> {
                     "facesynth fit --population {} --out {}{}",
                     population.display(),
                     out.display(),
-                    if paper { " --paper" } else { "" }
+                    if paper {
+                        " --paper"
+                    } else if no_slide {
+                        " --no-slide"
+                    } else {
+                        ""
+                    }
                 );
                 std::fs::write(&path, fit::report::markdown(&summary, &command))
                     .with_context(|| format!("writing {}", path.display()))?;
@@ -253,7 +268,7 @@ fn run(command: Command) -> Result<()> {
                     .with_context(|| format!("writing {}", path.display()))?;
             }
             if let Some(path) = sheet {
-                let fitter = fit::Fitter::new(fit::generic::GenericModel::load(&generic)?, params);
+                let fitter = fit::Fitter::new(fit::generic::GenericModel::load(&generic)?, params)?;
                 let truth_map = fit::generic::TruthMap::load(&generic)?;
                 let ids: Vec<String> = fitted.iter().take(8).cloned().collect();
                 fit::report::contact_sheet(&fitter, &population, &out, &ids, &truth_map)?

@@ -33,8 +33,9 @@ fn population() -> &'static Path {
 
 fn fitter() -> &'static Fitter {
     static FITTER: OnceLock<Fitter> = OnceLock::new();
-    FITTER
-        .get_or_init(|| Fitter::new(GenericModel::load(&root().join("models/generic")).unwrap(), FitParams::default()))
+    FITTER.get_or_init(|| {
+        Fitter::new(GenericModel::load(&root().join("models/generic")).unwrap(), FitParams::default()).unwrap()
+    })
 }
 
 fn scan(id: &str) -> ScanInput {

@@ -1453,7 +1453,8 @@ fn convex_hull_2d(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
 /// Region labels from the mean landmarks: nose (root to base and alae), mouth (lips and
 /// philtrum up to below the nose, a bit beyond the mouth corners), eyes (both eyes and
 /// brows, joined over the glabella), chin (below the labiomental sulcus to under the
-/// chin, between the front jaw points), rest; each region made one connected piece.
+/// chin, between the front jaw points, and a band along the jaw line to both gonions),
+/// rest; each region made one connected piece.
 fn assign_regions(mesh: &Mesh, landmarks: &[Point3<f64>], centre: &Point3<f64>) -> Vec<Region> {
     let by = |name: &str| -> Point3<f64> {
         landmarks[FEATURE_POINTS.iter().position(|d| d.name == name).expect("known landmark")]
@@ -1533,6 +1534,26 @@ fn assign_regions(mesh: &Mesh, landmarks: &[Point3<f64>], centre: &Point3<f64>) 
         let half = (jf_l.x - jf_r.x).abs() / 2.0 + 2.0;
         p.y <= chin_top && p.y >= chin_bottom && p.x.abs() <= half && p.z >= chin_back && p.z > centre.z
     };
+    // The chin region runs back along the jaw line to both gonions: the chin's mandible
+    // width, half-length and arc are measured there, and a feature can only control what
+    // its region moves.
+    let mouth_corner_y = by("ch_l").y.max(by("ch_r").y);
+    let jaw_line: Vec<(Point3<f64>, Point3<f64>)> = ["l", "r"]
+        .iter()
+        .flat_map(|side| {
+            let chain = [
+                gn,
+                by(&format!("jaw_front_{side}")),
+                by(&format!("go_lat_{side}")),
+                by(&format!("jaw_{side}")),
+                by(&format!("go_{side}")),
+            ];
+            chain.windows(2).map(|w| (w[0], w[1])).collect::<Vec<_>>()
+        })
+        .collect();
+    let near_jaw = |p: &Point3<f64>| {
+        p.y <= mouth_corner_y - 2.0 && jaw_line.iter().any(|(a, b)| segment_distance(p, a, b) <= JAW_BAND_MM)
+    };
     let mut regions: Vec<Region> = mesh
         .positions
         .iter()
@@ -1543,7 +1564,7 @@ fn assign_regions(mesh: &Mesh, landmarks: &[Point3<f64>], centre: &Point3<f64>) 
                 Region::Mouth
             } else if eyes.contains(p) {
                 Region::Eyes
-            } else if chin(p) {
+            } else if chin(p) || near_jaw(p) {
                 Region::Chin
             } else {
                 Region::Rest
@@ -1566,6 +1587,16 @@ fn assign_regions(mesh: &Mesh, landmarks: &[Point3<f64>], centre: &Point3<f64>) 
     }
     make_contiguous(mesh, &mut regions);
     regions
+}
+
+/// Half-width (mm) of the band along the jaw line that belongs to the chin region.
+const JAW_BAND_MM: f64 = 12.0;
+
+/// Distance from `p` to the segment `a`–`b`.
+fn segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
+    let ab = b - a;
+    let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+    (p - (a + ab * t)).norm()
 }
 
 /// Keeps the largest connected piece of each region; smaller pieces join the region

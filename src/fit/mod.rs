@@ -2,9 +2,15 @@
 //! generic head. Per subject: rigid pose normalization, the global RBF warp on the 86
 //! feature points (§5.1, eq. 1–2), closest-point local deformation (§5.2), normal meshes
 //! to level 2 (§5.3), and the cylindrical texture (§7, eq. 9).
+//!
+//! Two additions put the featureless cap in correspondence, which the face's feature
+//! points cannot: cranial anchors give the first warp a rough cap, and semilandmarks
+//! (`semilandmarks`) then slide over the scan from there to the least-bending
+//! deformation and replace the anchors in a second warp.
 
 pub mod generic;
 pub mod report;
+pub mod semilandmarks;
 pub mod surface;
 
 use std::collections::HashMap;
@@ -19,7 +25,8 @@ use serde_json::json;
 use crate::mesh::{Hierarchy, Mesh};
 use crate::rbf::{Kernel, Rbf};
 use crate::texture::CylindricalMap;
-use generic::GenericModel;
+use generic::{GenericModel, Region};
+use semilandmarks::Semilandmarks;
 use surface::{ScanSurface, SurfacePoint};
 
 /// Normal-mesh levels (the paper uses level 2: 36,384 triangles from 2,274).
@@ -136,11 +143,25 @@ pub struct FitParams {
     /// Add the cranial anchors to the warp (see `Fitter::warp_correspondences`); off,
     /// the warp uses the paper's 86 feature points alone.
     pub cranial_anchors: bool,
+    /// Semilandmarks on the cap and neck, slid to the least bending (see
+    /// `semilandmarks`) from where the first warp puts them, then warped on in place of
+    /// the anchors; 0 keeps the first warp.
+    pub semilandmarks: usize,
 }
+
+/// Semilandmarks are generic vertices of the rest of the head at least this far (mm) from
+/// every feature point, so no two warp centres (nearly) coincide.
+const SEMILANDMARK_CLEARANCE_MM: f64 = 10.0;
 
 impl Default for FitParams {
     fn default() -> Self {
-        FitParams { kernel: Kernel::Multiquadric, max_attach_mm: 8.0, min_normal_agreement: 0.3, cranial_anchors: true }
+        FitParams {
+            kernel: Kernel::Multiquadric,
+            max_attach_mm: 8.0,
+            min_normal_agreement: 0.3,
+            cranial_anchors: true,
+            semilandmarks: 200,
+        }
     }
 }
 
@@ -176,14 +197,26 @@ pub struct Fitter {
     /// braincase centre (see `warp_correspondences`).
     cranial_rays: Vec<CranialRay>,
     braincase_offset: Vector3<f64>,
+    semilandmarks: Option<Semilandmarks>,
 }
 
 impl Fitter {
-    pub fn new(generic: GenericModel, params: FitParams) -> Fitter {
+    pub fn new(generic: GenericModel, params: FitParams) -> Result<Fitter> {
         let hierarchy = Hierarchy::new(generic.mesh.vertex_count(), &generic.mesh.triangles, LEVELS);
         let texture_map = CylindricalMap::new(&generic.mesh, &hierarchy, LEVELS);
         let (braincase_offset, cranial_rays) = cranial_rays(&generic);
-        Fitter { generic, hierarchy, texture_map, params, cranial_rays, braincase_offset }
+        let semilandmarks = if params.semilandmarks > 0 {
+            let fixed = generic.feature_positions(&generic.mesh.positions);
+            let positions = &generic.mesh.positions;
+            let candidates: Vec<u32> = (0..positions.len() as u32)
+                .filter(|&v| generic.regions[v as usize] == Region::Rest)
+                .filter(|&v| fixed.iter().all(|f| (f - positions[v as usize]).norm() > SEMILANDMARK_CLEARANCE_MM))
+                .collect();
+            Some(Semilandmarks::new(&fixed, positions, &candidates, params.semilandmarks).context("generic model")?)
+        } else {
+            None
+        };
+        Ok(Fitter { generic, hierarchy, texture_map, params, cranial_rays, braincase_offset, semilandmarks })
     }
 
     /// Feature points of the undeformed generic model.
@@ -207,16 +240,30 @@ impl Fitter {
             *p = pose * *p;
         }
         let surface = ScanSurface::new(&posed).with_context(|| format!("subject {id}"))?;
-        let (centres, targets) = self.warp_correspondences(&scan.landmarks, &pose, &surface);
-        let warped = global_warp(self.params.kernel, &centres, &targets, &self.generic.mesh.positions)
+        let (mut centres, mut targets) = self.warp_correspondences(&scan.landmarks, &pose, &surface);
+        let mut warped = global_warp(self.params.kernel, &centres, &targets, &self.generic.mesh.positions)
             .with_context(|| format!("subject {id}"))?;
-
-        // §5.2: each vertex to its closest scan point, where that point is real skin.
-        let tris0 = &self.hierarchy.triangles[0];
-        let normals = Mesh::new(warped.clone(), tris0.clone()).vertex_normals();
-        let hits: Vec<Option<SurfacePoint>> =
-            warped.iter().zip(&normals).map(|(p, n)| self.attach(&surface, p, n, self.params.max_attach_mm)).collect();
-        let base = fill_unattached(&warped, &hits, tris0);
+        let (mut hits, mut base) = self.deform_locally(&surface, &warped);
+        if let Some(semis) = &self.semilandmarks {
+            // The first warp and its local deformation place the cap roughly; the
+            // semilandmarks slide from there to the least bending and replace the anchors
+            // in a second warp.
+            let start: Vec<Option<SurfacePoint>> = semis
+                .vertices
+                .iter()
+                .map(|&v| Some(surface.closest(&base[v as usize])).filter(|q| !q.on_border))
+                .collect();
+            let fallback: Vec<Point3<f64>> = semis.vertices.iter().map(|&v| base[v as usize]).collect();
+            let fixed_targets: Vec<Point3<f64>> = scan.landmarks.iter().map(|p| pose * p).collect();
+            let slid = semis.slide(&fixed_targets, &start, &fallback, &surface);
+            centres = self.generic_points();
+            centres.extend(semis.vertices.iter().map(|&v| self.generic.mesh.positions[v as usize]));
+            targets = fixed_targets;
+            targets.extend(slid);
+            warped = global_warp(self.params.kernel, &centres, &targets, &self.generic.mesh.positions)
+                .with_context(|| format!("subject {id}"))?;
+            (hits, base) = self.deform_locally(&surface, &warped);
+        }
         let attached_base = hits.iter().filter(|h| h.is_some()).count();
 
         // §5.3: normal meshes, one level at a time.
@@ -258,6 +305,21 @@ impl Fitter {
             attached_base,
             attached_fine,
         })
+    }
+
+    /// §5.2: each vertex of the warped mesh to its closest scan point, where that point is
+    /// real skin; the others follow their neighbours (`fill_unattached`).
+    fn deform_locally(
+        &self,
+        surface: &ScanSurface,
+        warped: &[Point3<f64>],
+    ) -> (Vec<Option<SurfacePoint>>, Vec<Point3<f64>>) {
+        let tris0 = &self.hierarchy.triangles[0];
+        let normals = Mesh::new(warped.to_vec(), tris0.clone()).vertex_normals();
+        let hits: Vec<Option<SurfacePoint>> =
+            warped.iter().zip(&normals).map(|(p, n)| self.attach(surface, p, n, self.params.max_attach_mm)).collect();
+        let base = fill_unattached(warped, &hits, tris0);
+        (hits, base)
     }
 
     /// The point pairs the global warp interpolates: the 86 feature points, plus cranial
@@ -457,7 +519,7 @@ pub fn fit_population(opts: &FitOptions) -> Result<(Vec<SubjectOutcome>, report:
         .iter()
         .map(|s| s["id"].as_str().map(str::to_string).context("a subject without an id"))
         .collect::<Result<_>>()?;
-    let fitter = Fitter::new(generic, opts.params.clone());
+    let fitter = Fitter::new(generic, opts.params.clone())?;
     let names = fitter.generic.feature_names();
     crate::output::staged_dir(&opts.out, opts.force, |dir| {
         let outcomes: Vec<SubjectOutcome> = ids

@@ -30,6 +30,8 @@ pub struct ScanSurface {
     uvs: Option<Vec<[f32; 2]>>,
     border_vertices: HashSet<u32>,
     border_edges: HashSet<(u32, u32)>,
+    /// Area-weighted vertex normals, for `smooth_normal`.
+    vertex_normals: Vec<Vector3<f64>>,
 }
 
 impl ScanSurface {
@@ -47,7 +49,14 @@ impl ScanSurface {
             border_vertices.insert(a);
             border_vertices.insert(b);
         }
-        Ok(ScanSurface { bvh, triangles: mesh.triangles.clone(), uvs: mesh.uvs.clone(), border_vertices, border_edges })
+        Ok(ScanSurface {
+            bvh,
+            triangles: mesh.triangles.clone(),
+            uvs: mesh.uvs.clone(),
+            border_vertices,
+            border_edges,
+            vertex_normals: mesh.vertex_normals(),
+        })
     }
 
     fn point(
@@ -109,6 +118,18 @@ impl ScanSurface {
         let tri = self.triangles[triangle as usize].map(|i| self.bvh.vertices()[i as usize]);
         let barycentric = crate::mesh::barycentric(&position, &tri[0], &tri[1], &tri[2]);
         Some(self.point(position, triangle, barycentric, None))
+    }
+
+    /// The normal interpolated from the vertex normals at a surface point. Unlike the
+    /// triangle's own normal it varies continuously over the surface, so a point that
+    /// lands on an edge gets the same tangent plane whichever triangle reports it.
+    pub fn smooth_normal(&self, point: &SurfacePoint) -> Vector3<f64> {
+        let tri = self.triangles[point.triangle as usize];
+        let n = tri
+            .iter()
+            .zip(point.barycentric)
+            .fold(Vector3::zeros(), |a, (&v, w)| a + self.vertex_normals[v as usize] * w);
+        n.try_normalize(1e-12).unwrap_or(point.normal)
     }
 
     /// The scan's texture coordinates at a surface point. Scan images are cylindrical,
