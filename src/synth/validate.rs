@@ -109,6 +109,10 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
     cv.set_correction(false);
 
     progress("synthesizing the left-out examples");
+    // The baseline: the average head itself, before any control is applied.
+    let average_head = cv.synthesize(&serde_json::from_value(json!({}))?).map_err(|err| anyhow::anyhow!("{err}"))?;
+    let mut baseline_shape_rows = vec![Vec::new(); 4];
+    let mut baseline_texture_rows = vec![Vec::new(); 4];
     let mut shape_rows = vec![Vec::new(); 4];
     let mut texture_rows = vec![Vec::new(); 4];
     let mut corrected_rows = vec![Vec::new(); 4];
@@ -132,20 +136,23 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
                 .collect()
         };
         diagonals.push(diagonal(&face.positions));
-        for (fi, region) in Region::FEATURES.iter().enumerate() {
-            corrected_rows[fi].push(summary(&shape_errors(&corrected, *region)));
-            shape_rows[fi].push(summary(&shape_errors(&face, *region)));
+        let texture_errors = |face: &Face, region: Region| -> Vec<f64> {
             let (a, b) = (face.texture.as_raw(), e.texture.as_raw());
-            let errors: Vec<f64> = cv
-                .texture_pixels(region.name())
+            cv.texture_pixels(region.name())
                 .expect("a feature")
                 .iter()
                 .map(|&p| {
                     let p = 3 * p as usize;
                     (0..3).map(|c| (a[p + c] as f64 - b[p + c] as f64).powi(2)).sum::<f64>().sqrt()
                 })
-                .collect();
-            texture_rows[fi].push(summary(&errors));
+                .collect()
+        };
+        for (fi, region) in Region::FEATURES.iter().enumerate() {
+            corrected_rows[fi].push(summary(&shape_errors(&corrected, *region)));
+            shape_rows[fi].push(summary(&shape_errors(&face, *region)));
+            texture_rows[fi].push(summary(&texture_errors(&face, *region)));
+            baseline_shape_rows[fi].push(summary(&shape_errors(&average_head, *region)));
+            baseline_texture_rows[fi].push(summary(&texture_errors(&average_head, *region)));
         }
     }
     let average = |rows: &[[f64; 3]], k: usize| rows.iter().map(|r| r[k]).sum::<f64>() / rows.len() as f64;
@@ -222,13 +229,17 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         let paper: Vec<String> = (0..4).map(|fi| format!("{:.2}", PAPER_SHAPE[fi][k])).collect();
         let corrected: Vec<String> = (0..4).map(|fi| format!("{:.2}", average(&corrected_rows[fi], k))).collect();
         let _ = writeln!(md, "| shape, average {name} (mm) | facesynth (RBF, as the paper) | {} |", ours.join(" | "));
+        let baseline: Vec<String> = (0..4).map(|fi| format!("{:.2}", average(&baseline_shape_rows[fi], k))).collect();
         let _ = writeln!(md, "| | facesynth with the correction step | {} |", corrected.join(" | "));
+        let _ = writeln!(md, "| | the average head alone (baseline) | {} |", baseline.join(" | "));
         let _ = writeln!(md, "| | paper | {} |", paper.join(" | "));
     }
     for (k, name) in ["max", "mean", "RMS"].iter().enumerate() {
         let ours: Vec<String> = (0..4).map(|fi| format!("{:.1}", average(&texture_rows[fi], k))).collect();
         let paper: Vec<String> = (0..4).map(|fi| format!("{:.1}", PAPER_TEXTURE[fi][k])).collect();
+        let baseline: Vec<String> = (0..4).map(|fi| format!("{:.1}", average(&baseline_texture_rows[fi], k))).collect();
         let _ = writeln!(md, "| texture, average {name} | facesynth | {} |", ours.join(" | "));
+        let _ = writeln!(md, "| | the average head alone (baseline) | {} |", baseline.join(" | "));
         let _ = writeln!(md, "| | paper | {} |", paper.join(" | "));
     }
     let misses: Vec<String> = (0..4)
@@ -246,12 +257,8 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         .collect();
     let _ = writeln!(
         md,
-        "\nMean errors at or below the paper's: {}.\n",
-        if misses.is_empty() {
-            "every feature, shape and texture".to_string()
-        } else {
-            format!("all but {}", misses.join(", "))
-        }
+        "\nMean errors above the paper's: {}.\n",
+        if misses.is_empty() { "none".to_string() } else { misses.join(", ") }
     );
     let _ = writeln!(md, "## Eigenmodes kept (98 % of the variance) beside the paper's Table 3\n");
     let _ = writeln!(
