@@ -10,7 +10,12 @@
 //! bends least. Here the reference is the generic head, the fixed landmarks are the 86
 //! feature points, and the semilandmarks are generic vertices spread over the cap and the
 //! neck. Each step minimizes the bending energy over moves in the scan's tangent planes
-//! (a linear solve), then puts the points back on the scan; a few steps converge.
+//! (a linear solve), then puts the points back on the scan, halving the step until the
+//! energy goes down; 15–20 steps converge. The tangent planes come from the scan's
+//! interpolated vertex normals: with the triangles' own normals, a point landing on an
+//! edge would take either plane, and a rigidly moved copy of a scan fitted millimetres
+//! apart. A semilandmark over a hole in the scan has no surface to keep to and moves
+//! freely.
 //!
 //! An affine change of the whole head (wider, deeper, longer) costs no bending energy, so
 //! it is recovered exactly wherever the surface allows; the radial anchors the warp used
@@ -23,7 +28,7 @@ use super::surface::{ScanSurface, SurfacePoint};
 
 /// At most this many tangent-plane steps; sliding usually converges (`CONVERGED_MM`) in
 /// 15–20.
-pub const SLIDING_STEPS: usize = 30;
+const SLIDING_STEPS: usize = 30;
 
 /// A point whose tangent-plane move ends farther than this (mm) from the scan stays where
 /// it was: the tangent plane was a poor guide there (a fold, an ear).
