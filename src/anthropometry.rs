@@ -640,23 +640,76 @@ struct Surface<'m> {
 /// The adjacency of a triangle mesh, which depends on its triangles only: computed once
 /// per topology and shared by every head of it (the synthesis core re-measures heads on
 /// the request path).
+///
+/// Vertex → triangles in one flat array with per-vertex offsets, and no edge table (the
+/// triangles of an edge are found among those of its lower vertex): a vector per vertex
+/// and a hash map of vectors per edge cost tens of thousands of allocations, most of the
+/// model's load time.
 #[derive(Debug, Clone)]
 pub struct Topology {
-    edge_triangles: HashMap<(u32, u32), Vec<u32>>,
-    vertex_triangles: Vec<Vec<u32>>,
+    /// Vertex v's triangles are `vertex_triangles[vertex_starts[v]..vertex_starts[v + 1]]`,
+    /// ascending, one entry per corner at v.
+    vertex_starts: Vec<u32>,
+    vertex_triangles: Vec<u32>,
 }
 
 impl Topology {
     pub fn new(vertex_count: usize, triangles: &[[u32; 3]]) -> Topology {
-        let mut edge_triangles: HashMap<(u32, u32), Vec<u32>> = HashMap::with_capacity(triangles.len() * 2);
-        let mut vertex_triangles = vec![Vec::new(); vertex_count];
-        for (t, tri) in triangles.iter().enumerate() {
-            for k in 0..3 {
-                edge_triangles.entry(edge_key(tri[k], tri[(k + 1) % 3])).or_default().push(t as u32);
-                vertex_triangles[tri[k] as usize].push(t as u32);
+        let corners = u32::try_from(triangles.len() * 3).expect("Topology: too many triangles for u32 offsets");
+        let mut vertex_starts = vec![0u32; vertex_count + 1];
+        for tri in triangles {
+            for &v in tri {
+                vertex_starts[v as usize + 1] += 1;
             }
         }
-        Topology { edge_triangles, vertex_triangles }
+        for v in 0..vertex_count {
+            vertex_starts[v + 1] += vertex_starts[v];
+        }
+        let mut next = vertex_starts.clone();
+        let mut vertex_triangles = vec![0u32; corners as usize];
+        for (t, tri) in triangles.iter().enumerate() {
+            for &v in tri {
+                let slot = &mut next[v as usize];
+                vertex_triangles[*slot as usize] = t as u32;
+                *slot += 1;
+            }
+        }
+        Topology { vertex_starts, vertex_triangles }
+    }
+
+    /// The triangles at vertex `v`, ascending (a triangle with `v` at two corners twice).
+    fn triangles_at(&self, v: u32) -> &[u32] {
+        let v = v as usize;
+        &self.vertex_triangles[self.vertex_starts[v] as usize..self.vertex_starts[v + 1] as usize]
+    }
+
+    /// The two triangles (of `triangles`, the ones this topology was built from), in
+    /// ascending order, whose sides are the edge `edge` (as [`edge_key`] gives it): `None`
+    /// when that edge is the side of one triangle only (a boundary) or of more than two.
+    fn edge_pair(&self, triangles: &[[u32; 3]], edge: (u32, u32)) -> Option<[u32; 2]> {
+        if edge.0 as usize + 1 >= self.vertex_starts.len() {
+            return None;
+        }
+        let mut found = [0u32; 2];
+        let mut sides = 0;
+        let mut previous = None;
+        for &t in self.triangles_at(edge.0) {
+            // A triangle with the vertex at two corners is listed twice; its sides count once.
+            if previous == Some(t) {
+                continue;
+            }
+            previous = Some(t);
+            let tri = triangles[t as usize];
+            for k in 0..3 {
+                if edge_key(tri[k], tri[(k + 1) % 3]) == edge {
+                    if sides < 2 {
+                        found[sides] = t;
+                    }
+                    sides += 1;
+                }
+            }
+        }
+        (sides == 2).then_some(found)
     }
 }
 
@@ -781,7 +834,9 @@ impl<'m> Surface<'m> {
     /// where a measurement needs one: the whole mesh's would cost more than the rest of a
     /// re-measurement.
     fn vertex_normal(&self, v: u32) -> Vector3<f64> {
-        let n: Vector3<f64> = self.topology.vertex_triangles[v as usize]
+        let n: Vector3<f64> = self
+            .topology
+            .triangles_at(v)
             .iter()
             .map(|&t| {
                 let [a, b, c] = self.mesh.corners(t as usize);
@@ -876,8 +931,8 @@ impl<'m> Surface<'m> {
         // passes through p in.
         let mut start: Option<(f64, usize, Crossing)> = None;
         let tri_p = self.mesh.triangles[tp];
-        let candidates = std::iter::once(tp as u32)
-            .chain(tri_p.iter().flat_map(|&v| self.topology.vertex_triangles[v as usize].iter().copied()));
+        let candidates =
+            std::iter::once(tp as u32).chain(tri_p.iter().flat_map(|&v| self.topology.triangles_at(v).iter().copied()));
         for t in candidates {
             if let Some(c) = crossing(t as usize) {
                 let d = point_segment_distance(&p, &c[0].1, &c[1].1);
@@ -895,10 +950,7 @@ impl<'m> Surface<'m> {
             let mut len = (at - p).norm();
             let mut cur = t0;
             for _ in 0..self.mesh.triangles.len() {
-                let tris = self.topology.edge_triangles.get(&edge)?;
-                if tris.len() != 2 {
-                    return None;
-                }
+                let tris = self.topology.edge_pair(&self.mesh.triangles, edge)?;
                 let next = if tris[0] as usize == cur { tris[1] } else { tris[0] } as usize;
                 if next == t0 {
                     return None;
@@ -940,7 +992,7 @@ impl<'m> Surface<'m> {
             if targets.contains(&v) {
                 best = best.min(d + (q - pos[v as usize]).norm());
             }
-            for &t in &self.topology.vertex_triangles[v as usize] {
+            for &t in self.topology.triangles_at(v) {
                 for &w in &self.mesh.triangles[t as usize] {
                     let nd = d + (pos[w as usize] - pos[v as usize]).norm();
                     if nd < dist[w as usize] {
@@ -1056,6 +1108,35 @@ mod tests {
             }
         }
         Mesh::new(pos, tris)
+    }
+
+    /// The flat adjacency lists what a vector per vertex and a map of vectors per edge
+    /// (built as before) list, in the same order: on a closed sphere, an open cylinder
+    /// (boundary edges), and triangles with a repeated corner and an edge of three.
+    #[test]
+    fn topology_matches_per_vertex_and_per_edge_lists() {
+        let odd = vec![[0, 1, 2], [0, 0, 1], [1, 0, 3], [0, 1, 4], [2, 2, 2], [4, 3, 1]];
+        for triangles in [sphere(1.0, 2).triangles, cylinder(1.0, 7, 3, 1.0).triangles, odd] {
+            let n = triangles.iter().flatten().max().map_or(0, |&v| v as usize + 1);
+            let mut by_vertex = vec![Vec::new(); n];
+            let mut by_edge: HashMap<(u32, u32), Vec<u32>> = HashMap::new();
+            for (t, tri) in triangles.iter().enumerate() {
+                for k in 0..3 {
+                    by_edge.entry(edge_key(tri[k], tri[(k + 1) % 3])).or_default().push(t as u32);
+                    by_vertex[tri[k] as usize].push(t as u32);
+                }
+            }
+            let topology = Topology::new(n, &triangles);
+            for (v, list) in by_vertex.iter().enumerate() {
+                assert_eq!(topology.triangles_at(v as u32), list.as_slice(), "vertex {v}");
+            }
+            for (&edge, list) in &by_edge {
+                let want = (list.len() == 2).then(|| [list[0], list[1]]);
+                assert_eq!(topology.edge_pair(&triangles, edge), want, "edge {edge:?}");
+            }
+            assert_eq!(topology.edge_pair(&triangles, (0, n as u32 + 5)), None);
+            assert_eq!(topology.edge_pair(&triangles, (n as u32 + 5, n as u32 + 6)), None);
+        }
     }
 
     fn on_triangle(mesh: &Mesh, t: usize, w: [f64; 3]) -> Point3<f64> {

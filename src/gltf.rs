@@ -66,19 +66,22 @@ impl SeamSplit {
     /// leaves the head) cannot be mapped without smearing whatever is done, and gets the
     /// shortest span its corners allow.
     ///
+    /// The coordinates may be f32 (a bundle's, read in place without a converted copy) or
+    /// f64; the split is computed in f64 either way.
+    ///
     /// # Panics
     /// If a triangle refers to a vertex with no uv, or there are 2³² vertices or more.
-    pub fn new(triangles: &[[u32; 3]], uvs: &[[f64; 2]]) -> SeamSplit {
+    pub fn new<T: Copy + Into<f64>>(triangles: &[[u32; 3]], uvs: &[[T; 2]]) -> SeamSplit {
         let n = uvs.len();
         assert!(u32::try_from(n).is_ok(), "SeamSplit: {n} vertices do not fit u32 indices");
         let mut source: Vec<u32> = (0..n as u32).collect();
-        let mut out_uvs: Vec<[f32; 2]> = uvs.iter().map(|&[u, v]| [u as f32, v as f32]).collect();
+        let mut out_uvs: Vec<[f32; 2]> = uvs.iter().map(|&[u, v]| [u.into() as f32, v.into() as f32]).collect();
         // duplicate[v]: the index of vertex v's u + 1 copy, or u32::MAX before it is needed.
         let mut duplicate = vec![u32::MAX; n];
         let mut out_triangles = Vec::with_capacity(triangles.len());
         for (t, tri) in triangles.iter().enumerate() {
             let u = tri.map(|i| match uvs.get(i as usize) {
-                Some(uv) => uv[0],
+                Some(uv) => uv[0].into(),
                 None => panic!("SeamSplit: triangle {t} refers to vertex {i}, but there are {n} uvs"),
             });
             let Some(cut) = seam_cut(u) else {
@@ -92,7 +95,7 @@ impl SeamSplit {
                     if duplicate[v] == u32::MAX {
                         duplicate[v] = u32::try_from(source.len()).expect("SeamSplit: too many seam duplicates");
                         source.push(v as u32);
-                        out_uvs.push([(uvs[v][0] + 1.0) as f32, uvs[v][1] as f32]);
+                        out_uvs.push([(uvs[v][0].into() + 1.0) as f32, uvs[v][1].into() as f32]);
                     }
                     *corner = duplicate[v];
                 }
@@ -116,8 +119,14 @@ impl SeamSplit {
 /// u round to the smallest + 1) the triangle stays as it is (ties included); otherwise the
 /// corners below the widest gap move up by one.
 fn seam_cut(u: [f64; 3]) -> Option<f64> {
+    // Three compare-exchanges: `sort_by` costs more than the rest of the split. Values that
+    // compare equal in the total order are the same bits, so the result is the one it gives.
     let mut s = u;
-    s.sort_by(f64::total_cmp);
+    for (i, j) in [(0, 1), (1, 2), (0, 1)] {
+        if s[i].total_cmp(&s[j]).is_gt() {
+            s.swap(i, j);
+        }
+    }
     let (low_gap, high_gap, wrap_gap) = (s[1] - s[0], s[2] - s[1], s[0] + 1.0 - s[2]);
     // NaN never compares greater, so a NaN coordinate leaves the triangle alone.
     if low_gap > wrap_gap && low_gap >= high_gap {

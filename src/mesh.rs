@@ -336,14 +336,36 @@ pub fn barycentric(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>, c: &Point3
 /// similar children. Returns the new triangles and, for each new vertex (numbered after
 /// the old ones, in order), the edge it splits.
 pub fn quaternary_subdivision(vertex_count: usize, triangles: &[[u32; 3]]) -> (Vec<[u32; 3]>, Vec<[u32; 2]>) {
-    let mut edge_vertex: std::collections::HashMap<(u32, u32), u32> = std::collections::HashMap::new();
+    // The edges met so far are kept per lower vertex in one flat array (room for every
+    // triangle side, counted first) and found by a short linear scan: no hash map, no
+    // allocation per edge. Loading a model subdivides twice, and the map was most of it.
+    assert!(u32::try_from(triangles.len() * 3).is_ok(), "quaternary_subdivision: too many triangles");
+    let buckets = triangles.iter().flatten().map(|&v| v as usize + 1).max().unwrap_or(0);
+    let mut starts = vec![0u32; buckets + 1];
+    for tri in triangles {
+        for k in 0..3 {
+            starts[tri[k].min(tri[(k + 1) % 3]) as usize + 1] += 1;
+        }
+    }
+    for v in 0..buckets {
+        starts[v + 1] += starts[v];
+    }
+    // Per bucket: the used length; per slot: the higher vertex and the new vertex.
+    let mut used = vec![0u32; buckets];
+    let mut slots = vec![(0u32, 0u32); starts[buckets] as usize];
     let mut edges = Vec::new();
     let mut midpoint = |a: u32, b: u32, edges: &mut Vec<[u32; 2]>| {
-        let key = (a.min(b), a.max(b));
-        *edge_vertex.entry(key).or_insert_with(|| {
-            edges.push([key.0, key.1]);
-            (vertex_count + edges.len() - 1) as u32
-        })
+        let (lo, hi) = (a.min(b), a.max(b));
+        let bucket = &mut slots[starts[lo as usize] as usize..];
+        let count = &mut used[lo as usize];
+        if let Some(&(_, mid)) = bucket[..*count as usize].iter().find(|s| s.0 == hi) {
+            return mid;
+        }
+        edges.push([lo, hi]);
+        let mid = (vertex_count + edges.len() - 1) as u32;
+        bucket[*count as usize] = (hi, mid);
+        *count += 1;
+        mid
     };
     let mut out = Vec::with_capacity(triangles.len() * 4);
     for &[a, b, c] in triangles {
@@ -493,6 +515,34 @@ mod tests {
         let v = 4 + edges.len() + edges2.len();
         assert_eq!(v as i64 - (tris2.len() * 3 / 2) as i64 + tris2.len() as i64, 2);
         assert!(boundary_edges(&tris2).is_empty());
+    }
+
+    /// The same triangles and edge order as a hash map from edge to new vertex gives, also
+    /// for sparse vertex numbers and a vertex count below them.
+    #[test]
+    fn quaternary_subdivision_numbers_edges_in_first_use_order() {
+        let reference = |vertex_count: usize, triangles: &[[u32; 3]]| {
+            let mut edge_vertex: std::collections::HashMap<(u32, u32), u32> = std::collections::HashMap::new();
+            let mut edges = Vec::new();
+            let mut out = Vec::new();
+            let mut midpoint = |a: u32, b: u32| {
+                let key = (a.min(b), a.max(b));
+                *edge_vertex.entry(key).or_insert_with(|| {
+                    edges.push([key.0, key.1]);
+                    (vertex_count + edges.len() - 1) as u32
+                })
+            };
+            for &[a, b, c] in triangles {
+                let (ab, bc, ca) = (midpoint(a, b), midpoint(b, c), midpoint(c, a));
+                out.extend([[a, ab, ca], [ab, b, bc], [ca, bc, c], [ab, bc, ca]]);
+            }
+            (out, edges)
+        };
+        let (tris, _) = quaternary_subdivision(4, &tetra().triangles);
+        let sparse = vec![[9, 3, 40], [40, 3, 7], [7, 9, 40], [3, 3, 9]];
+        for (count, triangles) in [(10, tris), (4, tetra().triangles), (41, sparse.clone()), (2, sparse), (0, vec![])] {
+            assert_eq!(quaternary_subdivision(count, &triangles), reference(count, &triangles));
+        }
     }
 
     #[test]

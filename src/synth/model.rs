@@ -20,6 +20,7 @@ use std::time::Instant;
 use nalgebra::{DMatrix, DVector, Point3};
 use rand::SeedableRng;
 use rand_distr::Distribution;
+use serde::Deserialize;
 use serde_json::{json, Value};
 
 use crate::anthropometry::MEASUREMENTS;
@@ -124,6 +125,19 @@ struct PresetInfo {
     row: usize,
 }
 
+/// What `Model::from_bundle` derives from the manifest and the small tables (on a thread
+/// of its own, beside the meshes).
+struct Statistics {
+    shape: Vec<ShapeFeature>,
+    texture: Vec<TextureFeature>,
+    presets: HashMap<String, PresetInfo>,
+    joint: Gaussian,
+    examples: Vec<Value>,
+    example_index: HashMap<String, usize>,
+    regions: Vec<Vec<(Vec<u32>, Vec<u32>)>>,
+    description: Value,
+}
+
 /// What a feature's shape becomes.
 #[derive(Debug, Clone, PartialEq)]
 enum ShapePlan {
@@ -212,7 +226,7 @@ impl Model {
         let path = bundle.path().display().to_string();
         let bad = |reason: String| ModelError::Invalid { path: path.clone(), reason };
         let bundle = Arc::new(bundle);
-        let manifest = bundle.manifest().clone();
+        let manifest = bundle.manifest();
         let f64s = |name: &str| -> Result<(Vec<usize>, Vec<f64>), ModelError> {
             let (s, d) = bundle.f64(name)?;
             Ok((s.to_vec(), d.to_vec()))
@@ -225,21 +239,23 @@ impl Model {
             Ok(DMatrix::from_row_slice(s[0], s[1], &d))
         };
         let u32s = |name: &str| -> Result<Vec<u32>, ModelError> { Ok(bundle.u32(name)?.1.to_vec()) };
-        let f32s = |name: &str| -> Result<Vec<f32>, ModelError> { Ok(bundle.f32(name)?.1.to_vec()) };
 
         // The generic head: its mesh, regions and feature points, for the hierarchy and
         // the landmarks of the measurements.
         let positions: Vec<Point3<f64>> =
-            f64s("generic/positions")?.1.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
-        let triangles: Vec<[u32; 3]> = u32s("generic/triangles")?.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+            bundle.f64("generic/positions")?.1.chunks_exact(3).map(|c| Point3::new(c[0], c[1], c[2])).collect();
+        let triangles: Vec<[u32; 3]> =
+            bundle.u32("generic/triangles")?.1.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         if triangles.iter().flatten().any(|&v| v as usize >= positions.len()) {
             return Err(bad("the generic triangles refer to missing vertices".into()));
         }
-        let regions: Vec<Region> = u32s("generic/regions")?
+        let regions: Vec<Region> = bundle
+            .u32("generic/regions")?
+            .1
             .iter()
             .map(|&r| Region::ALL.get(r as usize).copied().ok_or_else(|| bad(format!("region index {r}"))))
             .collect::<Result<_, _>>()?;
-        let feature_points: Vec<FeaturePoint> = serde_json::from_value(manifest["feature_points"].clone())
+        let feature_points = Vec::<FeaturePoint>::deserialize(&manifest["feature_points"])
             .map_err(|e| bad(format!("feature points: {e}")))?;
         let generic = GenericModel { mesh: Mesh::new(positions, triangles), feature_points, regions };
         let levels_count = manifest["levels"].as_array().map_or(0, Vec::len);
@@ -275,219 +291,265 @@ impl Model {
             return Err(bad("example measurement or attribute tables have the wrong size".into()));
         }
 
-        let mut levels = Vec::new();
-        for l in 0..=crate::synth::compile::LEVELS {
-            let uvs: Vec<[f64; 2]> =
-                f32s(&format!("level{l}/uvs"))?.chunks_exact(2).map(|c| [c[0] as f64, c[1] as f64]).collect();
-            if uvs.len() != hierarchy.vertex_counts[l] {
-                return Err(bad(format!("level {l} has {} texture coordinates", uvs.len())));
-            }
-            let triangles = hierarchy.triangles[l].clone();
-            let split = crate::gltf::SeamSplit::new(&triangles, &uvs);
-            levels.push(LevelMesh { level: l as u8, vertex_count: uvs.len(), triangles, split });
-        }
-
-        let control = |v: &Value, id: &'static str, unit: &'static str| -> Result<Control, ModelError> {
-            let num = |x: &Value, what: &str| x.as_f64().ok_or_else(|| bad(format!("{id}: no {what}")));
-            Ok(Control {
-                id,
-                unit,
-                min: num(&v["accepted"]["min"], "accepted min")?,
-                max: num(&v["accepted"]["max"], "accepted max")?,
-            })
+        // The rest is two independent halves of one to two milliseconds each, run on two
+        // threads: the features' statistics, the examples and the description (small tables
+        // and the manifest) on a second one; the level meshes, the measurer's adjacency and
+        // the rounded mean texture (the hierarchy and the large arrays, mostly fresh memory)
+        // here, which measured faster than the other way round. Errors are still reported in
+        // the order one thread would meet them: levels, statistics, mean texture.
+        let derived = || {
+            let levels = (0..=crate::synth::compile::LEVELS)
+                .map(|l| {
+                    let flat = bundle.f32(&format!("level{l}/uvs"))?.1;
+                    let uvs: &[[f32; 2]] = bytemuck::cast_slice(&flat[..flat.len() / 2 * 2]);
+                    if uvs.len() != hierarchy.vertex_counts[l] {
+                        return Err(bad(format!("level {l} has {} texture coordinates", uvs.len())));
+                    }
+                    let triangles = hierarchy.triangles[l].clone();
+                    let split = crate::gltf::SeamSplit::new(&triangles, uvs);
+                    Ok(LevelMesh { level: l as u8, vertex_count: uvs.len(), triangles, split })
+                })
+                .collect::<Result<Vec<_>, ModelError>>();
+            let measurer = crate::anthropometry::Measurer::new(&generic, &hierarchy, crate::synth::compile::LEVELS);
+            let mean_texels = bundle.f32("texture/mean").map(|(_, v)| round_texels(v));
+            (levels, measurer, mean_texels)
         };
-        let features = manifest["features"].as_array().cloned().unwrap_or_default();
-        if features.len() != Region::FEATURES.len() {
-            return Err(bad(format!("{} features, expected {}", features.len(), Region::FEATURES.len())));
-        }
-        let rbf = |prefix: &str| -> Result<Rbf, ModelError> {
-            let affine = matrix(&format!("{prefix}/rbf_affine"))?;
-            Rbf::from_parts(
-                Kernel::Multiquadric,
-                matrix(&format!("{prefix}/rbf_centres"))?,
-                f64s(&format!("{prefix}/rbf_rho"))?.1,
-                matrix(&format!("{prefix}/rbf_weights"))?,
-                (affine.nrows() > 0).then_some(affine),
-            )
-            .map_err(|e| bad(format!("{prefix} control map: {e}")))
-        };
-        let mut shape = Vec::new();
-        let mut texture = Vec::new();
-        let mut presets = HashMap::new();
-        for (fi, &region) in Region::FEATURES.iter().enumerate() {
-            let info = &features[fi];
-            if info["id"] != region.name() {
-                return Err(bad(format!("feature {fi} is {}, expected {}", info["id"], region.name())));
+        let statistics = || -> Result<Statistics, ModelError> {
+            let control = |v: &Value, id: &'static str, unit: &'static str| -> Result<Control, ModelError> {
+                let num = |x: &Value, what: &str| x.as_f64().ok_or_else(|| bad(format!("{id}: no {what}")));
+                Ok(Control {
+                    id,
+                    unit,
+                    min: num(&v["accepted"]["min"], "accepted min")?,
+                    max: num(&v["accepted"]["max"], "accepted max")?,
+                })
+            };
+            let features = manifest["features"].as_array().map_or(&[][..], Vec::as_slice);
+            if features.len() != Region::FEATURES.len() {
+                return Err(bad(format!("{} features, expected {}", features.len(), Region::FEATURES.len())));
             }
-            let name = region.name();
-            let sp = format!("shape/{name}");
-            let indices: Vec<usize> = (0..MEASUREMENTS.len()).filter(|&j| MEASUREMENTS[j].feature == region).collect();
-            let listed = info["measurements"].as_array().cloned().unwrap_or_default();
-            if listed.len() != indices.len() {
-                return Err(bad(format!("{name} has {} measurements, expected {}", listed.len(), indices.len())));
-            }
-            let controls = indices
-                .iter()
-                .zip(&listed)
-                .map(|(&j, v)| control(v, MEASUREMENTS[j].id, MEASUREMENTS[j].unit.symbol()))
-                .collect::<Result<Vec<_>, _>>()?;
-            let raw = DMatrix::from_fn(m, indices.len(), |i, q| measurements[(i, indices[q])]);
-            let gaussian = Gaussian::fit(&raw).map_err(|e| bad(format!("{name}: {e}")))?;
-            let map = rbf(&sp)?;
-            let vertices = u32s(&format!("{sp}/vertices"))?;
-            if bundle.f32(&format!("{sp}/mean"))?.1.len() != vertices.len() * 3 {
-                return Err(bad(format!("{sp}/mean does not match the region's {} vertices", vertices.len())));
-            }
-            let (bshape, basis) = bundle.f32(&format!("{sp}/basis"))?;
-            let modes = bshape[0];
-            if bshape != [modes, vertices.len() * 3] || basis.len() != modes * vertices.len() * 3 {
-                return Err(bad(format!("{sp}/basis has shape {bshape:?}")));
-            }
-            if map.weights().ncols() != modes || map.dimension() != indices.len() {
-                return Err(bad(format!("{name} control map does not match its PCA")));
-            }
-            let jacobian = matrix(&format!("{sp}/jacobian"))?;
-            let blend = ShapeBlend::from_arrays(
-                region,
-                &u32s(&format!("{sp}/blend_vertices"))?,
-                &u32s(&format!("{sp}/blend_sources"))?,
-                &f32s(&format!("{sp}/blend_weights"))?,
-            )
-            .map_err(|e| bad(format!("{e}")))?;
-            blend.check(n).map_err(|e| bad(format!("{e}")))?;
-            let mut blend_zone: Vec<u32> = blend.entries.iter().map(|e| e.0).collect();
-            blend_zone.sort_unstable();
-            blend_zone.dedup();
-            if vertices.iter().any(|&v| v as usize >= n) {
-                return Err(bad(format!("{name} region vertex out of range")));
-            }
-            shape.push(ShapeFeature {
-                region,
-                measurements: indices,
-                controls,
-                maxima: f64s(&format!("{sp}/maxima"))?.1,
-                gaussian,
-                map,
-                jacobian,
-                measured_at_mean: DVector::from_vec(f64s(&format!("{sp}/measured_at_mean"))?.1),
-                mode_sd: f64s(&format!("{sp}/mode_sd"))?.1,
-                modes,
-                vertices,
-                blend,
-                blend_zone,
-            });
-
-            let tp = format!("texture/{name}");
-            let attr_indices: Vec<usize> =
-                (0..ATTRIBUTES.len()).filter(|&j| ATTRIBUTES[j].feature.name() == name).collect();
-            let listed = info["attributes"].as_array().cloned().unwrap_or_default();
-            if listed.len() != attr_indices.len() {
-                return Err(bad(format!("{name} has {} attributes, expected {}", listed.len(), attr_indices.len())));
-            }
-            let controls = attr_indices
-                .iter()
-                .zip(&listed)
-                .map(|(&j, v)| control(v, ATTRIBUTES[j].id, ""))
-                .collect::<Result<Vec<_>, _>>()?;
-            let raw = DMatrix::from_fn(m, attr_indices.len(), |i, q| attributes[(i, attr_indices[q])]);
-            let gaussian = Gaussian::fit(&raw).map_err(|e| bad(format!("{name} attributes: {e}")))?;
-            let map = rbf(&tp)?;
-            let pixels = bundle.u32(&format!("{tp}/pixels"))?.1;
-            if bundle.f32(&format!("{tp}/mean"))?.1.len() != pixels.len() * 3 {
-                return Err(bad(format!("{tp}/mean does not match the region's {} pixels", pixels.len())));
-            }
-            let (bshape, _) = bundle.f32(&format!("{tp}/basis"))?;
-            let tmodes = bshape[0];
-            if bshape != [tmodes, pixels.len() * 3] || map.weights().ncols() != tmodes {
-                return Err(bad(format!("{tp}/basis has shape {bshape:?}")));
-            }
-            if pixels.iter().any(|&p| p as usize >= WIDTH * HEIGHT) {
-                return Err(bad(format!("{name} texture pixel out of range")));
-            }
-            let rings = manifest["texture"]["rings"].as_u64().unwrap_or(0) as usize;
-            let kappa = manifest["texture"]["kappa"].as_f64().unwrap_or(0.0);
-            let blend = TextureBlend::from_arrays(
-                region,
-                WIDTH,
-                HEIGHT,
-                rings,
-                kappa,
-                &u32s(&format!("{tp}/blend_pixels"))?,
-                &u32s(&format!("{tp}/blend_ring_starts"))?,
-                &u32s(&format!("{tp}/blend_neighbor_starts"))?,
-                &u32s(&format!("{tp}/blend_neighbors"))?,
-                &f32s(&format!("{tp}/blend_factors"))?,
-            )
-            .map_err(|e| bad(format!("{e}")))?;
-            texture.push(TextureFeature {
-                region,
-                attributes: attr_indices,
-                controls,
-                gaussian,
-                map,
-                modes: tmodes,
-                blend,
-            });
-
-            let shape_rows = matrix(&format!("presets/{name}/shape"))?;
-            let texture_rows = matrix(&format!("presets/{name}/texture"))?;
-            for (row, p) in info["presets"].as_array().into_iter().flatten().enumerate() {
-                let id = p["id"].as_str().ok_or_else(|| bad(format!("{name} preset {row} has no id")))?.to_string();
-                let values = |key: &str, ids: Vec<&str>| -> Result<Vec<f64>, ModelError> {
-                    ids.iter()
-                        .map(|k| p[key][k].as_f64().ok_or_else(|| bad(format!("preset {id} has no {key} {k}"))))
-                        .collect()
-                };
-                let mids: Vec<&str> = shape[fi].measurements.iter().map(|&j| MEASUREMENTS[j].id).collect();
-                let aids: Vec<&str> = texture[fi].attributes.iter().map(|&j| ATTRIBUTES[j].id).collect();
-                if row >= shape_rows.nrows() || row >= texture_rows.nrows() {
-                    return Err(bad(format!("preset {id} has no coefficients")));
+            let rbf = |prefix: &str| -> Result<Rbf, ModelError> {
+                let affine = matrix(&format!("{prefix}/rbf_affine"))?;
+                Rbf::from_parts(
+                    Kernel::Multiquadric,
+                    matrix(&format!("{prefix}/rbf_centres"))?,
+                    f64s(&format!("{prefix}/rbf_rho"))?.1,
+                    matrix(&format!("{prefix}/rbf_weights"))?,
+                    (affine.nrows() > 0).then_some(affine),
+                )
+                .map_err(|e| bad(format!("{prefix} control map: {e}")))
+            };
+            let mut shape = Vec::new();
+            let mut texture = Vec::new();
+            let mut presets = HashMap::new();
+            for (fi, &region) in Region::FEATURES.iter().enumerate() {
+                let info = &features[fi];
+                if info["id"] != region.name() {
+                    return Err(bad(format!("feature {fi} is {}, expected {}", info["id"], region.name())));
                 }
-                let info = PresetInfo {
-                    feature: fi,
-                    measurements: values("measurements", mids)?,
-                    attributes: values("attributes", aids)?,
-                    row,
-                };
-                presets.insert(id, info);
-            }
-        }
-        let joint = Gaussian::fit(&DMatrix::from_fn(m, MEASUREMENTS.len() + ATTRIBUTES.len(), |i, j| {
-            if j < MEASUREMENTS.len() {
-                measurements[(i, j)]
-            } else {
-                attributes[(i, j - MEASUREMENTS.len())]
-            }
-        }))
-        .map_err(|e| bad(format!("joint statistics: {e}")))?;
-
-        let examples: Vec<Value> = manifest["examples"].as_array().cloned().unwrap_or_default();
-        let example_index: HashMap<String, usize> =
-            examples.iter().enumerate().filter_map(|(i, e)| e["id"].as_str().map(|id| (id.to_string(), i))).collect();
-        if example_index.contains_key(AVERAGE) {
-            return Err(bad(format!("an example is called {AVERAGE}")));
-        }
-        let regions_by_level = (0..=crate::synth::compile::LEVELS)
-            .map(|l| {
-                let count = hierarchy.vertex_counts[l] as u32;
-                shape
+                let name = region.name();
+                let sp = format!("shape/{name}");
+                let indices: Vec<usize> =
+                    (0..MEASUREMENTS.len()).filter(|&j| MEASUREMENTS[j].feature == region).collect();
+                let listed = info["measurements"].as_array().map_or(&[][..], Vec::as_slice);
+                if listed.len() != indices.len() {
+                    return Err(bad(format!("{name} has {} measurements, expected {}", listed.len(), indices.len())));
+                }
+                let controls = indices
                     .iter()
-                    .map(|f| {
-                        let keep = |v: &Vec<u32>| v.iter().copied().filter(|&x| x < count).collect::<Vec<u32>>();
-                        (keep(&f.vertices), keep(&f.blend_zone))
-                    })
-                    .collect()
+                    .zip(listed)
+                    .map(|(&j, v)| control(v, MEASUREMENTS[j].id, MEASUREMENTS[j].unit.symbol()))
+                    .collect::<Result<Vec<_>, _>>()?;
+                let raw = DMatrix::from_fn(m, indices.len(), |i, q| measurements[(i, indices[q])]);
+                let gaussian = Gaussian::fit(&raw).map_err(|e| bad(format!("{name}: {e}")))?;
+                let map = rbf(&sp)?;
+                let vertices = u32s(&format!("{sp}/vertices"))?;
+                if bundle.f32(&format!("{sp}/mean"))?.1.len() != vertices.len() * 3 {
+                    return Err(bad(format!("{sp}/mean does not match the region's {} vertices", vertices.len())));
+                }
+                let (bshape, basis) = bundle.f32(&format!("{sp}/basis"))?;
+                let modes = bshape[0];
+                if bshape != [modes, vertices.len() * 3] || basis.len() != modes * vertices.len() * 3 {
+                    return Err(bad(format!("{sp}/basis has shape {bshape:?}")));
+                }
+                if map.weights().ncols() != modes || map.dimension() != indices.len() {
+                    return Err(bad(format!("{name} control map does not match its PCA")));
+                }
+                let jacobian = matrix(&format!("{sp}/jacobian"))?;
+                let blend = ShapeBlend::from_arrays(
+                    region,
+                    bundle.u32(&format!("{sp}/blend_vertices"))?.1,
+                    bundle.u32(&format!("{sp}/blend_sources"))?.1,
+                    bundle.f32(&format!("{sp}/blend_weights"))?.1,
+                )
+                .map_err(|e| bad(format!("{e}")))?;
+                blend.check(n).map_err(|e| bad(format!("{e}")))?;
+                let mut blend_zone: Vec<u32> = blend.entries.iter().map(|e| e.0).collect();
+                blend_zone.sort_unstable();
+                blend_zone.dedup();
+                if vertices.iter().any(|&v| v as usize >= n) {
+                    return Err(bad(format!("{name} region vertex out of range")));
+                }
+                shape.push(ShapeFeature {
+                    region,
+                    measurements: indices,
+                    controls,
+                    maxima: f64s(&format!("{sp}/maxima"))?.1,
+                    gaussian,
+                    map,
+                    jacobian,
+                    measured_at_mean: DVector::from_vec(f64s(&format!("{sp}/measured_at_mean"))?.1),
+                    mode_sd: f64s(&format!("{sp}/mode_sd"))?.1,
+                    modes,
+                    vertices,
+                    blend,
+                    blend_zone,
+                });
+
+                let tp = format!("texture/{name}");
+                let attr_indices: Vec<usize> =
+                    (0..ATTRIBUTES.len()).filter(|&j| ATTRIBUTES[j].feature.name() == name).collect();
+                let listed = info["attributes"].as_array().map_or(&[][..], Vec::as_slice);
+                if listed.len() != attr_indices.len() {
+                    return Err(bad(format!(
+                        "{name} has {} attributes, expected {}",
+                        listed.len(),
+                        attr_indices.len()
+                    )));
+                }
+                let controls = attr_indices
+                    .iter()
+                    .zip(listed)
+                    .map(|(&j, v)| control(v, ATTRIBUTES[j].id, ""))
+                    .collect::<Result<Vec<_>, _>>()?;
+                let raw = DMatrix::from_fn(m, attr_indices.len(), |i, q| attributes[(i, attr_indices[q])]);
+                let gaussian = Gaussian::fit(&raw).map_err(|e| bad(format!("{name} attributes: {e}")))?;
+                let map = rbf(&tp)?;
+                let pixels = bundle.u32(&format!("{tp}/pixels"))?.1;
+                if bundle.f32(&format!("{tp}/mean"))?.1.len() != pixels.len() * 3 {
+                    return Err(bad(format!("{tp}/mean does not match the region's {} pixels", pixels.len())));
+                }
+                let (bshape, _) = bundle.f32(&format!("{tp}/basis"))?;
+                let tmodes = bshape[0];
+                if bshape != [tmodes, pixels.len() * 3] || map.weights().ncols() != tmodes {
+                    return Err(bad(format!("{tp}/basis has shape {bshape:?}")));
+                }
+                if pixels.iter().any(|&p| p as usize >= WIDTH * HEIGHT) {
+                    return Err(bad(format!("{name} texture pixel out of range")));
+                }
+                let rings = manifest["texture"]["rings"].as_u64().unwrap_or(0) as usize;
+                let kappa = manifest["texture"]["kappa"].as_f64().unwrap_or(0.0);
+                let blend = TextureBlend::from_arrays(
+                    region,
+                    WIDTH,
+                    HEIGHT,
+                    rings,
+                    kappa,
+                    bundle.u32(&format!("{tp}/blend_pixels"))?.1,
+                    bundle.u32(&format!("{tp}/blend_ring_starts"))?.1,
+                    bundle.u32(&format!("{tp}/blend_neighbor_starts"))?.1,
+                    bundle.u32(&format!("{tp}/blend_neighbors"))?.1,
+                    bundle.f32(&format!("{tp}/blend_factors"))?.1,
+                )
+                .map_err(|e| bad(format!("{e}")))?;
+                texture.push(TextureFeature {
+                    region,
+                    attributes: attr_indices,
+                    controls,
+                    gaussian,
+                    map,
+                    modes: tmodes,
+                    blend,
+                });
+
+                let shape_rows = matrix(&format!("presets/{name}/shape"))?;
+                let texture_rows = matrix(&format!("presets/{name}/texture"))?;
+                for (row, p) in info["presets"].as_array().into_iter().flatten().enumerate() {
+                    let id = p["id"].as_str().ok_or_else(|| bad(format!("{name} preset {row} has no id")))?.to_string();
+                    let values = |key: &str, ids: Vec<&str>| -> Result<Vec<f64>, ModelError> {
+                        ids.iter()
+                            .map(|k| p[key][k].as_f64().ok_or_else(|| bad(format!("preset {id} has no {key} {k}"))))
+                            .collect()
+                    };
+                    let mids: Vec<&str> = shape[fi].measurements.iter().map(|&j| MEASUREMENTS[j].id).collect();
+                    let aids: Vec<&str> = texture[fi].attributes.iter().map(|&j| ATTRIBUTES[j].id).collect();
+                    if row >= shape_rows.nrows() || row >= texture_rows.nrows() {
+                        return Err(bad(format!("preset {id} has no coefficients")));
+                    }
+                    let info = PresetInfo {
+                        feature: fi,
+                        measurements: values("measurements", mids)?,
+                        attributes: values("attributes", aids)?,
+                        row,
+                    };
+                    presets.insert(id, info);
+                }
+            }
+            let joint = Gaussian::fit(&DMatrix::from_fn(m, MEASUREMENTS.len() + ATTRIBUTES.len(), |i, j| {
+                if j < MEASUREMENTS.len() {
+                    measurements[(i, j)]
+                } else {
+                    attributes[(i, j - MEASUREMENTS.len())]
+                }
+            }))
+            .map_err(|e| bad(format!("joint statistics: {e}")))?;
+
+            let examples: Vec<Value> = manifest["examples"].as_array().cloned().unwrap_or_default();
+            let example_index: HashMap<String, usize> = examples
+                .iter()
+                .enumerate()
+                .filter_map(|(i, e)| e["id"].as_str().map(|id| (id.to_string(), i)))
+                .collect();
+            if example_index.contains_key(AVERAGE) {
+                return Err(bad(format!("an example is called {AVERAGE}")));
+            }
+            let regions_by_level = (0..=crate::synth::compile::LEVELS)
+                .map(|l| {
+                    let count = hierarchy.vertex_counts[l] as u32;
+                    shape
+                        .iter()
+                        .map(|f| {
+                            let keep = |v: &Vec<u32>| v.iter().copied().filter(|&x| x < count).collect::<Vec<u32>>();
+                            (keep(&f.vertices), keep(&f.blend_zone))
+                        })
+                        .collect()
+                })
+                .collect();
+            // The manifest without the feature points (never copied), plus the bundle's identity.
+            let mut description = match manifest.as_object() {
+                Some(obj) => Value::Object(
+                    obj.iter().filter(|(k, _)| *k != "feature_points").map(|(k, v)| (k.clone(), v.clone())).collect(),
+                ),
+                None => manifest.clone(),
+            };
+            if let Some(obj) = description.as_object_mut() {
+                obj.insert("bundle".into(), json!(bundle.id()));
+                obj.insert("format_version".into(), json!(crate::bundle::FORMAT_VERSION));
+            }
+            Ok(Statistics {
+                shape,
+                texture,
+                presets,
+                joint,
+                examples,
+                example_index,
+                regions: regions_by_level,
+                description,
             })
-            .collect();
-        let mut description = manifest.clone();
-        if let Some(obj) = description.as_object_mut() {
-            obj.remove("feature_points");
-            obj.insert("bundle".into(), json!(bundle.id()));
-            obj.insert("format_version".into(), json!(crate::bundle::FORMAT_VERSION));
-        }
-        let mean_texels: Vec<u8> =
-            bundle.f32("texture/mean")?.1.iter().map(|v| v.clamp(0.0, 255.0).round() as u8).collect();
-        let measurer = crate::anthropometry::Measurer::new(&generic, &hierarchy, crate::synth::compile::LEVELS);
+        };
+        let ((levels, measurer, mean_texels), statistics) = std::thread::scope(|scope| {
+            match std::thread::Builder::new().name("model-statistics".into()).spawn_scoped(scope, statistics) {
+                Ok(thread) => {
+                    let derived = derived();
+                    (derived, thread.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+                }
+                // No thread to be had: both halves here, one after the other.
+                Err(_) => (derived(), statistics()),
+            }
+        });
+        let levels = levels?;
+        let Statistics { shape, texture, presets, joint, examples, example_index, regions, description } = statistics?;
+        let mean_texels = mean_texels?;
         Ok(Model {
             bundle,
             description,
@@ -500,7 +562,7 @@ impl Model {
             examples,
             example_index,
             presets,
-            regions: regions_by_level,
+            regions,
             measurements,
             attributes,
             correction: true,
@@ -1246,6 +1308,28 @@ impl Model {
     }
 }
 
+/// Colours to bytes: clamped to [0, 255], rounded half away from zero, exactly as
+/// `v.clamp(0.0, 255.0).round() as u8` (NaN: 0).
+///
+/// That expression costs a library call (`roundf`) and a saturating conversion per texel,
+/// 4 ms for the mean texture at every load. Here everything is exact f32 arithmetic and
+/// bit operations, which the compiler vectorizes: adding 2²³ rounds x to the nearest
+/// integer (ties to even) and leaves that integer in the low mantissa bits; a tie that
+/// went down to the even side is the one case `round` differs, put back by one.
+fn round_texels(colours: &[f32]) -> Vec<u8> {
+    const SHIFT: f32 = 8_388_608.0;
+    colours
+        .iter()
+        .map(|&v| {
+            // NaN fails the comparison and becomes 0, as `as u8` makes it.
+            let x = if v > 0.0 { v.min(255.0) } else { 0.0 };
+            let shifted = x + SHIFT;
+            let nearest_even = shifted - SHIFT;
+            (shifted.to_bits() as u8).wrapping_add(u8::from(x - nearest_even == 0.5))
+        })
+        .collect()
+}
+
 /// mean + Σ_k a_k · basis_k, the basis stored mode-major (k rows of d).
 fn reconstruct(mean: &[f32], basis: &[f32], a: &DVector<f64>) -> Vec<f32> {
     let mut x = mean.to_vec();
@@ -1328,4 +1412,25 @@ pub fn build_default_bundle(out: &Path) -> anyhow::Result<()> {
         &report.id[..16]
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::round_texels;
+
+    /// Exactly the bytes of `v.clamp(0.0, 255.0).round() as u8`: at and beside every half
+    /// integer up to 256, on special values, and on a sample of all 2³² bit patterns (the
+    /// whole range was compared once, with no difference).
+    #[test]
+    fn round_texels_is_clamp_round() {
+        let mut values = vec![f32::NAN, -f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.0, 0.0, f32::MIN_POSITIVE];
+        values.extend([f32::MAX, f32::MIN, 0.499_999_97, 0.500_000_06, 254.499_98, 254.5, 255.0, 255.5, 256.0]);
+        for k in 0..=512u32 {
+            let bits = (k as f32 * 0.5).to_bits();
+            values.extend([bits.wrapping_sub(1), bits, bits + 1].map(f32::from_bits));
+        }
+        values.extend((0..=u32::MAX).step_by(9_973).map(f32::from_bits));
+        let expected: Vec<u8> = values.iter().map(|v| v.clamp(0.0, 255.0).round() as u8).collect();
+        assert_eq!(round_texels(&values), expected);
+    }
 }
