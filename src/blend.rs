@@ -544,6 +544,23 @@ pub fn apply_texture_blends(blends: &[&TextureBlend], kept: &[&[u32]], delta: &m
 }
 
 fn blend_rings(blends: &[&TextureBlend], delta: &mut [[f32; 3]]) {
+    let propagated: Vec<Vec<[f32; 3]>> = blends.par_iter().map(|b| b.propagate(delta)).collect();
+    // Dense slots instead of a hash map: this runs on the request path, over some
+    // 10⁵ ring pixels. The slot table (one entry per texel, 1.6 MB) is kept per thread
+    // and only its touched entries are reset, so a request neither allocates nor
+    // page-faults it afresh.
+    thread_local! {
+        static SLOTS: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    SLOTS.with_borrow_mut(|slot| {
+        if slot.len() < delta.len() {
+            slot.resize(delta.len(), u32::MAX);
+        }
+        blend_rings_with(blends, &propagated, slot, delta);
+    });
+}
+
+fn blend_rings_with(blends: &[&TextureBlend], propagated: &[Vec<[f32; 3]>], slot: &mut [u32], delta: &mut [[f32; 3]]) {
     #[derive(Clone, Copy)]
     struct Acc {
         weighted: [f64; 3],
@@ -553,12 +570,10 @@ fn blend_rings(blends: &[&TextureBlend], delta: &mut [[f32; 3]]) {
         single: [f32; 3],
     }
     let empty = Acc { weighted: [0.0; 3], weight: 0.0, keep: 1.0, count: 0, single: [0.0; 3] };
-    let propagated: Vec<Vec<[f32; 3]>> = blends.par_iter().map(|b| b.propagate(delta)).collect();
-    // Dense slots instead of a hash map: this runs on the request path, over some
-    // 10⁵ ring pixels.
-    let mut slot = vec![u32::MAX; delta.len()];
-    let mut acc: Vec<(u32, Acc)> = Vec::new();
-    for (blend, values) in blends.iter().zip(&propagated) {
+    // At most one entry per ring pixel: reserved once, so it never grows by copying.
+    let ring_pixels = blends.iter().map(|b| (b.ring_starts[b.rings + 1] - b.ring_starts[1]) as usize).sum();
+    let mut acc: Vec<(u32, Acc)> = Vec::with_capacity(ring_pixels);
+    for (blend, values) in blends.iter().zip(propagated) {
         let n = blend.rings;
         for j in 1..=n {
             let f = ring_profile(j as f64, n, blend.kappa);
@@ -583,6 +598,7 @@ fn blend_rings(blends: &[&TextureBlend], delta: &mut [[f32; 3]]) {
         }
     }
     for (p, e) in acc {
+        slot[p as usize] = u32::MAX;
         delta[p as usize] = if e.count == 1 {
             e.single
         } else if e.weight > 0.0 {
