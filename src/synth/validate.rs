@@ -110,7 +110,7 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
 
     progress("synthesizing the left-out examples");
     // The baseline: the average head itself, before any control is applied.
-    let average_head = cv.synthesize(&serde_json::from_value(json!({}))?).map_err(|err| anyhow::anyhow!("{err}"))?;
+    let average_head = cv.synthesize(&SynthesizeRequest::default()).map_err(|err| anyhow::anyhow!("{err}"))?;
     let mut baseline_shape_rows = vec![Vec::new(); 4];
     let mut baseline_texture_rows = vec![Vec::new(); 4];
     let mut shape_rows = vec![Vec::new(); 4];
