@@ -16,7 +16,7 @@
 //! `FACESYNTH_TEST_BUNDLE_B` to reuse them while iterating (B must differ from A).
 
 mod common;
-use common::{finish_slow_request, start_slow_request};
+use common::{client, finish_slow_request, start_slow_request, wait_for_exit};
 use std::io::{BufRead, BufReader, ErrorKind, Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
@@ -26,7 +26,6 @@ use std::sync::mpsc;
 use std::sync::{Arc, Barrier, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-use reqwest::blocking::Client;
 use serde_json::{json, Value};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
@@ -222,23 +221,6 @@ fn run_to_failure(args: &[&str], env: &[(&str, &str)], cwd: &Path, limit: Durati
     std::thread::sleep(Duration::from_millis(100));
     let log = log.lock().unwrap().join("\n");
     Ended { status, log, after }
-}
-
-fn wait_for_exit(child: &mut Child, timeout: Duration) -> Option<ExitStatus> {
-    let started = Instant::now();
-    loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            return Some(status);
-        }
-        if started.elapsed() > timeout {
-            return None;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
-fn client() -> Client {
-    Client::builder().timeout(Duration::from_secs(60)).build().unwrap()
 }
 
 fn signal(pid: &str, name: &str) {

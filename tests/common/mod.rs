@@ -2,7 +2,29 @@
 
 use std::io::{Read, Write};
 use std::net::TcpStream;
-use std::time::Duration;
+use std::process::{Child, ExitStatus};
+use std::time::{Duration, Instant};
+
+use reqwest::blocking::Client;
+
+/// Waits for the server process to exit; `None` if it is still running after `timeout`.
+pub fn wait_for_exit(child: &mut Child, timeout: Duration) -> Option<ExitStatus> {
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            return Some(status);
+        }
+        if started.elapsed() > timeout {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// A blocking client with a timeout generous enough for a busy CI machine.
+pub fn client() -> Client {
+    Client::builder().timeout(Duration::from_secs(60)).build().unwrap()
+}
 
 /// A request whose body is still arriving: the head and half the body sent.
 pub fn start_slow_request(addr: &str, body: &str, id: usize) -> TcpStream {
