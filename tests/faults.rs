@@ -16,8 +16,8 @@
 //! `FACESYNTH_TEST_BUNDLE_B` to reuse them while iterating (B must differ from A).
 
 mod common;
-use common::{client, finish_slow_request, start_slow_request, wait_for_exit};
-use std::io::{BufRead, BufReader, ErrorKind, Read, Write};
+use common::{client, collect_stderr, finish_slow_request, start_slow_request, wait_for_exit};
+use std::io::{ErrorKind, Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -103,25 +103,6 @@ fn serve_command(args: &[&str], env: &[(&str, &str)], cwd: &Path) -> Command {
         cmd.env(k, v);
     }
     cmd
-}
-
-/// Reads the child's stderr into `log` on a thread; sends the `listening on http://…`
-/// address on `tx`.
-fn collect_stderr(child: &mut Child, log: Arc<Mutex<Vec<String>>>, tx: mpsc::Sender<String>) {
-    let stderr = child.stderr.take().unwrap();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines() {
-            let Ok(line) = line else { break };
-            if let Some(i) = line.find("listening on http://") {
-                let addr: String = line[i + "listening on http://".len()..]
-                    .chars()
-                    .take_while(|c| c.is_ascii_alphanumeric() || ":.[]".contains(*c))
-                    .collect();
-                let _ = tx.send(addr);
-            }
-            log.lock().unwrap().push(line);
-        }
-    });
 }
 
 impl Server {

@@ -7,9 +7,9 @@
 //! tools/gltf-validator, installed with `npm ci` when missing).
 
 mod common;
-use common::{client, finish_slow_request, start_slow_request, wait_for_exit};
+use common::{client, collect_stderr, finish_slow_request, start_slow_request, wait_for_exit};
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
@@ -99,25 +99,11 @@ impl Server {
             cmd.env(k, v);
         }
         let mut child = cmd.spawn().unwrap();
-        let stderr = child.stderr.take().unwrap();
         let log = Arc::new(Mutex::new(Vec::new()));
         let (tx, rx) = mpsc::channel();
-        let lines = log.clone();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines() {
-                let Ok(line) = line else { break };
-                if let Some(i) = line.find("listening on http://") {
-                    let url: String = line[i + "listening on ".len()..]
-                        .chars()
-                        .take_while(|c| c.is_ascii_alphanumeric() || ":/.[]".contains(*c))
-                        .collect();
-                    let _ = tx.send(url);
-                }
-                lines.lock().unwrap().push(line);
-            }
-        });
+        collect_stderr(&mut child, log.clone(), tx);
         match rx.recv_timeout(Duration::from_secs(60)) {
-            Ok(base) => Ok(Server { child, base, log }),
+            Ok(addr) => Ok(Server { child, base: format!("http://{addr}"), log }),
             Err(_) => {
                 let status = wait_for_exit(&mut child, Duration::from_secs(5));
                 if status.is_none() {

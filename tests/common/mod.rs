@@ -1,11 +1,31 @@
 //! Helpers shared by the integration tests that talk raw HTTP to a running server.
 
-use std::io::{Read, Write};
+use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::process::{Child, ExitStatus};
+use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use reqwest::blocking::Client;
+
+/// Reads the child's stderr into `log` on a thread; sends the `listening on http://…`
+/// address on `tx`.
+pub fn collect_stderr(child: &mut Child, log: Arc<Mutex<Vec<String>>>, tx: mpsc::Sender<String>) {
+    let stderr = child.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines() {
+            let Ok(line) = line else { break };
+            if let Some(i) = line.find("listening on http://") {
+                let addr: String = line[i + "listening on http://".len()..]
+                    .chars()
+                    .take_while(|c| c.is_ascii_alphanumeric() || ":.[]".contains(*c))
+                    .collect();
+                let _ = tx.send(addr);
+            }
+            log.lock().unwrap().push(line);
+        }
+    });
+}
 
 /// Waits for the server process to exit; `None` if it is still running after `timeout`.
 pub fn wait_for_exit(child: &mut Child, timeout: Duration) -> Option<ExitStatus> {
