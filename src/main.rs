@@ -30,6 +30,10 @@ enum Command {
         /// Replace a non-empty output folder.
         #[arg(long)]
         force: bool,
+        /// Leave out the axes of variation whose MakeHuman targets contain any of these
+        /// (comma-separated), for ablation studies, e.g. forehead-nubian,ear-trans.
+        #[arg(long, value_delimiter = ',')]
+        without_targets: Vec<String>,
     },
     /// Measure the population's true surfaces against published norms (Markdown).
     PopulationReport {
@@ -154,9 +158,15 @@ fn main() -> ExitCode {
 
 fn run(command: Command) -> Result<()> {
     match command {
-        Command::Population { count, seed, out, force } => {
+        Command::Population { count, seed, out, force, without_targets } => {
             let started = Instant::now();
-            let entries = population::build_population(&PopulationOptions { count, seed, out: out.clone(), force })?;
+            let entries = population::build_population(&PopulationOptions {
+                count,
+                seed,
+                out: out.clone(),
+                force,
+                without_targets,
+            })?;
             let points: usize = entries.iter().map(|e| e.scan_points).sum();
             eprintln!(
                 "wrote {} subjects to {} in {:.1} s (mean {:.0} scan points)",

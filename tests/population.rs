@@ -193,3 +193,23 @@ fn raising_the_mustache_darkens_the_mouth_region_and_nothing_else() {
         darker / changed as f64
     );
 }
+
+#[test]
+fn an_ablation_leaves_out_exactly_the_named_axes_and_refuses_unknown_names() {
+    use facesynth::population::Generator;
+    let mut assets = facesynth::assets::Assets::open_default().unwrap();
+    let names = |g: &Generator| -> Vec<String> {
+        g.axes().iter().flat_map(|a| a.sides.iter().flat_map(|(n, p)| [n.clone(), p.clone()])).collect()
+    };
+    let full = names(&Generator::new(&mut assets).unwrap());
+    let patterns = vec!["forehead-nubian".to_string(), "ear-trans".to_string()];
+    let ablated = names(&Generator::without_targets(&mut assets, &patterns).unwrap());
+    let named = |n: &String| patterns.iter().any(|p| n.contains(p.as_str()));
+    assert!(full.iter().any(|n| n.contains("forehead-nubian")) && full.iter().any(|n| n.contains("ear-trans")));
+    assert!(!ablated.iter().any(named), "{ablated:?}");
+    let kept: Vec<&String> = full.iter().filter(|n| !named(n)).collect();
+    assert_eq!(ablated.iter().collect::<Vec<_>>(), kept, "every other axis is kept, in order");
+
+    let err = Generator::without_targets(&mut assets, &["nose-no-such-target".to_string()]).err().unwrap();
+    assert!(err.to_string().contains("'nose-no-such-target'"), "{err}");
+}

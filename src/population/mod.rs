@@ -73,9 +73,25 @@ pub struct Subject {
 
 impl Generator {
     pub fn new(assets: &mut Assets) -> Result<Generator> {
+        Generator::without_targets(assets, &[])
+    }
+
+    /// The generator with the local axes whose target names contain any of `patterns`
+    /// left out, for ablation studies (which part of the variation costs the fit what; see
+    /// docs/fitting.md). A pattern that names no axis is an error, so a typo cannot pass
+    /// for a finding.
+    pub fn without_targets(assets: &mut Assets, patterns: &[String]) -> Result<Generator> {
         let names_by_folder: Vec<(String, Vec<String>)> =
             LOCAL_FOLDERS.iter().map(|f| (f.to_string(), assets.target_names(f))).collect();
-        let axes = sampling::local_axes(&names_by_folder);
+        let mut axes = sampling::local_axes(&names_by_folder);
+        for pattern in patterns {
+            let matches =
+                |a: &Axis| a.sides.iter().any(|(n, p)| n.contains(pattern.as_str()) || p.contains(pattern.as_str()));
+            if !axes.iter().any(matches) {
+                bail!("--without-targets: no axis of variation has a target named like '{pattern}'");
+            }
+            axes.retain(|a| !matches(a));
+        }
         let mut targets = sampling::all_macro_names();
         targets.extend(axes.iter().flat_map(|a| a.sides.iter().flat_map(|(n, p)| [n.clone(), p.clone()])));
         let head = HeadModel::load(assets, &targets)?;
@@ -326,6 +342,9 @@ pub struct PopulationOptions {
     pub seed: u64,
     pub out: PathBuf,
     pub force: bool,
+    /// Leave out the axes of variation whose targets contain any of these (see
+    /// [`Generator::without_targets`]); empty for the population everything else uses.
+    pub without_targets: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -348,7 +367,7 @@ pub fn build_population(opts: &PopulationOptions) -> Result<Vec<ManifestEntry>> 
 fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>> {
     let wheel = assets::locate_wheel()?;
     let mut assets = Assets::open(&wheel)?;
-    let generator = Generator::new(&mut assets)?;
+    let generator = Generator::without_targets(&mut assets, &opts.without_targets)?;
     let specs = sampling::sample_population(opts.count, opts.seed, generator.axes());
     let entries: Vec<ManifestEntry> = specs
         .par_iter()
@@ -365,10 +384,15 @@ fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>
         })
         .collect::<Result<_>>()?;
     let scanner = &generator.scanner;
+    let mut about_generator = json!({"name": "facesynth population", "version": GENERATOR_VERSION, "assets": assets::WHEEL_REQUIREMENT, "assets_sha256": assets::WHEEL_SHA256});
+    if !opts.without_targets.is_empty() {
+        // Only an ablation says so, which keeps the default manifest as it was.
+        about_generator["without_targets"] = json!(opts.without_targets);
+    }
     write_json(
         &dir.join("population.json"),
         &json!({
-            "generator": {"name": "facesynth population", "version": GENERATOR_VERSION, "assets": assets::WHEEL_REQUIREMENT, "assets_sha256": assets::WHEEL_SHA256},
+            "generator": about_generator,
             "seed": opts.seed,
             "count": opts.count,
             "units": "mm",
