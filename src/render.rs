@@ -61,7 +61,15 @@ pub fn render_front_and_profile(mesh: &Mesh, texture: Option<&RgbImage>, opts: &
 ///
 /// Framed on the mesh's bounding box as seen from that direction.
 pub fn render_view(mesh: &Mesh, texture: Option<&RgbImage>, view_dir: Vector3<f64>, opts: &RenderOptions) -> RgbImage {
-    let surface = Surface::choose(mesh, texture, opts.textured);
+    view_of(mesh, &Surface::choose(mesh, texture, opts.textured), view_dir, opts)
+}
+
+/// [`render_view`] with per-vertex colours (see [`render_front_and_profile_colored`]).
+pub fn render_view_colored(mesh: &Mesh, colors: &[[u8; 3]], view_dir: Vector3<f64>, opts: &RenderOptions) -> RgbImage {
+    view_of(mesh, &Surface::Vertex(colors), view_dir, opts)
+}
+
+fn view_of(mesh: &Mesh, surface: &Surface, view_dir: Vector3<f64>, opts: &RenderOptions) -> RgbImage {
     let size = opts.height.max(1);
     let cam = Camera::looking_from(view_dir);
     let Some(bbox) = finite_bbox(mesh) else {
@@ -69,7 +77,7 @@ pub fn render_view(mesh: &Mesh, texture: Option<&RgbImage>, view_dir: Vector3<f6
     };
     let framing = frame_views(&bbox, &[cam], size)[0];
     let normals = robust_vertex_normals(mesh);
-    render_one(mesh, &normals, &surface, &cam, &framing, size, opts.background)
+    render_one(mesh, &normals, surface, &cam, &framing, size, opts.background)
 }
 
 /// Per-vertex colours instead of a texture (for error colour maps), same framing rules

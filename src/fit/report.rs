@@ -290,19 +290,7 @@ pub fn contact_sheet(
             let fitted = Mesh::read_ply(&fits.join(id).join("level2.ply"))?;
             let texture = image::open(fits.join(id).join("texture.png"))?.to_rgb8();
             let base = Mesh::read_ply(&fits.join(id).join("base.ply"))?;
-            let fit_json: serde_json::Value = serde_json::from_slice(&std::fs::read(fits.join(id).join("fit.json"))?)?;
-            let rows: Vec<Vec<f64>> = serde_json::from_value(fit_json["pose"]["rotation"].clone())?;
-            let t: Vec<f64> = serde_json::from_value(fit_json["pose"]["translation_mm"].clone())?;
-            let r = nalgebra::Matrix3::from_fn(|i, j| rows[i][j]);
-            let pose = nalgebra::Isometry3::from_parts(
-                nalgebra::Translation3::new(t[0], t[1], t[2]),
-                nalgebra::UnitQuaternion::from_matrix(&r),
-            );
-            let mut truth = Mesh::read_ply(&sub.join("truth/surface.ply"))?;
-            for p in &mut truth.positions {
-                *p = pose * *p;
-            }
-            let homes = truth_map.homes_on(&truth);
+            let homes = truth_map.homes_on(&posed_truth(&sub, &fits.join(id))?);
             let colors: Vec<[u8; 3]> = base
                 .positions
                 .iter()
@@ -319,6 +307,31 @@ pub fn contact_sheet(
         .collect::<Result<_>>()?;
     let tiles: Vec<image::RgbImage> = rows.into_iter().flatten().collect();
     Ok(crate::render::contact_sheet(&tiles, 3, 4, [255, 255, 255]))
+}
+
+/// A fitted subject's true surface (`subject_dir/truth/surface.ply`) moved into the
+/// standard posture by the pose its fit recorded (`fit_dir/fit.json`), where the fitted
+/// meshes are: for comparing a fit with the truth after the fact.
+pub fn posed_truth(subject_dir: &Path, fit_dir: &Path) -> Result<Mesh> {
+    let fit_json: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(fit_dir.join("fit.json")).with_context(|| format!("reading {}/fit.json", fit_dir.display()))?,
+    )?;
+    let rows: Vec<Vec<f64>> = serde_json::from_value(fit_json["pose"]["rotation"].clone())?;
+    let t: Vec<f64> = serde_json::from_value(fit_json["pose"]["translation_mm"].clone())?;
+    if rows.len() != 3 || rows.iter().any(|r| r.len() != 3) || t.len() != 3 {
+        anyhow::bail!("{}/fit.json: the pose is not a 3×3 rotation and a translation", fit_dir.display());
+    }
+    let r = nalgebra::Matrix3::from_fn(|i, j| rows[i][j]);
+    let pose = nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(t[0], t[1], t[2]),
+        nalgebra::UnitQuaternion::from_matrix(&r),
+    );
+    let mut truth = Mesh::read_ply(&subject_dir.join("truth/surface.ply"))
+        .with_context(|| format!("reading {}/truth/surface.ply", subject_dir.display()))?;
+    for p in &mut truth.positions {
+        *p = pose * *p;
+    }
+    Ok(truth)
 }
 
 /// The mean of the subjects' cylindrical textures (`docs/mean-texture.png`): sharp
