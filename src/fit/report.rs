@@ -350,3 +350,44 @@ pub fn mean_texture(fits: &Path, ids: &[String]) -> Result<image::RgbImage> {
     let pixels: Vec<u8> = sum.iter().map(|v| (v / n).round() as u8).collect();
     image::RgbImage::from_raw(w, h, pixels).context("texture size")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Isometry3, Vector3};
+
+    fn write_fit_json(dir: &Path, pose: &Isometry3<f64>) {
+        let r = pose.rotation.to_rotation_matrix();
+        let rows: Vec<Vec<f64>> = r.matrix().row_iter().map(|row| row.iter().copied().collect()).collect();
+        let t = pose.translation.vector;
+        let json = serde_json::json!({"pose": {"rotation": rows, "translation_mm": [t.x, t.y, t.z]}});
+        std::fs::write(dir.join("fit.json"), serde_json::to_vec(&json).unwrap()).unwrap();
+    }
+
+    #[test]
+    fn the_truth_is_moved_by_the_pose_the_fit_recorded() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (subject, fit) = (tmp.path().join("subject"), tmp.path().join("fit"));
+        std::fs::create_dir_all(subject.join("truth")).unwrap();
+        std::fs::create_dir_all(&fit).unwrap();
+        let truth = Mesh::new(
+            vec![Point3::new(10.0, 0.0, 0.0), Point3::new(0.0, 20.0, 0.0), Point3::new(0.0, 0.0, 30.0)],
+            vec![[0, 1, 2]],
+        );
+        truth.write_ply(&subject.join("truth/surface.ply")).unwrap();
+        let pose = Isometry3::new(Vector3::new(1.0, -2.0, 3.0), Vector3::new(0.1, 0.2, -0.3));
+        write_fit_json(&fit, &pose);
+        let posed = posed_truth(&subject, &fit).unwrap();
+        for (p, q) in truth.positions.iter().zip(&posed.positions) {
+            assert!((pose * p - q).norm() < 1e-4, "{p} → {q}");
+        }
+
+        std::fs::write(
+            fit.join("fit.json"),
+            br#"{"pose": {"rotation": [[1, 0], [0, 1]], "translation_mm": [0, 0, 0]}}"#,
+        )
+        .unwrap();
+        let err = posed_truth(&subject, &fit).unwrap_err().to_string();
+        assert!(err.contains("fit.json") && err.contains("3×3"), "{err}");
+    }
+}
