@@ -5,7 +5,9 @@
 //! `--checker`: the same checkerboard, laid out on the undeformed generic head, carried
 //! once by each vertex's true home and once by its fitted position. Where the squares of
 //! the two disagree, the fit has slid. Columns: truth and fit from the subject's left,
-//! then from behind and above; one row per subject.
+//! then from behind and above; one row per subject. The checker's poles are on the
+//! ear-to-ear axis, so it shows the crown and the back well and the ears' surroundings
+//! not at all.
 //!
 //! `--error`: the mean correspondence error of each generic vertex over every subject of
 //! a population, 0 (dark) to 8 mm (yellow), from the left, from behind and from above;
@@ -23,8 +25,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use facesynth::fit::generic::{GenericModel, TruthMap};
+use facesynth::fit::generic_braincase_centre;
 use facesynth::fit::report::posed_truth;
 use facesynth::mesh::{Hierarchy, Mesh};
+use facesynth::population::subject_ids;
 use facesynth::render::{color_ramp, contact_sheet, render_view_colored, RenderOptions};
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
@@ -100,15 +104,20 @@ type HomesAndFit = (Vec<Point3<f64>>, Vec<Point3<f64>>);
 fn homes_and_fit(ctx: &Reference, population: &Path, fits: &Path, id: &str) -> Result<HomesAndFit> {
     let truth = posed_truth(&population.join(id), &fits.join(id))?;
     let fitted = Mesh::read_ply(&fits.join(id).join("base.ply")).with_context(|| format!("subject {id}: base.ply"))?;
+    let expected = ctx.generic.mesh.vertex_count();
+    if fitted.positions.len() != expected {
+        bail!(
+            "subject {id}: {}/base.ply has {} vertices, the generic model {expected}; was it fitted with another --generic?",
+            fits.join(id).display(),
+            fitted.positions.len()
+        );
+    }
     Ok((ctx.truth_map.homes_on(&truth), fitted.positions))
 }
 
 fn checker_sheet(ctx: &Reference, population: &Path, fits: &Path, subjects: &[String]) -> Result<image::RgbImage> {
-    let names = ctx.generic.feature_names();
-    let points = ctx.generic.feature_positions(&ctx.generic.mesh.positions);
-    let tragion = |n: &str| names.iter().position(|m| *m == n).map(|i| points[i]).context("no tragion");
-    // The braincase centre, as the fit's cranial anchors define it.
-    let centre = nalgebra::center(&tragion("t_l")?, &tragion("t_r")?) + Vector3::new(0.0, 25.0, 0.0);
+    let centre = generic_braincase_centre(&ctx.generic)
+        .context("the generic model has no tragions (t_l, t_r) to put the checker's centre between")?;
     let colours: Vec<[u8; 3]> =
         ctx.hierarchy.midpoints(&ctx.generic.mesh.positions, 2).iter().map(|p| checker(p, &centre)).collect();
     let opts = RenderOptions { height: 340, textured: false, background: [255, 255, 255] };
@@ -143,16 +152,20 @@ fn error_sheet(ctx: &Reference, pairs: &[(PathBuf, PathBuf)]) -> Result<image::R
     let opts = RenderOptions { height: 300, textured: false, background: [255, 255, 255] };
     let mut tiles = Vec::new();
     for (population, fits) in pairs {
-        let manifest: serde_json::Value = serde_json::from_slice(
-            &std::fs::read(population.join("population.json"))
-                .with_context(|| format!("{} has no population.json", population.display()))?,
-        )?;
-        let ids: Vec<String> = manifest["subjects"]
-            .as_array()
-            .context("population.json has no subjects")?
-            .iter()
-            .filter_map(|s| s["id"].as_str().map(str::to_string))
-            .collect();
+        // A subject whose fit failed has no folder; the fit report leaves it out too.
+        let (ids, unfitted): (Vec<String>, Vec<String>) =
+            subject_ids(population)?.into_iter().partition(|id| fits.join(id).join("base.ply").is_file());
+        if !unfitted.is_empty() {
+            eprintln!(
+                "{}: no fit for {} subject(s), left out: {}",
+                fits.display(),
+                unfitted.len(),
+                unfitted.join(", ")
+            );
+        }
+        if ids.is_empty() {
+            bail!("{}: none of the subjects of {} has a fit", fits.display(), population.display());
+        }
         let errors: Vec<Vec<f64>> = ids
             .par_iter()
             .map(|id| {

@@ -14,7 +14,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{bail, Result};
 use clap::Parser;
 use facesynth::assets::Assets;
 use facesynth::fit::generic::{GenericModel, TruthMap};
@@ -25,31 +25,45 @@ use nalgebra::Point3;
 struct Args {
     #[arg(long, default_value = "models/generic")]
     generic: PathBuf,
-    /// The target weight (the population samples most local axes with σ = 0.2).
-    #[arg(long, default_value_t = 0.2)]
+    /// The target weight. The population samples the local axes with σ = 0.2 on the
+    /// forehead, 0.25 on the ears, 0.18 on the head and 0.22 elsewhere.
+    #[arg(long, default_value_t = 0.2, allow_negative_numbers = true)]
     weight: f64,
     /// Target names relative to targets/, e.g. forehead/forehead-nubian-incr.
     #[arg(required = true)]
     targets: Vec<String>,
 }
 
-/// Areas of the generic head: the crown above 90 mm, then by azimuth from the front.
+/// Above this height (mm, generic frame: the eyes are near 0) the head is the crown.
+const CROWN_ABOVE_MM: f64 = 90.0;
+/// Azimuths from the front (degrees) that split the rest of the head into the front
+/// (the face and the front of the neck), the sides and the back.
+const SIDES_FROM_DEG: f64 = 60.0;
+const BACK_FROM_DEG: f64 = 120.0;
+
+/// The area of the generic head a vertex lies in.
 fn area(p: &Point3<f64>) -> &'static str {
     let azimuth = p.x.atan2(p.z).to_degrees().abs();
-    if p.y > 90.0 {
+    if p.y > CROWN_ABOVE_MM {
         "crown"
-    } else if azimuth > 120.0 {
+    } else if azimuth > BACK_FROM_DEG {
         "back"
-    } else if azimuth > 60.0 {
+    } else if azimuth > SIDES_FROM_DEG {
         "sides"
     } else {
-        "face"
+        "front"
     }
 }
 
 fn main() -> Result<()> {
     let args = Args::parse();
     let mut assets = Assets::open_default()?;
+    for target in &args.targets {
+        let folder = target.split_once('/').map_or("", |(f, _)| f);
+        if !assets.target_names(folder).contains(target) {
+            bail!("no target '{target}': give it as folder/name, e.g. forehead/forehead-nubian-incr");
+        }
+    }
     let head = HeadModel::load(&mut assets, &args.targets)?;
     let generic = GenericModel::load(&args.generic)?;
     let truth_map = TruthMap::load(&args.generic)?;

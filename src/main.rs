@@ -30,10 +30,12 @@ enum Command {
         /// Replace a non-empty output folder.
         #[arg(long)]
         force: bool,
-        /// Leave out the axes of variation whose MakeHuman targets contain any of these
-        /// (comma-separated), for ablation studies, e.g. forehead-nubian,ear-trans.
+        /// Hold at their population mean the axes of variation that have a MakeHuman target
+        /// whose name (folder/name) contains any of these, comma-separated, for ablation
+        /// studies, e.g. forehead-nubian,ear-trans. The other weights, poses and textures
+        /// stay as they are without it, subject by subject.
         #[arg(long, value_delimiter = ',')]
-        without_targets: Vec<String>,
+        hold_at_mean: Vec<String>,
     },
     /// Measure the population's true surfaces against published norms (Markdown).
     PopulationReport {
@@ -158,14 +160,14 @@ fn main() -> ExitCode {
 
 fn run(command: Command) -> Result<()> {
     match command {
-        Command::Population { count, seed, out, force, without_targets } => {
+        Command::Population { count, seed, out, force, hold_at_mean } => {
             let started = Instant::now();
             let entries = population::build_population(&PopulationOptions {
                 count,
                 seed,
                 out: out.clone(),
                 force,
-                without_targets,
+                hold_at_mean,
             })?;
             let points: usize = entries.iter().map(|e| e.scan_points).sum();
             eprintln!(

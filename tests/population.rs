@@ -195,21 +195,38 @@ fn raising_the_mustache_darkens_the_mouth_region_and_nothing_else() {
 }
 
 #[test]
-fn an_ablation_leaves_out_exactly_the_named_axes_and_refuses_unknown_names() {
-    use facesynth::population::Generator;
+fn an_ablation_holds_exactly_the_named_axes_at_their_mean_and_keeps_every_other_draw() {
+    use facesynth::population::{sampling, Generator};
     let mut assets = facesynth::assets::Assets::open_default().unwrap();
-    let names = |g: &Generator| -> Vec<String> {
-        g.axes().iter().flat_map(|a| a.sides.iter().flat_map(|(n, p)| [n.clone(), p.clone()])).collect()
-    };
-    let full = names(&Generator::new(&mut assets).unwrap());
     let patterns = vec!["forehead-nubian".to_string(), "ear-trans".to_string()];
-    let ablated = names(&Generator::without_targets(&mut assets, &patterns).unwrap());
-    let named = |n: &String| patterns.iter().any(|p| n.contains(p.as_str()));
-    assert!(full.iter().any(|n| n.contains("forehead-nubian")) && full.iter().any(|n| n.contains("ear-trans")));
-    assert!(!ablated.iter().any(named), "{ablated:?}");
-    let kept: Vec<&String> = full.iter().filter(|n| !named(n)).collect();
-    assert_eq!(ablated.iter().collect::<Vec<_>>(), kept, "every other axis is kept, in order");
+    let full = Generator::new(&mut assets).unwrap();
+    let ablated = Generator::holding_at_mean(&mut assets, &patterns).unwrap();
+    let held: Vec<&sampling::Axis> = ablated.axes().iter().filter(|a| a.held_at_mean).collect();
+    assert_eq!(held.len(), 3, "forehead-nubian and the ears' two translations");
+    assert!(held.iter().all(|a| patterns.iter().any(|p| a.matches(p))));
+    assert!(ablated.axes().iter().filter(|a| !a.held_at_mean).all(|a| !patterns.iter().any(|p| a.matches(p))));
 
-    let err = Generator::without_targets(&mut assets, &["nose-no-such-target".to_string()]).err().unwrap();
-    assert!(err.to_string().contains("'nose-no-such-target'"), "{err}");
+    let named = |target: &str| patterns.iter().any(|p| target.contains(p.as_str()));
+    let before = sampling::sample_population(40, 5, full.axes());
+    let after = sampling::sample_population(40, 5, ablated.axes());
+    let mut varied = 0;
+    for (b, a) in before.iter().zip(&after) {
+        // Paired: everything but the held axes is the same, subject by subject.
+        let keep = |s: &sampling::SubjectSpec| -> Vec<(String, f64)> {
+            s.local_targets.iter().filter(|(n, _)| !named(n)).map(|(n, w)| (n.clone(), *w)).collect()
+        };
+        assert_eq!(keep(b), keep(a), "{}", b.id);
+        assert_eq!((b.pose, b.seed, b.age), (a.pose, a.seed, a.age), "{}", b.id);
+        // The held axes sit at their mean, which is 0 for these: no weight at all.
+        assert!(a.local_targets.keys().all(|n| !named(n)), "{}: {:?}", a.id, a.local_targets);
+        varied += b.local_targets.keys().filter(|n| named(n)).count();
+    }
+    assert!(varied > 40, "the full population varies the named axes ({varied} weights)");
+
+    for bad in ["nose-no-such-target", "", " "] {
+        let err = Generator::holding_at_mean(&mut assets, &[bad.to_string()]).err().unwrap().to_string();
+        let named =
+            if bad.trim().is_empty() { err.contains("empty pattern") } else { err.contains(&format!("'{bad}'")) };
+        assert!(named, "{bad:?}: {err}");
+    }
 }

@@ -430,18 +430,23 @@ fn centroid_and_spread(points: &[Point3<f64>]) -> (Point3<f64>, f64) {
     (centroid, spread.max(1e-9))
 }
 
+/// The generic head's braincase centre, 25 mm above the midpoint of its tragions (None
+/// if the model lacks either tragion): where the cranial anchors' rays start.
+pub fn generic_braincase_centre(generic: &GenericModel) -> Option<Point3<f64>> {
+    let points = generic.feature_positions(&generic.mesh.positions);
+    let names = generic.feature_names();
+    let find = |n: &str| names.iter().position(|m| *m == n).map(|i| points[i]);
+    find("t_l").zip(find("t_r")).map(|(l, r)| nalgebra::center(&l, &r) + Vector3::new(0.0, 25.0, 0.0))
+}
+
 /// The braincase offset and the cranial rays of the generic model, with the surface
 /// point each meets. Rays that
 /// meet the generic within 8 mm of a feature point are dropped, so no two warp centres
 /// (nearly) coincide.
 fn cranial_rays(generic: &GenericModel) -> (Vector3<f64>, Vec<CranialRay>) {
     let points = generic.feature_positions(&generic.mesh.positions);
-    let names = generic.feature_names();
-    let find = |n: &str| names.iter().position(|m| *m == n).map(|i| points[i]);
     let (centroid, spread) = centroid_and_spread(&points);
-    let Some(centre) =
-        find("t_l").zip(find("t_r")).map(|(l, r)| nalgebra::center(&l, &r) + Vector3::new(0.0, 25.0, 0.0))
-    else {
+    let Some(centre) = generic_braincase_centre(generic) else {
         return (Vector3::zeros(), Vec::new());
     };
     let offset = (centre - centroid) / spread;
@@ -508,17 +513,7 @@ pub struct SubjectOutcome {
 pub fn fit_population(opts: &FitOptions) -> Result<(Vec<SubjectOutcome>, report::PopulationReport)> {
     let generic = GenericModel::load(&opts.generic)?;
     let truth_map = generic::TruthMap::load(&opts.generic).ok();
-    let manifest: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(opts.population.join("population.json"))
-            .with_context(|| format!("{} has no population.json", opts.population.display()))?,
-    )
-    .context("population.json is not valid JSON")?;
-    let ids: Vec<String> = manifest["subjects"]
-        .as_array()
-        .context("population.json has no subjects")?
-        .iter()
-        .map(|s| s["id"].as_str().map(str::to_string).context("a subject without an id"))
-        .collect::<Result<_>>()?;
+    let ids = crate::population::subject_ids(&opts.population)?;
     let fitter = Fitter::new(generic, opts.params.clone())?;
     let names = fitter.generic.feature_names();
     crate::output::staged_dir(&opts.out, opts.force, |dir| {

@@ -313,13 +313,15 @@ pub fn contact_sheet(
 /// standard posture by the pose its fit recorded (`fit_dir/fit.json`), where the fitted
 /// meshes are: for comparing a fit with the truth after the fact.
 pub fn posed_truth(subject_dir: &Path, fit_dir: &Path) -> Result<Mesh> {
-    let fit_json: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(fit_dir.join("fit.json")).with_context(|| format!("reading {}/fit.json", fit_dir.display()))?,
-    )?;
-    let rows: Vec<Vec<f64>> = serde_json::from_value(fit_json["pose"]["rotation"].clone())?;
-    let t: Vec<f64> = serde_json::from_value(fit_json["pose"]["translation_mm"].clone())?;
+    let file = fit_dir.join("fit.json");
+    let fit_json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?)
+            .with_context(|| format!("{} is not valid JSON", file.display()))?;
+    let shape_error = || format!("{}: the pose is not a 3×3 rotation and a translation", file.display());
+    let rows: Vec<Vec<f64>> = serde_json::from_value(fit_json["pose"]["rotation"].clone()).with_context(shape_error)?;
+    let t: Vec<f64> = serde_json::from_value(fit_json["pose"]["translation_mm"].clone()).with_context(shape_error)?;
     if rows.len() != 3 || rows.iter().any(|r| r.len() != 3) || t.len() != 3 {
-        anyhow::bail!("{}/fit.json: the pose is not a 3×3 rotation and a translation", fit_dir.display());
+        anyhow::bail!(shape_error());
     }
     let r = nalgebra::Matrix3::from_fn(|i, j| rows[i][j]);
     let pose = nalgebra::Isometry3::from_parts(
@@ -387,6 +389,9 @@ mod tests {
             br#"{"pose": {"rotation": [[1, 0], [0, 1]], "translation_mm": [0, 0, 0]}}"#,
         )
         .unwrap();
+        let err = posed_truth(&subject, &fit).unwrap_err().to_string();
+        assert!(err.contains("fit.json") && err.contains("3×3"), "{err}");
+        std::fs::write(fit.join("fit.json"), br#"{"subject": "S001"}"#).unwrap();
         let err = posed_truth(&subject, &fit).unwrap_err().to_string();
         assert!(err.contains("fit.json") && err.contains("3×3"), "{err}");
     }

@@ -73,24 +73,30 @@ pub struct Subject {
 
 impl Generator {
     pub fn new(assets: &mut Assets) -> Result<Generator> {
-        Generator::without_targets(assets, &[])
+        Generator::holding_at_mean(assets, &[])
     }
 
-    /// The generator with the local axes whose target names contain any of `patterns`
-    /// left out, for ablation studies (which part of the variation costs the fit what; see
-    /// docs/fitting.md). A pattern that names no axis is an error, so a typo cannot pass
-    /// for a finding.
-    pub fn without_targets(assets: &mut Assets, patterns: &[String]) -> Result<Generator> {
+    /// The generator with every local axis that has a target whose name (`folder/name`)
+    /// contains one of `patterns` held at its population mean, for ablation studies: which
+    /// part of the variation costs the fit what (docs/fitting-ablation.md). The held axes'
+    /// random draws are still made and thrown away, so each subject keeps all its other
+    /// weights, its pose and its texture: an ablated population pairs subject by subject
+    /// with the full one. A pattern that is empty or matches no axis is an error, so
+    /// neither a stray comma nor a typo can pass for a finding.
+    pub fn holding_at_mean(assets: &mut Assets, patterns: &[String]) -> Result<Generator> {
         let names_by_folder: Vec<(String, Vec<String>)> =
             LOCAL_FOLDERS.iter().map(|f| (f.to_string(), assets.target_names(f))).collect();
         let mut axes = sampling::local_axes(&names_by_folder);
         for pattern in patterns {
-            let matches =
-                |a: &Axis| a.sides.iter().any(|(n, p)| n.contains(pattern.as_str()) || p.contains(pattern.as_str()));
-            if !axes.iter().any(matches) {
-                bail!("--without-targets: no axis of variation has a target named like '{pattern}'");
+            if pattern.trim().is_empty() {
+                bail!("--hold-at-mean: an empty pattern would hold every axis; name the targets");
             }
-            axes.retain(|a| !matches(a));
+            if !axes.iter().any(|a| a.matches(pattern)) {
+                bail!("--hold-at-mean: no axis of variation has a target whose name contains '{pattern}'");
+            }
+        }
+        for axis in &mut axes {
+            axis.held_at_mean = patterns.iter().any(|p| axis.matches(p));
         }
         let mut targets = sampling::all_macro_names();
         targets.extend(axes.iter().flat_map(|a| a.sides.iter().flat_map(|(n, p)| [n.clone(), p.clone()])));
@@ -342,9 +348,9 @@ pub struct PopulationOptions {
     pub seed: u64,
     pub out: PathBuf,
     pub force: bool,
-    /// Leave out the axes of variation whose targets contain any of these (see
-    /// [`Generator::without_targets`]); empty for the population everything else uses.
-    pub without_targets: Vec<String>,
+    /// Hold the axes of variation whose targets match any of these at their mean (see
+    /// [`Generator::holding_at_mean`]); empty for the population everything else uses.
+    pub hold_at_mean: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -367,7 +373,7 @@ pub fn build_population(opts: &PopulationOptions) -> Result<Vec<ManifestEntry>> 
 fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>> {
     let wheel = assets::locate_wheel()?;
     let mut assets = Assets::open(&wheel)?;
-    let generator = Generator::without_targets(&mut assets, &opts.without_targets)?;
+    let generator = Generator::holding_at_mean(&mut assets, &opts.hold_at_mean)?;
     let specs = sampling::sample_population(opts.count, opts.seed, generator.axes());
     let entries: Vec<ManifestEntry> = specs
         .par_iter()
@@ -384,15 +390,21 @@ fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>
         })
         .collect::<Result<_>>()?;
     let scanner = &generator.scanner;
-    let mut about_generator = json!({"name": "facesynth population", "version": GENERATOR_VERSION, "assets": assets::WHEEL_REQUIREMENT, "assets_sha256": assets::WHEEL_SHA256});
-    if !opts.without_targets.is_empty() {
+    let mut generator_info = json!({"name": "facesynth population", "version": GENERATOR_VERSION, "assets": assets::WHEEL_REQUIREMENT, "assets_sha256": assets::WHEEL_SHA256});
+    let held: Vec<&str> = generator
+        .axes()
+        .iter()
+        .filter(|a| a.held_at_mean)
+        .flat_map(|a| a.sides.iter().flat_map(|(n, p)| [n.as_str(), p.as_str()]))
+        .collect();
+    if !held.is_empty() {
         // Only an ablation says so, which keeps the default manifest as it was.
-        about_generator["without_targets"] = json!(opts.without_targets);
+        generator_info["held_at_mean"] = json!({"patterns": opts.hold_at_mean, "targets": held});
     }
     write_json(
         &dir.join("population.json"),
         &json!({
-            "generator": about_generator,
+            "generator": generator_info,
             "seed": opts.seed,
             "count": opts.count,
             "units": "mm",
@@ -404,20 +416,32 @@ fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>
     Ok(entries)
 }
 
-/// A contact sheet of the first `count` subjects of a population folder: each scan,
-/// textured, front and profile (for `docs/population.png`).
-pub fn contact_sheet(dir: &Path, count: usize, tile_height: u32) -> Result<image::RgbImage> {
+/// The subject ids of a population folder, in the order its `population.json` lists
+/// them. Errors name the folder and what is missing.
+pub fn subject_ids(dir: &Path) -> Result<Vec<String>> {
     let manifest: serde_json::Value = serde_json::from_slice(
         &std::fs::read(dir.join("population.json"))
             .with_context(|| format!("{} has no population.json", dir.display()))?,
-    )?;
-    let ids: Vec<String> = manifest["subjects"]
+    )
+    .with_context(|| format!("{}/population.json is not valid JSON", dir.display()))?;
+    manifest["subjects"]
         .as_array()
-        .context("population.json has no subjects")?
+        .with_context(|| format!("{}/population.json has no subjects", dir.display()))?
         .iter()
-        .take(count)
-        .filter_map(|s| s["id"].as_str().map(str::to_string))
-        .collect();
+        .enumerate()
+        .map(|(i, s)| {
+            s["id"]
+                .as_str()
+                .map(str::to_string)
+                .with_context(|| format!("{}/population.json: subject #{i} has no id", dir.display()))
+        })
+        .collect()
+}
+
+/// A contact sheet of the first `count` subjects of a population folder: each scan,
+/// textured, front and profile (for `docs/population.png`).
+pub fn contact_sheet(dir: &Path, count: usize, tile_height: u32) -> Result<image::RgbImage> {
+    let ids: Vec<String> = subject_ids(dir)?.into_iter().take(count).collect();
     let opts = crate::render::RenderOptions { height: tile_height, textured: true, ..Default::default() };
     let tiles = ids
         .par_iter()

@@ -298,15 +298,9 @@ fn measure(kind: Kind, head: &TrueHead) -> Result<f64> {
 
 /// Reads what the report needs from a population folder's truth files.
 pub fn load_true_heads(dir: &Path, eye_vertices: &[Vec<u32>; 2], skin_vertices: &[u32]) -> Result<Vec<TrueHead>> {
-    let manifest: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(dir.join("population.json"))
-            .with_context(|| format!("{} has no population.json", dir.display()))?,
-    )?;
-    let subjects = manifest["subjects"].as_array().context("population.json has no subjects")?;
-    subjects
+    super::subject_ids(dir)?
         .iter()
-        .map(|s| {
-            let id = s["id"].as_str().context("subject without id")?;
+        .map(|id| {
             let sub = dir.join(id);
             let spec: serde_json::Value = serde_json::from_slice(&std::fs::read(sub.join("subject.json"))?)?;
             let pose: Pose = serde_json::from_value(spec["pose"].clone())?;

@@ -99,6 +99,17 @@ pub struct Axis {
     pub sides: Vec<(String, String)>,
     pub mean: f64,
     pub sigma: f64,
+    /// Held at `mean` instead of varying (an ablation, see
+    /// `Generator::holding_at_mean`). Its draws are still made, so every other weight
+    /// of every subject stays as it was.
+    pub held_at_mean: bool,
+}
+
+impl Axis {
+    /// Whether `pattern` is part of one of the axis' target names (`folder/name`).
+    pub fn matches(&self, pattern: &str) -> bool {
+        self.sides.iter().any(|(n, p)| n.contains(pattern) || p.contains(pattern))
+    }
 }
 
 const OPPOSITES: [(&str, &str); 7] = [
@@ -180,11 +191,16 @@ pub fn local_axes(names_by_folder: &[(String, Vec<String>)]) -> Vec<Axis> {
             let generic = stem.strip_prefix("l-").or_else(|| stem.strip_prefix("r-"));
             match generic {
                 Some(g) => bilateral.entry(format!("{g}-{neg}-{pos}")).or_default().push((n, p)),
-                None => axes.push(Axis { mean: axis_mean(&n), sides: vec![(n, p)], sigma: folder_sigma(folder) }),
+                None => axes.push(Axis {
+                    mean: axis_mean(&n),
+                    sides: vec![(n, p)],
+                    sigma: folder_sigma(folder),
+                    held_at_mean: false,
+                }),
             }
         }
         for (_, sides) in bilateral {
-            axes.push(Axis { mean: axis_mean(&sides[0].0), sides, sigma: folder_sigma(folder) });
+            axes.push(Axis { mean: axis_mean(&sides[0].0), sides, sigma: folder_sigma(folder), held_at_mean: false });
         }
     }
     axes
@@ -261,6 +277,7 @@ pub fn sample_population(count: usize, seed: u64, axes: &[Axis]) -> Vec<SubjectS
                     } else {
                         w
                     };
+                    let side = if axis.held_at_mean { axis.mean } else { side };
                     let (name, value) = if side < 0.0 { (neg, -side) } else { (pos, side) };
                     if value > 1e-4 {
                         local_targets.insert(name.clone(), round(value, 4));

@@ -430,7 +430,7 @@ pub fn build(opts: &BuildOptions, progress: &mut dyn FnMut(&str)) -> Result<Buil
                 seed: opts.seed,
                 out: dir.clone(),
                 force: true,
-                without_targets: Vec::new(),
+                hold_at_mean: Vec::new(),
             })?;
             dir
         }
