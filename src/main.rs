@@ -94,6 +94,10 @@ enum Command {
         /// Keep the warp on the cranial anchors; do not slide semilandmarks.
         #[arg(long, conflicts_with = "paper")]
         no_slide: bool,
+        /// Let the neck border follow its neighbours instead of sliding along the scan's
+        /// lower edge (for scans not cut where the generic model is).
+        #[arg(long, conflicts_with_all = ["paper", "no_slide"])]
+        no_neck_edge: bool,
         #[arg(long)]
         force: bool,
     },
@@ -226,11 +230,23 @@ fn run(command: Command) -> Result<()> {
             }
             Ok(())
         }
-        Command::Fit { population, out, generic, report, sheet, mean_texture, paper, no_slide, force } => {
+        Command::Fit {
+            population,
+            out,
+            generic,
+            report,
+            sheet,
+            mean_texture,
+            paper,
+            no_slide,
+            no_neck_edge,
+            force,
+        } => {
             let defaults = fit::FitParams::default();
             let params = fit::FitParams {
                 cranial_anchors: !paper,
                 semilandmarks: if paper || no_slide { 0 } else { defaults.semilandmarks },
+                neck_edge: !no_neck_edge,
                 ..defaults
             };
             let started = Instant::now();
@@ -263,6 +279,8 @@ fn run(command: Command) -> Result<()> {
                         " --paper"
                     } else if no_slide {
                         " --no-slide"
+                    } else if no_neck_edge {
+                        " --no-neck-edge"
                     } else {
                         ""
                     }

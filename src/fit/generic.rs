@@ -965,6 +965,30 @@ fn resample_loop(points: &[Point3<f64>], spacing: f64) -> Vec<Point3<f64>> {
     out
 }
 
+/// The neck rim moved onto the mean head's own open border below the chin (the neck
+/// cut the scans share). The wrap's rim is the last radial cell above the opening,
+/// 3–4 mm above the cut; on the cut, the generic ends where every scan ends, and its
+/// border vertices have homes on every scan's lower edge, which the fit can then use
+/// (`fit::neck_edge`).
+fn on_neck_cut(dense: &Mesh, rim_pins: &[Point3<f64>], menton: Point3<f64>) -> Result<Vec<Point3<f64>>> {
+    let below_chin = |v: u32| dense.positions[v as usize].y < menton.y;
+    let cut: Vec<[Point3<f64>; 2]> = crate::mesh::boundary_edges(&dense.triangles)
+        .into_iter()
+        .filter(|e| e.iter().all(|&v| below_chin(v)))
+        .map(|[a, b]| [dense.positions[a as usize], dense.positions[b as usize]])
+        .collect();
+    ensure!(!cut.is_empty(), "the mean head has no open border below the chin (no neck cut)");
+    Ok(rim_pins
+        .iter()
+        .map(|p| {
+            cut.iter()
+                .map(|[a, b]| crate::mesh::closest_on_segment(p, a, b))
+                .min_by(|x, y| (x - p).norm_squared().total_cmp(&(y - p).norm_squared()))
+                .expect("a non-empty cut")
+        })
+        .collect())
+}
+
 fn remesh(dense: &Mesh, landmarks: &[Point3<f64>]) -> Result<Remeshed> {
     let by = |name: &str| -> Point3<f64> {
         landmarks[FEATURE_POINTS.iter().position(|d| d.name == name).expect("known landmark")]
@@ -1030,6 +1054,8 @@ fn remesh(dense: &Mesh, landmarks: &[Point3<f64>]) -> Result<Remeshed> {
             break;
         }
     }
+    let on_cut = on_neck_cut(dense, &mesh.positions[rim_range.clone()], by("me"))?;
+    mesh.positions[rim_range].copy_from_slice(&on_cut);
     Ok(Remeshed { mesh, centre })
 }
 
@@ -1705,6 +1731,26 @@ mod tests {
                 FEATURE_POINTS.iter().map(|d| mean.positions[head.local(d.vertex).unwrap() as usize]).collect();
             Built { model, truth, landmarks, mean, centre: Point3::new(c[0], c[1], c[2]) }
         })
+    }
+
+    /// The generic ends where the scans end: every border vertex lies on the mean head's
+    /// own neck cut (the PLY's f32 aside), so its true home is on every scan's lower edge.
+    #[test]
+    fn the_neck_border_lies_on_the_mean_heads_cut() {
+        let Built { model, mean, .. } = built();
+        let cut: Vec<[Point3<f64>; 2]> = crate::mesh::boundary_edges(&mean.triangles)
+            .into_iter()
+            .map(|[a, b]| [mean.positions[a as usize], mean.positions[b as usize]])
+            .collect();
+        let loops = boundary_loops(&model.mesh).expect("manifold");
+        for &v in &loops[0] {
+            let p = model.mesh.positions[v as usize];
+            let d = cut
+                .iter()
+                .map(|[a, b]| (crate::mesh::closest_on_segment(&p, a, b) - p).norm())
+                .fold(f64::MAX, f64::min);
+            assert!(d < 1e-3, "neck border vertex {v} at {p} is {d} mm off the mean head's cut");
+        }
     }
 
     #[test]

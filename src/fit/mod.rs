@@ -26,7 +26,7 @@ use crate::mesh::{Hierarchy, Mesh};
 use crate::rbf::{Kernel, Rbf};
 use crate::texture::CylindricalMap;
 use generic::{GenericModel, Region};
-use semilandmarks::Semilandmarks;
+use semilandmarks::{Semilandmarks, Slide};
 use surface::{ScanSurface, SurfacePoint};
 
 /// Normal-mesh levels (the paper uses level 2: 36,384 triangles from 2,274).
@@ -147,7 +147,16 @@ pub struct FitParams {
     /// `semilandmarks`) from where the first warp puts them, then warped on in place of
     /// the anchors; 0 keeps the first warp.
     pub semilandmarks: usize,
+    /// The generic's neck border slides along the scan's lower edge as curve
+    /// semilandmarks (see `Semilandmarks::new`) and stays on it. Right for scans cut
+    /// where the generic is cut (true of the population); off, the border follows its
+    /// neighbours, and a nearly cylindrical neck lets the fit slide up or down it.
+    pub neck_edge: bool,
 }
+
+/// A neck-border vertex starts on the scan's lower edge if the first fit left it within
+/// this distance (mm) of it (it is typically 2–8 mm off); farther, it slides freely.
+const NECK_EDGE_REACH_MM: f64 = 20.0;
 
 /// Semilandmarks are generic vertices of the rest of the head at least this far (mm) from
 /// every feature point, so no two warp centres (nearly) coincide.
@@ -161,6 +170,7 @@ impl Default for FitParams {
             min_normal_agreement: 0.3,
             cranial_anchors: true,
             semilandmarks: 200,
+            neck_edge: true,
         }
     }
 }
@@ -212,7 +222,19 @@ impl Fitter {
                 .filter(|&v| generic.regions[v as usize] == Region::Rest)
                 .filter(|&v| fixed.iter().all(|f| (f - positions[v as usize]).norm() > SEMILANDMARK_CLEARANCE_MM))
                 .collect();
-            Some(Semilandmarks::new(&fixed, positions, &candidates, params.semilandmarks).context("generic model")?)
+            let edge: Vec<u32> = if params.neck_edge {
+                let mut border: Vec<u32> =
+                    crate::mesh::boundary_edges(&generic.mesh.triangles).into_iter().flatten().collect();
+                border.sort_unstable();
+                border.dedup();
+                border
+            } else {
+                Vec::new()
+            };
+            Some(
+                Semilandmarks::new(&fixed, positions, &candidates, params.semilandmarks, &edge)
+                    .context("generic model")?,
+            )
         } else {
             None
         };
@@ -243,26 +265,47 @@ impl Fitter {
         let (mut centres, mut targets) = self.warp_correspondences(&scan.landmarks, &pose, &surface);
         let mut warped = global_warp(self.params.kernel, &centres, &targets, &self.generic.mesh.positions)
             .with_context(|| format!("subject {id}"))?;
-        let (mut hits, mut base) = self.deform_locally(&surface, &warped);
+        let (mut hits, mut base) = self.deform_locally(&surface, &warped, &[]);
         if let Some(semis) = &self.semilandmarks {
             // The first warp and its local deformation place the cap roughly; the
             // semilandmarks slide from there to the least bending and replace the anchors
             // in a second warp.
-            let start: Vec<Option<SurfacePoint>> = semis
+            let edge = (semis.edge_start < semis.vertices.len()).then(|| surface.lower_edge()).flatten();
+            let start: Vec<Slide> = semis
                 .vertices
                 .iter()
-                .map(|&v| Some(surface.closest(&base[v as usize])).filter(|q| !q.on_border))
+                .enumerate()
+                .map(|(k, &v)| {
+                    let p = base[v as usize];
+                    if k >= semis.edge_start {
+                        let on_edge =
+                            edge.as_ref().map(|e| e.closest(&p)).filter(|q| (q - p).norm() <= NECK_EDGE_REACH_MM);
+                        on_edge.map_or(Slide::Free(p), Slide::Edge)
+                    } else {
+                        Some(surface.closest(&p)).filter(|q| !q.on_border).map_or(Slide::Free(p), Slide::Surface)
+                    }
+                })
                 .collect();
-            let fallback: Vec<Point3<f64>> = semis.vertices.iter().map(|&v| base[v as usize]).collect();
             let fixed_targets: Vec<Point3<f64>> = scan.landmarks.iter().map(|p| pose * p).collect();
-            let slid = semis.slide(&fixed_targets, &start, &fallback, &surface);
+            let slid = semis.slide(&fixed_targets, &start, &surface, edge.as_ref());
             centres = self.generic_points();
             centres.extend(semis.vertices.iter().map(|&v| self.generic.mesh.positions[v as usize]));
             targets = fixed_targets;
-            targets.extend(slid);
+            targets.extend(slid.iter().map(Slide::position));
             warped = global_warp(self.params.kernel, &centres, &targets, &self.generic.mesh.positions)
                 .with_context(|| format!("subject {id}"))?;
-            (hits, base) = self.deform_locally(&surface, &warped);
+            // The border stays on the scan's edge: closest points there are border points,
+            // which the local deformation otherwise (rightly, for holes) refuses.
+            let on_edge: Vec<(u32, SurfacePoint)> = semis
+                .vertices
+                .iter()
+                .zip(&slid)
+                .filter_map(|(&v, s)| match s {
+                    Slide::Edge(p) => Some((v, SurfacePoint { position: *p, ..surface.closest(p) })),
+                    _ => None,
+                })
+                .collect();
+            (hits, base) = self.deform_locally(&surface, &warped, &on_edge);
         }
         let attached_base = hits.iter().filter(|h| h.is_some()).count();
 
@@ -309,15 +352,20 @@ impl Fitter {
 
     /// §5.2: each vertex of the warped mesh to its closest scan point, where that point is
     /// real skin; the others follow their neighbours (`fill_unattached`).
+    /// `pinned` vertices take the given scan point instead.
     fn deform_locally(
         &self,
         surface: &ScanSurface,
         warped: &[Point3<f64>],
+        pinned: &[(u32, SurfacePoint)],
     ) -> (Vec<Option<SurfacePoint>>, Vec<Point3<f64>>) {
         let tris0 = &self.hierarchy.triangles[0];
         let normals = Mesh::new(warped.to_vec(), tris0.clone()).vertex_normals();
-        let hits: Vec<Option<SurfacePoint>> =
+        let mut hits: Vec<Option<SurfacePoint>> =
             warped.iter().zip(&normals).map(|(p, n)| self.attach(surface, p, n, self.params.max_attach_mm)).collect();
+        for &(v, point) in pinned {
+            hits[v as usize] = Some(point);
+        }
         let base = fill_unattached(warped, &hits, tris0);
         (hits, base)
     }

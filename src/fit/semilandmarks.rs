@@ -24,7 +24,7 @@
 use anyhow::{bail, Result};
 use nalgebra::{DMatrix, DVector, Point3, Vector3};
 
-use super::surface::{ScanSurface, SurfacePoint};
+use super::surface::{EdgeCurve, ScanSurface, SurfacePoint};
 
 /// At most this many tangent-plane steps; sliding usually converges (`CONVERGED_MM`) in
 /// 15–20.
@@ -41,8 +41,11 @@ const CONVERGED_MM: f64 = 0.01;
 /// rows of the reference's bending-energy matrix that the sliding needs.
 #[derive(Debug, Clone)]
 pub struct Semilandmarks {
-    /// Generic vertex indices of the semilandmarks.
+    /// Generic vertex indices of the semilandmarks: those that slide on the surface,
+    /// then (from `edge_start` on) those that slide along the scan's lower edge.
     pub vertices: Vec<u32>,
+    /// Index in `vertices` of the first edge semilandmark.
+    pub edge_start: usize,
     /// Number of fixed landmarks that precede the semilandmarks in the configuration.
     fixed: usize,
     /// The semilandmark rows (S × (fixed + S)) of the bending-energy matrix B: minus the
@@ -55,8 +58,21 @@ impl Semilandmarks {
     /// Picks `count` semilandmarks among `candidates` (generic vertex indices) by farthest
     /// point sampling from the fixed landmarks, so they spread evenly over the cap, and
     /// precomputes the bending energy of the reference configuration.
-    pub fn new(fixed: &[Point3<f64>], positions: &[Point3<f64>], candidates: &[u32], count: usize) -> Result<Self> {
-        let vertices = farthest_points(positions, candidates, fixed, count);
+    ///
+    /// `edge` are the generic vertices of the neck border: curve semilandmarks that slide
+    /// along the scan's lower edge (Gunz et al. 2005 slide curve semilandmarks along the
+    /// curve's tangent as surface ones slide in the tangent plane).
+    pub fn new(
+        fixed: &[Point3<f64>],
+        positions: &[Point3<f64>],
+        candidates: &[u32],
+        count: usize,
+        edge: &[u32],
+    ) -> Result<Self> {
+        let candidates: Vec<u32> = candidates.iter().copied().filter(|v| !edge.contains(v)).collect();
+        let mut vertices = farthest_points(positions, &candidates, fixed, count);
+        let edge_start = vertices.len();
+        vertices.extend(edge);
         let mut reference = fixed.to_vec();
         reference.extend(vertices.iter().map(|&v| positions[v as usize]));
         let n = reference.len();
@@ -78,7 +94,7 @@ impl Semilandmarks {
         // U(r) = r is conditionally negative definite, so the block is negative
         // semidefinite; its negation is the (positive) bending energy.
         let bending_rows = -inverse.view((fixed.len(), 0), (vertices.len(), n)).into_owned();
-        Ok(Semilandmarks { vertices, fixed: fixed.len(), bending_rows })
+        Ok(Semilandmarks { vertices, edge_start, fixed: fixed.len(), bending_rows })
     }
 
     /// The part of the bending energy Σ_d yᵈᵀ B yᵈ that depends on the semilandmarks:
@@ -98,34 +114,33 @@ impl Semilandmarks {
             .sum()
     }
 
-    /// Slides the semilandmarks over `surface` from `start` (one per semilandmark: a scan
-    /// point, or `None` where the scan has a hole) towards the least bending of the
-    /// deformation that takes the reference onto `fixed_targets` and the semilandmarks.
-    /// A semilandmark over a hole has no surface to keep to, so it moves freely in 3-D
-    /// from `fallback` (which makes it follow the others instead of pinning them). Returns
-    /// the semilandmark targets.
+    /// Slides the semilandmarks from `start` (one per semilandmark) towards the least
+    /// bending of the deformation that takes the reference onto `fixed_targets` and the
+    /// semilandmarks: on `surface` in its tangent planes, along `edge` in its direction,
+    /// or, over a hole, freely in 3-D (so that it follows the others instead of pinning
+    /// them). Returns where each semilandmark ends.
     pub fn slide(
         &self,
         fixed_targets: &[Point3<f64>],
-        start: &[Option<SurfacePoint>],
-        fallback: &[Point3<f64>],
+        start: &[Slide],
         surface: &ScanSurface,
-    ) -> Vec<Point3<f64>> {
+        edge: Option<&EdgeCurve>,
+    ) -> Vec<Slide> {
         let s = self.vertices.len();
         assert_eq!(fixed_targets.len(), self.fixed, "one target per fixed landmark");
-        assert!(start.len() == s && fallback.len() == s, "one start per semilandmark");
-        let mut on_surface: Vec<Option<SurfacePoint>> = start.to_vec();
-        let mut position: Vec<Point3<f64>> =
-            (0..s).map(|k| on_surface[k].map_or(fallback[k], |p| p.position)).collect();
+        assert_eq!(start.len(), s, "one start per semilandmark");
+        let mut state: Vec<Slide> = start.to_vec();
         for _ in 0..SLIDING_STEPS {
+            let position: Vec<Point3<f64>> = state.iter().map(Slide::position).collect();
             let mut config: Vec<Vector3<f64>> = fixed_targets.iter().map(|p| p.coords).collect();
             config.extend(position.iter().map(|p| p.coords));
-            // Directions each semilandmark may move in: its tangent plane, or anywhere.
-            let directions: Vec<Vec<Vector3<f64>>> = on_surface
+            // Directions each semilandmark may move in.
+            let directions: Vec<Vec<Vector3<f64>>> = state
                 .iter()
-                .map(|p| match p {
-                    Some(p) => tangent_basis(&surface.smooth_normal(p)).to_vec(),
-                    None => vec![Vector3::x(), Vector3::y(), Vector3::z()],
+                .map(|p| match (p, edge) {
+                    (Slide::Surface(p), _) => tangent_basis(&surface.smooth_normal(p)).to_vec(),
+                    (Slide::Edge(p), Some(edge)) => vec![edge.tangent(p)],
+                    _ => vec![Vector3::x(), Vector3::y(), Vector3::z()],
                 })
                 .collect();
             let offsets: Vec<usize> = directions
@@ -163,40 +178,61 @@ impl Semilandmarks {
             let mut scale = 1.0;
             let mut accepted = None;
             for _ in 0..8 {
-                let mut trial_surface = on_surface.clone();
-                let mut trial = position.clone();
-                for k in 0..s {
-                    let step = directions[k]
-                        .iter()
-                        .enumerate()
-                        .fold(Vector3::zeros(), |acc, (p, d)| acc + d * (scale * u[offsets[k] + p]));
-                    let moved = position[k] + step;
-                    match on_surface[k] {
-                        None => trial[k] = moved,
-                        Some(_) => {
-                            let landed = surface.closest(&moved);
-                            if !landed.on_border && (landed.position - moved).norm() <= MAX_STEP_MM {
-                                trial_surface[k] = Some(landed);
-                                trial[k] = landed.position;
+                let trial: Vec<Slide> = (0..s)
+                    .map(|k| {
+                        let step = directions[k]
+                            .iter()
+                            .enumerate()
+                            .fold(Vector3::zeros(), |acc, (p, d)| acc + d * (scale * u[offsets[k] + p]));
+                        let moved = position[k] + step;
+                        let landed = match (state[k], edge) {
+                            (Slide::Free(_), _) => Some(Slide::Free(moved)),
+                            (Slide::Surface(_), _) => {
+                                Some(surface.closest(&moved)).filter(|q| !q.on_border).map(Slide::Surface)
                             }
-                        }
-                    }
-                }
-                if self.energy(fixed_targets, &trial) < before {
-                    accepted = Some((trial_surface, trial));
+                            (Slide::Edge(_), Some(edge)) => Some(Slide::Edge(edge.closest(&moved))),
+                            (Slide::Edge(_), None) => Some(Slide::Free(moved)),
+                        };
+                        // A landing far from the move means the tangent was a poor guide
+                        // there (a fold, an ear): stay.
+                        landed.filter(|l| (l.position() - moved).norm() <= MAX_STEP_MM).unwrap_or(state[k])
+                    })
+                    .collect();
+                let trial_positions: Vec<Point3<f64>> = trial.iter().map(Slide::position).collect();
+                if self.energy(fixed_targets, &trial_positions) < before {
+                    accepted = Some((trial, trial_positions));
                     break;
                 }
                 scale *= 0.5;
             }
-            let Some((next_surface, next)) = accepted else { break };
-            let moved = next.iter().zip(&position).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
-            on_surface = next_surface;
-            position = next;
+            let Some((next, next_positions)) = accepted else { break };
+            let moved = next_positions.iter().zip(&position).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+            state = next;
             if moved < CONVERGED_MM {
                 break;
             }
         }
-        position
+        state
+    }
+}
+
+/// Where a semilandmark is and what it slides on.
+#[derive(Debug, Clone, Copy)]
+pub enum Slide {
+    /// On the scan surface, in its tangent plane.
+    Surface(SurfacePoint),
+    /// On the scan's lower edge, along it.
+    Edge(Point3<f64>),
+    /// Over a hole in the scan: free in 3-D.
+    Free(Point3<f64>),
+}
+
+impl Slide {
+    pub fn position(&self) -> Point3<f64> {
+        match self {
+            Slide::Surface(p) => p.position,
+            Slide::Edge(p) | Slide::Free(p) => *p,
+        }
     }
 }
 
@@ -277,19 +313,74 @@ mod tests {
         let fixed: Vec<Point3<f64>> = front.iter().step_by(7).map(|&v| reference.positions[v as usize]).collect();
         let back: Vec<u32> =
             (0..reference.vertex_count() as u32).filter(|&v| reference.positions[v as usize].z < -30.0).collect();
-        let semis = Semilandmarks::new(&fixed, &reference.positions, &back, 40).unwrap();
+        let semis = Semilandmarks::new(&fixed, &reference.positions, &back, 40, &[]).unwrap();
         let truth: Vec<Point3<f64>> =
             semis.vertices.iter().map(|&v| stretch(&reference.positions[v as usize])).collect();
         // Start each one displaced along the surface by several mm.
-        let start: Vec<Option<SurfacePoint>> =
-            truth.iter().map(|p| Some(surface.closest(&(p + Vector3::new(6.0, -5.0, 0.0))))).collect();
+        let start: Vec<Slide> =
+            truth.iter().map(|p| Slide::Surface(surface.closest(&(p + Vector3::new(6.0, -5.0, 0.0))))).collect();
         let start_error: f64 =
-            start.iter().zip(&truth).map(|(s, t)| (s.unwrap().position - t).norm()).sum::<f64>() / truth.len() as f64;
+            start.iter().zip(&truth).map(|(s, t)| (s.position() - t).norm()).sum::<f64>() / truth.len() as f64;
         let fixed_targets: Vec<Point3<f64>> = fixed.iter().map(stretch).collect();
-        let slid = semis.slide(&fixed_targets, &start, &truth, &surface);
-        let error: f64 = slid.iter().zip(&truth).map(|(s, t)| (s - t).norm()).sum::<f64>() / truth.len() as f64;
+        let slid = semis.slide(&fixed_targets, &start, &surface, None);
+        let error: f64 =
+            slid.iter().zip(&truth).map(|(s, t)| (s.position() - t).norm()).sum::<f64>() / truth.len() as f64;
         assert!(start_error > 4.0, "the start is off by {start_error} mm");
         assert!(error < 0.1 * start_error, "slid to {error} mm from {start_error} mm");
+    }
+
+    /// The same on a sphere open at the bottom: semilandmarks on its rim, started a few
+    /// millimetres round the scan's lower edge, slide back along it to the stretched rim.
+    #[test]
+    fn edge_semilandmarks_slide_along_the_lower_edge_to_an_affine_correspondence() {
+        let mut reference = sphere(100.0, 40, 80);
+        reference.triangles.retain(|t| t.iter().all(|&v| reference.positions[v as usize].y > -75.0));
+        let stretch = |p: &Point3<f64>| Point3::new(1.12 * p.x, 0.93 * p.y + 4.0, 1.05 * p.z - 0.1 * p.y);
+        let mut target = reference.clone();
+        target.positions = reference.positions.iter().map(stretch).collect();
+        let surface = ScanSurface::new(&target).unwrap();
+        let edge = surface.lower_edge().unwrap();
+        let mut rim: Vec<u32> = crate::mesh::boundary_edges(&reference.triangles).into_iter().flatten().collect();
+        rim.sort_unstable();
+        rim.dedup();
+        assert_eq!(rim.len(), 80);
+        let rim: Vec<u32> = rim.into_iter().step_by(4).collect();
+        let at = |v: &u32| reference.positions[*v as usize];
+        let fixed: Vec<Point3<f64>> = (0..reference.vertex_count() as u32)
+            .map(|v| at(&v))
+            .filter(|p| p.z > 40.0 && p.y > -60.0)
+            .step_by(7)
+            .collect();
+        let back: Vec<u32> = (0..reference.vertex_count() as u32)
+            .filter(|v| at(v).z < -30.0 && at(v).y > -60.0 && reference.triangles.iter().any(|t| t.contains(v)))
+            .collect();
+        let semis = Semilandmarks::new(&fixed, &reference.positions, &back, 30, &rim).unwrap();
+        assert_eq!(semis.vertices.len() - semis.edge_start, rim.len());
+        let truth: Vec<Point3<f64>> = semis.vertices.iter().map(|v| stretch(&at(v))).collect();
+        // Each rim point starts 8° round the vertical axis from its true place.
+        let turn = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), 8f64.to_radians());
+        let start: Vec<Slide> = truth
+            .iter()
+            .enumerate()
+            .map(|(k, p)| {
+                if k >= semis.edge_start {
+                    Slide::Edge(edge.closest(&(turn * p)))
+                } else {
+                    Slide::Surface(surface.closest(p))
+                }
+            })
+            .collect();
+        let rim_error = |slides: &[Slide]| {
+            let errors: Vec<f64> =
+                (semis.edge_start..truth.len()).map(|k| (slides[k].position() - truth[k]).norm()).collect();
+            errors.iter().sum::<f64>() / errors.len() as f64
+        };
+        let fixed_targets: Vec<Point3<f64>> = fixed.iter().map(stretch).collect();
+        let slid = semis.slide(&fixed_targets, &start, &surface, Some(&edge));
+        assert!(slid[semis.edge_start..].iter().all(|s| matches!(s, Slide::Edge(_))), "rim points stay on the edge");
+        let (before, after) = (rim_error(&start), rim_error(&slid));
+        assert!(before > 8.0, "the start is off by {before} mm");
+        assert!(after < 0.15 * before, "slid to {after} mm from {before} mm");
     }
 
     #[test]

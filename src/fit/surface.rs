@@ -2,7 +2,7 @@
 //! with the scan's texture coordinates and its hole borders, so that the fit can tell a
 //! real surface point from the edge of a hole.
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 
 use anyhow::{bail, Result};
 use nalgebra::{Point3, Vector3};
@@ -120,6 +120,38 @@ impl ScanSurface {
         Some(self.point(position, triangle, barycentric, None))
     }
 
+    /// The scan's lower edge: the connected part of its border that reaches lowest (the
+    /// neck cut, in the standard posture), or `None` for a scan without a border.
+    pub fn lower_edge(&self) -> Option<EdgeCurve> {
+        let positions = self.bvh.vertices();
+        let mut parent: HashMap<u32, u32> = self.border_vertices.iter().map(|&v| (v, v)).collect();
+        fn root(parent: &mut HashMap<u32, u32>, mut v: u32) -> u32 {
+            while parent[&v] != v {
+                let up = parent[&parent[&v]];
+                parent.insert(v, up);
+                v = up;
+            }
+            v
+        }
+        for &(a, b) in &self.border_edges {
+            let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+            parent.insert(ra.max(rb), ra.min(rb));
+        }
+        let lowest = *self
+            .border_vertices
+            .iter()
+            .min_by(|&&a, &&b| positions[a as usize].y.total_cmp(&positions[b as usize].y).then(a.cmp(&b)))?;
+        let component = root(&mut parent, lowest);
+        let mut segments: Vec<[Point3<f64>; 2]> = self
+            .border_edges
+            .iter()
+            .filter(|&&(a, _)| root(&mut parent, a) == component)
+            .map(|&(a, b)| [positions[a as usize], positions[b as usize]])
+            .collect();
+        segments.sort_by(|x, y| x[0].coords.as_slice().partial_cmp(y[0].coords.as_slice()).expect("finite scan"));
+        Some(EdgeCurve { segments })
+    }
+
     /// The normal interpolated from the vertex normals at a surface point. Unlike the
     /// triangle's own normal it varies continuously over the surface, so a point that
     /// lands on an edge gets the same tangent plane whichever triangle reports it.
@@ -149,6 +181,72 @@ impl ScanSurface {
             v += c[1] as f64 * w;
         }
         Some([u.rem_euclid(1.0), v])
+    }
+}
+
+/// A border of the scan as a set of segments: a grid scan's border is a staircase of
+/// row and column steps, so its direction is taken over several millimetres, not from
+/// one segment.
+pub struct EdgeCurve {
+    segments: Vec<[Point3<f64>; 2]>,
+}
+
+/// The edge's direction at a point is the principal axis of the segment midpoints
+/// within this distance (mm): several steps of the 1 mm × 1.7 mm scanner grid.
+const EDGE_TANGENT_RADIUS_MM: f64 = 6.0;
+
+impl EdgeCurve {
+    /// The point of the edge closest to `p`, with the staircase smoothed away: the
+    /// closest point of the segments, moved onto the edge's local line (`local_line`).
+    /// On the raw staircase a point sliding along the edge would jitter across it by
+    /// half a grid step, and the sliding's line search would stall on the jitter.
+    pub fn closest(&self, p: &Point3<f64>) -> Point3<f64> {
+        let q = self.closest_on_segments(p);
+        let (centre, axis) = self.local_line(&q);
+        centre + axis * (q - centre).dot(&axis)
+    }
+
+    /// The edge's unit direction near `p` (either sense).
+    pub fn tangent(&self, p: &Point3<f64>) -> Vector3<f64> {
+        self.local_line(p).1
+    }
+
+    fn closest_on_segments(&self, p: &Point3<f64>) -> Point3<f64> {
+        self.segments
+            .iter()
+            .map(|[a, b]| crate::mesh::closest_on_segment(p, a, b))
+            .min_by(|x, y| (x - p).norm_squared().total_cmp(&(y - p).norm_squared()))
+            .expect("an edge has segments")
+    }
+
+    /// The line through the edge near `p`: the centroid and principal axis of the
+    /// segment midpoints within `EDGE_TANGENT_RADIUS_MM` (the nearest segment, if
+    /// fewer than two are that near).
+    fn local_line(&self, p: &Point3<f64>) -> (Point3<f64>, Vector3<f64>) {
+        let near: Vec<Vector3<f64>> = self
+            .segments
+            .iter()
+            .map(|[a, b]| nalgebra::center(a, b).coords)
+            .filter(|m| (m - p.coords).norm() <= EDGE_TANGENT_RADIUS_MM)
+            .collect();
+        if near.len() < 2 {
+            let q = self.closest_on_segments(p);
+            let [a, b] = self
+                .segments
+                .iter()
+                .min_by(|x, y| {
+                    let d =
+                        |s: &[Point3<f64>; 2]| (crate::mesh::closest_on_segment(&q, &s[0], &s[1]) - q).norm_squared();
+                    d(x).total_cmp(&d(y))
+                })
+                .expect("an edge has segments");
+            return (q, (b - a).try_normalize(1e-12).unwrap_or(Vector3::x()));
+        }
+        let mean = near.iter().sum::<Vector3<f64>>() / near.len() as f64;
+        let scatter = near.iter().fold(nalgebra::Matrix3::zeros(), |acc, m| acc + (m - mean) * (m - mean).transpose());
+        let eigen = scatter.symmetric_eigen();
+        let axis = eigen.eigenvalues.iamax();
+        (Point3::from(mean), eigen.eigenvectors.column(axis).into_owned())
     }
 }
 
@@ -219,6 +317,62 @@ mod tests {
         let up = surface.along(&above, &-Vector3::z(), 20.0).unwrap();
         assert!((down.position - up.position).norm() < 1e-9);
         assert!(surface.along(&above, &Vector3::x(), 3.0).is_none());
+    }
+
+    /// A cylindrical grid scan (radius 80 mm, 1 mm rows, 2° columns) cut below a tilted
+    /// plane, so its lower edge is a staircase, with a hole higher up.
+    fn cut_cylinder() -> (Mesh, impl Fn(f64) -> f64) {
+        let cut = |x: f64| -50.0 + 0.2 * x;
+        let (rows, cols) = (140usize, 180usize);
+        let mut index = vec![u32::MAX; rows * cols];
+        let mut positions = Vec::new();
+        for i in 0..rows {
+            for j in 0..cols {
+                let theta = (j as f64 * 2.0).to_radians();
+                let p = Point3::new(80.0 * theta.sin(), 60.0 - i as f64, 80.0 * theta.cos());
+                let in_hole = (20..24).contains(&i) && (40..44).contains(&j);
+                if p.y >= cut(p.x) && !in_hole {
+                    index[i * cols + j] = positions.len() as u32;
+                    positions.push(p);
+                }
+            }
+        }
+        let mut triangles = Vec::new();
+        for i in 0..rows - 1 {
+            for j in 0..cols {
+                let k = |i: usize, j: usize| index[i * cols + j % cols];
+                let [a, b, c, d] = [k(i, j), k(i, j + 1), k(i + 1, j), k(i + 1, j + 1)];
+                if a != u32::MAX && c != u32::MAX && d != u32::MAX {
+                    triangles.push([a, c, d]);
+                }
+                if a != u32::MAX && d != u32::MAX && b != u32::MAX {
+                    triangles.push([a, d, b]);
+                }
+            }
+        }
+        (Mesh::new(positions, triangles), cut)
+    }
+
+    #[test]
+    fn the_lower_edge_is_the_cut_not_a_hole_and_runs_along_it() {
+        let (mesh, cut) = cut_cylinder();
+        let edge = ScanSurface::new(&mesh).unwrap().lower_edge().unwrap();
+        // Every segment lies on the staircase along the cut, none around the hole.
+        for [a, b] in &edge.segments {
+            for p in [a, b] {
+                assert!((p.y - cut(p.x)).abs() < 2.5, "{p} is not on the cut");
+            }
+        }
+        assert!(edge.segments.len() > 180, "the edge goes all round: {} segments", edge.segments.len());
+        for deg in [10.0f64, 95.0, 200.0, 300.0] {
+            let theta = deg.to_radians();
+            let on_cut = Point3::new(80.0 * theta.sin(), cut(80.0 * theta.sin()), 80.0 * theta.cos());
+            let q = edge.closest(&on_cut);
+            assert!((q - on_cut).norm() < 2.5, "closest {q} to {on_cut}");
+            let along = Vector3::new(theta.cos(), 0.2 * theta.cos(), -theta.sin()).normalize();
+            let angle = edge.tangent(&q).dot(&along).abs().min(1.0).acos().to_degrees();
+            assert!(angle < 10.0, "at {deg}°: the tangent is {angle:.1}° off the cut");
+        }
     }
 
     #[test]
