@@ -16,6 +16,9 @@ pub enum Kernel {
     Gaussian,
     /// φ(r) = r² ln r (Fig. 6 c), independent of ρ.
     ThinPlate,
+    /// φ(r) = r: the 3-D thin-plate spline (biharmonic), whose bending energy the
+    /// sliding semilandmarks minimize; independent of ρ.
+    Biharmonic,
 }
 
 impl Kernel {
@@ -23,6 +26,7 @@ impl Kernel {
         match self {
             Kernel::Multiquadric => (r * r + rho * rho).sqrt(),
             Kernel::Gaussian => (-(r * r) / (2.0 * rho * rho)).exp(),
+            Kernel::Biharmonic => r,
             Kernel::ThinPlate => {
                 if r <= 0.0 {
                     0.0

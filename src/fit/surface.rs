@@ -142,13 +142,13 @@ impl ScanSurface {
             .iter()
             .min_by(|&&a, &&b| positions[a as usize].y.total_cmp(&positions[b as usize].y).then(a.cmp(&b)))?;
         let component = root(&mut parent, lowest);
-        let mut segments: Vec<[Point3<f64>; 2]> = self
-            .border_edges
-            .iter()
-            .filter(|&&(a, _)| root(&mut parent, a) == component)
-            .map(|&(a, b)| [positions[a as usize], positions[b as usize]])
-            .collect();
-        segments.sort_by(|x, y| x[0].coords.as_slice().partial_cmp(y[0].coords.as_slice()).expect("finite scan"));
+        // In index order, so that every sum over them runs in the same order on every
+        // run (the sets' iteration order is random): the fit must be reproducible to
+        // the bit.
+        let mut edges: Vec<(u32, u32)> =
+            self.border_edges.iter().copied().filter(|&(a, _)| root(&mut parent, a) == component).collect();
+        edges.sort_unstable();
+        let segments = edges.into_iter().map(|(a, b)| [positions[a as usize], positions[b as usize]]).collect();
         Some(EdgeCurve { segments })
     }
 
@@ -192,8 +192,9 @@ pub struct EdgeCurve {
 }
 
 /// The edge's direction at a point is the principal axis of the segment midpoints
-/// within this distance (mm): several steps of the 1 mm × 1.7 mm scanner grid.
-const EDGE_TANGENT_RADIUS_MM: f64 = 6.0;
+/// around it, weighted over this distance (mm, a Gaussian's σ): a few steps of the
+/// 1 mm × 1.7 mm scanner grid.
+const EDGE_SMOOTHING_MM: f64 = 3.0;
 
 impl EdgeCurve {
     /// The point of the edge closest to `p`, with the staircase smoothed away: the
@@ -219,17 +220,24 @@ impl EdgeCurve {
             .expect("an edge has segments")
     }
 
-    /// The line through the edge near `p`: the centroid and principal axis of the
-    /// segment midpoints within `EDGE_TANGENT_RADIUS_MM` (the nearest segment, if
-    /// fewer than two are that near).
+    /// The line through the edge near `p`: the weighted centroid and principal axis of
+    /// the segment midpoints, each weighted by a Gaussian of its distance from `p`
+    /// (σ = `EDGE_SMOOTHING_MM`). Smooth weights make the line, and so `closest`, move
+    /// continuously with `p`; a hard radius made it jump as midpoints entered or left,
+    /// and the sliding's line search stopped on the jumps.
     fn local_line(&self, p: &Point3<f64>) -> (Point3<f64>, Vector3<f64>) {
-        let near: Vec<Vector3<f64>> = self
+        let reach2 = (3.0 * EDGE_SMOOTHING_MM).powi(2);
+        let near: Vec<(Vector3<f64>, f64)> = self
             .segments
             .iter()
             .map(|[a, b]| nalgebra::center(a, b).coords)
-            .filter(|m| (m - p.coords).norm() <= EDGE_TANGENT_RADIUS_MM)
+            .filter_map(|m| {
+                let d2 = (m - p.coords).norm_squared();
+                (d2 <= reach2).then(|| (m, (-d2 / (2.0 * EDGE_SMOOTHING_MM * EDGE_SMOOTHING_MM)).exp()))
+            })
             .collect();
-        if near.len() < 2 {
+        let total: f64 = near.iter().map(|(_, w)| w).sum();
+        if near.len() < 2 || total <= 1e-12 {
             let q = self.closest_on_segments(p);
             let [a, b] = self
                 .segments
@@ -242,8 +250,9 @@ impl EdgeCurve {
                 .expect("an edge has segments");
             return (q, (b - a).try_normalize(1e-12).unwrap_or(Vector3::x()));
         }
-        let mean = near.iter().sum::<Vector3<f64>>() / near.len() as f64;
-        let scatter = near.iter().fold(nalgebra::Matrix3::zeros(), |acc, m| acc + (m - mean) * (m - mean).transpose());
+        let mean = near.iter().fold(Vector3::zeros(), |acc, (m, w)| acc + m * *w) / total;
+        let scatter =
+            near.iter().fold(nalgebra::Matrix3::zeros(), |acc, (m, w)| acc + (m - mean) * (m - mean).transpose() * *w);
         let eigen = scatter.symmetric_eigen();
         let axis = eigen.eigenvalues.iamax();
         (Point3::from(mean), eigen.eigenvectors.column(axis).into_owned())
