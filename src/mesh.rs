@@ -434,6 +434,14 @@ pub fn closest_on_segment(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> 
     a + ab * t
 }
 
+/// The vertices on a border edge, in index order.
+pub fn boundary_vertices(triangles: &[[u32; 3]]) -> Vec<u32> {
+    let mut vertices: Vec<u32> = boundary_edges(triangles).into_iter().flatten().collect();
+    vertices.sort_unstable();
+    vertices.dedup();
+    vertices
+}
+
 pub fn boundary_edges(triangles: &[[u32; 3]]) -> Vec<[u32; 2]> {
     let mut count: std::collections::HashMap<(u32, u32), (usize, [u32; 2])> = std::collections::HashMap::new();
     for t in triangles {

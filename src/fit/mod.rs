@@ -225,15 +225,8 @@ impl Fitter {
         let semilandmarks = if params.semilandmarks > 0 {
             let fixed = generic.feature_positions(&generic.mesh.positions);
             let positions = &generic.mesh.positions;
-            let edge: Vec<u32> = if params.neck_edge {
-                let mut border: Vec<u32> =
-                    crate::mesh::boundary_edges(&generic.mesh.triangles).into_iter().flatten().collect();
-                border.sort_unstable();
-                border.dedup();
-                border
-            } else {
-                Vec::new()
-            };
+            let edge =
+                if params.neck_edge { crate::mesh::boundary_vertices(&generic.mesh.triangles) } else { Vec::new() };
             let candidates: Vec<u32> = (0..positions.len() as u32)
                 .filter(|&v| generic.regions[v as usize] == Region::Rest)
                 .filter(|&v| fixed.iter().all(|f| (f - positions[v as usize]).norm() > SEMILANDMARK_CLEARANCE_MM))

@@ -340,9 +340,7 @@ mod tests {
         target.positions = reference.positions.iter().map(stretch).collect();
         let surface = ScanSurface::new(&target).unwrap();
         let edge = surface.lower_edge().unwrap();
-        let mut rim: Vec<u32> = crate::mesh::boundary_edges(&reference.triangles).into_iter().flatten().collect();
-        rim.sort_unstable();
-        rim.dedup();
+        let rim = crate::mesh::boundary_vertices(&reference.triangles);
         assert_eq!(rim.len(), 80);
         let rim: Vec<u32> = rim.into_iter().step_by(4).collect();
         let at = |v: &u32| reference.positions[*v as usize];
