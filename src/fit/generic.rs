@@ -969,7 +969,7 @@ fn resample_loop(points: &[Point3<f64>], spacing: f64) -> Vec<Point3<f64>> {
 /// cut the scans share). The wrap's rim is the last radial cell above the opening,
 /// 3–4 mm above the cut; on the cut, the generic ends where every scan ends, and its
 /// border vertices have homes on every scan's lower edge, which the fit can then use
-/// (`fit::neck_edge`).
+/// (`FitParams::neck_edge`).
 fn on_neck_cut(dense: &Mesh, rim_pins: &[Point3<f64>], menton: Point3<f64>) -> Result<Vec<Point3<f64>>> {
     let below_chin = |v: u32| dense.positions[v as usize].y < menton.y;
     let cut: Vec<[Point3<f64>; 2]> = crate::mesh::boundary_edges(&dense.triangles)
