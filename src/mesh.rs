@@ -426,7 +426,6 @@ impl Hierarchy {
     }
 }
 
-/// The edges used by only one triangle, as (from, to) in triangle order.
 /// The point of segment a–b closest to `p`.
 pub fn closest_on_segment(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> Point3<f64> {
     let ab = b - a;
@@ -442,6 +441,7 @@ pub fn boundary_vertices(triangles: &[[u32; 3]]) -> Vec<u32> {
     vertices
 }
 
+/// The edges used by only one triangle, as (from, to) in triangle order.
 pub fn boundary_edges(triangles: &[[u32; 3]]) -> Vec<[u32; 2]> {
     let mut count: std::collections::HashMap<(u32, u32), (usize, [u32; 2])> = std::collections::HashMap::new();
     for t in triangles {

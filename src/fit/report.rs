@@ -109,14 +109,12 @@ pub fn evaluate(fitter: &Fitter, fit: &Fit, subject_dir: &Path, truth_map: Optio
     let fitted_points = fitter.generic.feature_positions(&fit.base);
     let feature_errors: Vec<f64> =
         fitted_points.iter().zip(&true_landmarks).map(|(p, t)| (p - fit.pose * t).norm()).collect();
-    let warp_only = [Kernel::Multiquadric, Kernel::Gaussian, Kernel::ThinPlate]
+    // Every kernel on the fit's last warp correspondences, recomputed: `fit.warped` may
+    // come from another kernel (the second warp's `slide_kernel`).
+    let warp_only = [Kernel::Multiquadric, Kernel::Gaussian, Kernel::ThinPlate, Kernel::Biharmonic]
         .into_iter()
         .map(|kernel| {
-            let warped = if kernel == fitter.params.kernel {
-                fit.warped.clone()
-            } else {
-                global_warp(kernel, &fit.warp_centres, &fit.warp_targets, &fitter.generic.mesh.positions)?
-            };
+            let warped = global_warp(kernel, &fit.warp_centres, &fit.warp_targets, &fitter.generic.mesh.positions)?;
             Ok((
                 kernel,
                 StageFigures {

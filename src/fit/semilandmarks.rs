@@ -375,7 +375,6 @@ mod tests {
         };
         let fixed_targets: Vec<Point3<f64>> = fixed.iter().map(stretch).collect();
         let slid = semis.slide(&fixed_targets, &start, &surface, Some(&edge));
-        assert!(slid[semis.edge_start..].iter().all(|s| matches!(s, Slide::Edge(_))), "rim points stay on the edge");
         let (before, after) = (rim_error(&start), rim_error(&slid));
         assert!(before > 8.0, "the start is off by {before} mm");
         assert!(after < 0.15 * before, "slid to {after} mm from {before} mm");

@@ -121,9 +121,10 @@ pub fn build_shape_model(
     Ok(ShapeModel { mean, features, measurements })
 }
 
-/// Gauss–Newton is not run at request time: the runtime correction is one linear step
-/// on [`FeatureShape::jacobian`] (see `model.rs`). The weight of the PCA prior against
-/// the measurement residuals (per mm² or degree²) is shared by both. At 0.5 the
+/// The weight of the PCA prior against the measurement residuals (per mm² or degree²)
+/// in the request-time correction step (`Model::correct`, on [`FeatureShape::jacobian`]).
+/// It is not in the bundle, so changing it changes responses for the same bundle: the
+/// crate version, which the response cache key and ETag hash, must change with it. At 0.5 the
 /// eye-fissure inclination (a range of 12°, so 5 % is 0.6°) missed by 6.5 % at P90 on
 /// the session-5 fits; 0.25 brings every measurement within 4.3 %, at the cost of a
 /// larger cross-validation error with the correction step (docs/validation.md).
