@@ -146,7 +146,8 @@ pub struct FitParams {
     pub cranial_anchors: bool,
     /// Semilandmarks on the cap and neck, slid to the least bending (see
     /// `semilandmarks`) from where the first warp puts them, then warped on in place of
-    /// the anchors; 0 keeps the first warp.
+    /// the anchors; 0 keeps the first warp. The count is of the surface semilandmarks;
+    /// the neck border's (`neck_edge`) come on top.
     pub semilandmarks: usize,
     /// The kernel of that second warp. The biharmonic one is the spline whose bending
     /// energy the sliding minimized, so between the semilandmarks the warp follows the
@@ -156,7 +157,8 @@ pub struct FitParams {
     /// The generic's neck border slides along the scan's lower edge as curve
     /// semilandmarks (see `Semilandmarks::new`) and stays on it. Right for scans cut
     /// where the generic is cut (true of the population); off, the border follows its
-    /// neighbours, and a nearly cylindrical neck lets the fit slide up or down it.
+    /// neighbours, and a nearly cylindrical neck lets the fit slide up or down it. It
+    /// is part of the sliding, so with `semilandmarks` 0 it does nothing.
     pub neck_edge: bool,
 }
 

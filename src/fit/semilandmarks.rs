@@ -15,7 +15,8 @@
 //! interpolated vertex normals: with the triangles' own normals, a point landing on an
 //! edge would take either plane, and a rigidly moved copy of a scan fitted millimetres
 //! apart. A semilandmark over a hole in the scan has no surface to keep to and moves
-//! freely.
+//! freely. The generic's neck border is a set of curve semilandmarks: they move along
+//! the scan's lower edge (`EdgeCurve`) in the same solve, one direction each.
 //!
 //! An affine change of the whole head (wider, deeper, longer) costs no bending energy, so
 //! it is recovered exactly wherever the surface allows; the radial anchors the warp used
