@@ -12,7 +12,9 @@
 # - the server: $FACESYNTH_BIN (default target/release/facesynth, built when missing);
 # - the bundle: FACESYNTH_TEST_BUNDLE=FILE, else .cache/bundles/small.facesynth (24 subjects,
 #   seed 5, built once: ~15 s);
-# - reports (JUnit XML, NDJSON events) and the server log go to .cache/schemathesis/;
+# - the JUnit XML report and the server log go to .cache/schemathesis/, replacing the last
+#   run's (no NDJSON event log: it records every response body, and one 150 s run wrote
+#   3.8 GB of .glb);
 # - exit status: schemathesis's (0 = every check passed), 2 on a setup error.
 #
 # Checks: all of schemathesis's, less `ignored_auth` (the operations declare `security`
@@ -114,12 +116,13 @@ TOML
 rc=0
 # run from .cache/schemathesis: schemathesis keeps its replay cache (.schemathesis/) in the
 # current folder
+rm -rf "$WORK/report"
 cd "$WORK"
 "$VENV/bin/schemathesis" --config-file "$WORK/schemathesis.toml" run "$ROOT/openapi.yaml" --url "$URL" \
     --checks all --exclude-checks ignored_auth \
     --max-examples "$MAX_EXAMPLES" --max-time "$MAX_TIME" --seed "$SEED" --workers 1 \
     --request-timeout 30 --generation-database none --no-color \
-    --report junit,ndjson --report-dir "$WORK/report" || rc=$?
+    --report junit --report-dir "$WORK/report" || rc=$?
 
 # Whatever schemathesis says, the server must still be up and must not have logged a 5xx.
 if ! kill -0 "$SERVER" 2>/dev/null; then
