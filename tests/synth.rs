@@ -361,3 +361,47 @@ fn the_bundle_is_deterministic_and_damage_is_refused() {
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("24") && text.contains("nose") && text.contains("preset"), "{text}");
 }
+
+/// Requests that ask for the same face in different words (explicit defaults, a list in
+/// another order) give the same face, and record the same canonical request in the
+/// provenance, so the .glb and its ETag are the same too.
+#[test]
+fn requests_for_the_same_face_in_other_words_give_the_same_face_and_provenance() {
+    let model = model();
+    let synthesized = |body: serde_json::Value| model.synthesize(&request(body)).unwrap();
+    let same = |a: serde_json::Value, b: serde_json::Value| {
+        let (fa, fb) = (synthesized(a.clone()), synthesized(b.clone()));
+        assert_eq!(fa.positions, fb.positions, "{a} and {b}: the meshes differ");
+        assert_eq!(fa.texture, fb.texture, "{a} and {b}: the textures differ");
+        assert_eq!(fa.provenance, fb.provenance, "{a} and {b}: the provenance differs");
+    };
+    let nose = json!({"measurements": {"nose_width": 38.0}});
+    same(
+        json!({"features": {"nose": nose}}),
+        json!({"features": {"nose": {"measurements": {"nose_width": 38}, "caricature": 1}, "eyes": {}}}),
+    );
+    same(json!({}), json!({"random": {"seed": 3, "features": []}}));
+    same(
+        json!({"random": {"seed": 3}}),
+        json!({"random": {"seed": 3, "features": ["nose", "chin", "eyes", "mouth", "chin"]}}),
+    );
+    same(
+        json!({"random": {"seed": 3, "features": ["nose", "eyes"]}}),
+        json!({"random": {"seed": 3, "features": ["eyes", "nose", "nose"]}}),
+    );
+    // …and a different face is a different face.
+    assert_ne!(
+        synthesized(json!({"random": {"seed": 3, "features": ["nose"]}})).positions,
+        synthesized(json!({"random": {"seed": 3}})).positions
+    );
+
+    let transfer = |items: serde_json::Value| {
+        model.transfer(&serde_json::from_value::<TransferRequest>(json!({"features": items})).unwrap()).unwrap()
+    };
+    let nose_from = json!({"feature": "nose", "from": {"example": "S003"}});
+    let eyes_from = json!({"feature": "eyes", "from": {"example": "S007"}, "mode": "exact"});
+    let (a, b) = (transfer(json!([nose_from, eyes_from])), transfer(json!([eyes_from, nose_from])));
+    assert_eq!(a.positions, b.positions);
+    assert_eq!(a.texture, b.texture);
+    assert_eq!(a.provenance, b.provenance);
+}

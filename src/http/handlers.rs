@@ -98,14 +98,14 @@ pub async fn synthesize(
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
 ) -> Response {
-    let (request, canonical): (SynthesizeRequest, _) = match read_json(&headers, body) {
+    let (request, _): (SynthesizeRequest, _) = match read_json(&headers, body) {
         Ok(r) => r,
         Err(p) => return p.into_response(),
     };
     if let Err(p) = check_output(&request.output, "/output") {
         return p.into_response();
     }
-    produce(state, &headers, serde_json::json!({ "synthesize": canonical }), Job::Synthesize(request)).await
+    produce(state, &headers, request.canonical(), Job::Synthesize(request)).await
 }
 
 pub async fn transfer(
@@ -113,14 +113,14 @@ pub async fn transfer(
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
 ) -> Response {
-    let (request, canonical): (TransferRequest, _) = match read_json(&headers, body) {
+    let (request, _): (TransferRequest, _) = match read_json(&headers, body) {
         Ok(r) => r,
         Err(p) => return p.into_response(),
     };
     if let Err(p) = check_output(&request.output, "/output") {
         return p.into_response();
     }
-    produce(state, &headers, serde_json::json!({ "transfer": canonical }), Job::Transfer(request)).await
+    produce(state, &headers, request.canonical(), Job::Transfer(request)).await
 }
 
 /// ETag check, concurrency slot, the job on the pool, the .glb response. `tagged` is the

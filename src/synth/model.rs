@@ -33,8 +33,8 @@ use crate::rbf::{Kernel, Rbf};
 use crate::stats::Gaussian;
 use crate::synth::build::PRIOR_WEIGHT;
 use crate::synth::request::{
-    pointer_token, FaceRequest, FeatureRequest, OutputOptions, RequestError, SynthesizeRequest, TransferMode,
-    TransferRequest, AVERAGE,
+    feature_index, pointer_token, FaceRequest, FeatureRequest, OutputOptions, RequestError, SynthesizeRequest,
+    TransferMode, TransferRequest, AVERAGE,
 };
 use crate::texture::{HEIGHT, WIDTH};
 
@@ -207,10 +207,6 @@ thread_local! {
 
 /// Gauss–Newton rounds of the correction step.
 pub const CORRECTION_ROUNDS: usize = 3;
-
-fn feature_index(id: &str) -> Option<usize> {
-    Region::FEATURES.iter().position(|r| r.name() == id)
-}
 
 fn feature_list() -> String {
     Region::FEATURES.iter().map(|r| r.name()).collect::<Vec<_>>().join(", ")
@@ -663,8 +659,7 @@ impl Model {
     }
 
     pub fn synthesize(&self, request: &SynthesizeRequest) -> Result<Face, RequestError> {
-        let canonical = serde_json::to_value(request).expect("requests serialize");
-        self.synthesize_face(&request.face(), &request.output, "", json!({"synthesize": canonical}))
+        self.synthesize_face(&request.face(), &request.output, "", request.canonical())
     }
 
     pub fn transfer(&self, request: &TransferRequest) -> Result<Face, RequestError> {
@@ -751,9 +746,8 @@ impl Model {
             plan.resolved["from"] = serde_json::to_value(&item.from).expect("serializes");
         }
         check_level(&request.output)?;
-        let canonical = serde_json::to_value(request).expect("requests serialize");
         let resolve_time = started.elapsed().as_secs_f64();
-        self.execute(base, plans, &request.output, json!({"transfer": canonical}), resolve_time)
+        self.execute(base, plans, &request.output, request.canonical(), resolve_time)
     }
 
     /// Synthesizes a face request (a synthesize request's body without `output`).

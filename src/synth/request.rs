@@ -7,6 +7,9 @@
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
+use serde_json::{json, Value};
+
+use crate::fit::generic::Region;
 
 /// The id of the average head as a base.
 pub const AVERAGE: &str = "average";
@@ -60,6 +63,17 @@ impl SynthesizeRequest {
     pub fn face(&self) -> FaceRequest {
         FaceRequest { base: self.base.clone(), features: self.features.clone(), random: self.random.clone() }
     }
+
+    /// The canonical request, tagged with its kind (`{"synthesize": …}`): what the
+    /// ETag is computed from and what the provenance records. Requests that ask for the
+    /// same face have the same canonical form (see [`FaceRequest::normalized`]), so a
+    /// cache or a case file holds one face under one identity.
+    pub fn canonical(&self) -> Value {
+        let face = self.face().normalized();
+        let request =
+            SynthesizeRequest { base: face.base, features: face.features, random: face.random, output: self.output };
+        json!({ "synthesize": request })
+    }
 }
 
 /// A face: a base and per-feature controls; the part of a synthesize request that a
@@ -81,6 +95,54 @@ impl Default for FaceRequest {
     fn default() -> Self {
         FaceRequest { base: average(), features: BTreeMap::new(), random: None }
     }
+}
+
+impl FaceRequest {
+    /// The same face with every control that changes nothing left out: a caricature
+    /// factor of 1, a feature entry with no controls, a `random.features` list in
+    /// another order or with repeats (it is a set: sorted into the features' order, and
+    /// left out when it names all four, its default), and a `random` that names no
+    /// feature. Only what is valid is rewritten (unknown feature ids stay as they
+    /// are), so a request is valid exactly when its normal form is, and an invalid
+    /// request never shares an ETag with a valid one.
+    pub fn normalized(&self) -> FaceRequest {
+        let mut features = self.features.clone();
+        for feature in features.values_mut() {
+            if feature.caricature == Some(1.0) {
+                feature.caricature = None;
+            }
+        }
+        features.retain(|id, feature| feature_index(id).is_none() || *feature != FeatureRequest::default());
+        let random = match &self.random {
+            Some(RandomRequest { seed, features: Some(list) }) => {
+                let indices: Option<Vec<usize>> = list.iter().map(|id| feature_index(id)).collect();
+                match indices {
+                    Some(mut indices) => {
+                        indices.sort_unstable();
+                        indices.dedup();
+                        match indices.len() {
+                            0 => None,
+                            n if n == Region::FEATURES.len() => Some(RandomRequest { seed: *seed, features: None }),
+                            _ => Some(RandomRequest {
+                                seed: *seed,
+                                features: Some(
+                                    indices.iter().map(|&i| Region::FEATURES[i].name().to_string()).collect(),
+                                ),
+                            }),
+                        }
+                    }
+                    None => self.random.clone(),
+                }
+            }
+            other => other.clone(),
+        };
+        FaceRequest { base: self.base.clone(), features, random }
+    }
+}
+
+/// The index of a feature id (`eyes`, `nose`, `mouth`, `chin`) in [`Region::FEATURES`].
+pub(crate) fn feature_index(id: &str) -> Option<usize> {
+    Region::FEATURES.iter().position(|r| r.name() == id)
 }
 
 /// One feature's controls; every member optional.
@@ -168,6 +230,25 @@ pub struct TransferRequest {
     pub features: Vec<TransferItem>,
     #[serde(default)]
     pub output: OutputOptions,
+}
+
+impl TransferRequest {
+    /// The canonical request, tagged with its kind (`{"transfer": …}`); see
+    /// [`SynthesizeRequest::canonical`]. The items are a set of features, one each:
+    /// they are sorted into the features' order when every one names a known
+    /// feature once (otherwise the request is refused anyway, pointing into the
+    /// caller's own order).
+    pub fn canonical(&self) -> Value {
+        let mut features = self.features.clone();
+        let mut indices: Vec<Option<usize>> = features.iter().map(|item| feature_index(&item.feature)).collect();
+        indices.sort_unstable();
+        let distinct = indices.windows(2).all(|w| w[0] != w[1]);
+        if indices.iter().all(Option::is_some) && distinct {
+            features.sort_by_key(|item| feature_index(&item.feature));
+        }
+        let request = TransferRequest { source: self.source.normalized(), features, output: self.output };
+        json!({ "transfer": request })
+    }
 }
 
 fn yes() -> bool {
@@ -284,6 +365,65 @@ mod tests {
         assert_eq!(serde_json::from_str::<SynthesizeRequest>(&text).unwrap(), r);
         let avg = serde_json::to_string(&FaceRequest::default()).unwrap();
         assert_eq!(avg, "{}");
+    }
+
+    fn synthesize(body: &str) -> Value {
+        serde_json::from_str::<SynthesizeRequest>(body).unwrap().canonical()
+    }
+
+    #[test]
+    fn requests_for_the_same_face_have_one_canonical_form() {
+        let same = |a: &str, b: &str| assert_eq!(synthesize(a), synthesize(b), "{a} and {b}");
+        let nose = r#""nose": {"measurements": {"nose_width": 40}}"#;
+        same(
+            &format!(r#"{{"features": {{{nose}}}}}"#),
+            r#"{"features": {"nose": {"measurements": {"nose_width": 40.0}, "caricature": 1}}}"#,
+        );
+        same("{}", r#"{"features": {"nose": {}, "chin": {"caricature": 1.0}}}"#);
+        same("{}", r#"{"base": "average", "random": {"seed": 1, "features": []}, "output": {}}"#);
+        same(
+            r#"{"random": {"seed": 7}}"#,
+            r#"{"random": {"seed": 7, "features": ["chin", "mouth", "nose", "eyes", "nose"]}}"#,
+        );
+        same(
+            r#"{"random": {"seed": 7, "features": ["eyes", "nose"]}}"#,
+            r#"{"random": {"seed": 7, "features": ["nose", "eyes", "nose"]}}"#,
+        );
+        assert_eq!(
+            synthesize(r#"{"random": {"seed": 7, "features": ["nose", "eyes"]}}"#)["synthesize"]["random"]["features"],
+            json!(["eyes", "nose"])
+        );
+    }
+
+    #[test]
+    fn requests_for_different_faces_or_invalid_ones_keep_their_differences() {
+        let differ = |a: &str, b: &str| assert_ne!(synthesize(a), synthesize(b), "{a} and {b}");
+        differ("{}", r#"{"features": {"nose": {"caricature": 1.5}}}"#);
+        differ("{}", r#"{"random": {"seed": 1}}"#);
+        differ(r#"{"random": {"seed": 1}}"#, r#"{"random": {"seed": 2}}"#);
+        differ(r#"{"random": {"seed": 1}}"#, r#"{"random": {"seed": 1, "features": ["nose"]}}"#);
+        differ("{}", r#"{"output": {"level": 1}}"#);
+        // An unknown feature id is kept, so the model refuses it (and it shares no ETag).
+        differ("{}", r#"{"features": {"nosee": {}}}"#);
+        differ(r#"{"random": {"seed": 1, "features": []}}"#, r#"{"random": {"seed": 1, "features": ["nosee"]}}"#);
+    }
+
+    #[test]
+    fn transfer_items_are_a_set_in_the_canonical_form_unless_they_repeat_a_feature() {
+        let item = |f: &str| format!(r#"{{"feature": "{f}", "from": {{"example": "S001"}}}}"#);
+        let transfer = |items: &[&str]| {
+            let body = format!(r#"{{"features": [{}]}}"#, items.iter().map(|f| item(f)).collect::<Vec<_>>().join(","));
+            serde_json::from_str::<TransferRequest>(&body).unwrap().canonical()
+        };
+        assert_eq!(transfer(&["nose", "eyes"]), transfer(&["eyes", "nose"]));
+        assert_eq!(transfer(&["chin", "nose"])["transfer"]["features"][0]["feature"], "nose");
+        // Repeated or unknown features are refused by the model at the caller's index.
+        assert_eq!(transfer(&["nose", "eyes", "nose"])["transfer"]["features"][0]["feature"], "nose");
+        assert_eq!(transfer(&["nose", "eyes", "nose"])["transfer"]["features"][1]["feature"], "eyes");
+        assert_eq!(transfer(&["nose", "ear"])["transfer"]["features"][1]["feature"], "ear");
+        let source: TransferRequest =
+            serde_json::from_str(r#"{"source": {"features": {"eyes": {"caricature": 1}}}, "features": []}"#).unwrap();
+        assert_eq!(source.canonical(), TransferRequest::default().canonical());
     }
 
     #[test]
