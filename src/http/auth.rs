@@ -1,5 +1,10 @@
 //! Optional API keys for `/v1/*`: `Authorization: Bearer <key>` or `X-API-Key: <key>`.
 //!
+//! The check covers every path under `/v1/`, routes or not, whatever the method, so a
+//! caller without a key gets 401 for all of them and cannot tell which exist (a 405 or a
+//! 404 would say so). Everything else (`/`, `/assets/*`, `/healthz`, `/readyz`,
+//! `/metrics`, `/openapi.yaml`) is public.
+//!
 //! Keys are held only as blake3 hashes; a presented key is hashed once and compared with
 //! every stored hash in constant time (`blake3::Hash`'s `==`), without stopping at a match,
 //! so neither the key's content nor its position in the file shows in the timing.
@@ -79,9 +84,16 @@ impl ApiKeys {
     }
 }
 
-/// Middleware on the `/v1` routes: 401 unless keys are off or the request presents one.
+/// Whether a path is guarded by the API keys: `/v1` and everything under it.
+pub fn guarded(path: &str) -> bool {
+    path.strip_prefix("/v1").is_some_and(|rest| rest.is_empty() || rest.starts_with('/'))
+}
+
+/// Middleware around the whole router, its fallbacks included (so it runs whether or not
+/// a route and method match): for a [`guarded`] path, 401 unless keys are off or the
+/// request presents one.
 pub async fn require_key(State(state): State<AppState>, request: Request, next: Next) -> Response {
-    if let Some(keys) = &state.config().api_keys {
+    if let (Some(keys), true) = (&state.config().api_keys, guarded(request.uri().path())) {
         match ApiKeys::presented(request.headers()) {
             Some(key) if keys.accepts(key) => {}
             _ => return Problem::unauthorized().into_response(),
@@ -102,6 +114,18 @@ mod tests {
         assert!(keys.accepts("alpha-1") && keys.accepts("gamma"));
         assert!(!keys.accepts("beta") && !keys.accepts("alpha") && !keys.accepts("") && !keys.accepts("#beta"));
         assert!(ApiKeys::parse("# nothing\n\n").is_empty());
+    }
+
+    #[test]
+    fn everything_under_v1_is_guarded_and_nothing_else() {
+        for p in ["/v1", "/v1/", "/v1/synthesize", "/v1/nope", "/v1/examples/S001/x", "/v1//model"] {
+            assert!(guarded(p), "{p}");
+        }
+        for p in
+            ["/", "/assets/main.js", "/healthz", "/readyz", "/metrics", "/openapi.yaml", "/v10", "/v1x", "//v1/model"]
+        {
+            assert!(!guarded(p), "{p}");
+        }
     }
 
     #[test]

@@ -35,6 +35,11 @@ pub struct ServeArgs {
     /// Longest a request may take before it is answered 504.
     #[arg(long, env = "FACESYNTH_REQUEST_TIMEOUT_MS", default_value_t = 10_000)]
     pub request_timeout_ms: u64,
+    /// Longest a client may take to send a request's head (request line and headers, from
+    /// the moment the server starts reading it; also how long an idle keep-alive connection
+    /// stays open); the connection is then closed without an answer.
+    #[arg(long, env = "FACESYNTH_HEADER_READ_TIMEOUT_MS", default_value_t = 10_000)]
+    pub header_read_timeout_ms: u64,
     /// File of API keys (one per line, `#` comments); when given, `/v1/*` needs one.
     #[arg(long, env = "FACESYNTH_API_KEYS_FILE")]
     pub api_keys_file: Option<PathBuf>,
@@ -65,6 +70,8 @@ pub struct Config {
     pub max_concurrency: usize,
     pub workers: usize,
     pub request_timeout: Duration,
+    /// A connection whose request head is not complete after this is closed.
+    pub header_read_timeout: Duration,
     pub api_keys: Option<ApiKeys>,
     pub cors: Cors,
     /// What `/` and `/assets/*` serve (the placeholder page by default).
@@ -81,6 +88,7 @@ impl Default for Config {
             max_concurrency: 8 * cores(),
             workers: cores(),
             request_timeout: Duration::from_millis(10_000),
+            header_read_timeout: Duration::from_millis(10_000),
             api_keys: None,
             cors: Cors::Off,
             web: Site::placeholder(),
@@ -121,10 +129,14 @@ impl Config {
         if args.request_timeout_ms == 0 {
             anyhow::bail!("FACESYNTH_REQUEST_TIMEOUT_MS must be at least 1");
         }
+        if args.header_read_timeout_ms == 0 {
+            anyhow::bail!("FACESYNTH_HEADER_READ_TIMEOUT_MS must be at least 1");
+        }
         Ok(Config {
             max_concurrency: positive(args.max_concurrency, defaults.max_concurrency, "FACESYNTH_MAX_CONCURRENCY")?,
             workers: positive(args.workers, defaults.workers, "FACESYNTH_WORKERS")?,
             request_timeout: Duration::from_millis(args.request_timeout_ms),
+            header_read_timeout: Duration::from_millis(args.header_read_timeout_ms),
             api_keys: args.api_keys_file.as_deref().map(ApiKeys::load).transpose()?,
             cors: Cors::parse(&args.cors_origins)?,
             web: Site::from_arg(args.web_dir.as_deref())?,
@@ -153,11 +165,21 @@ mod tests {
         assert_eq!(config.workers, cores());
         assert_eq!(config.max_concurrency, 8 * cores());
         assert_eq!(config.request_timeout, Duration::from_secs(10));
+        assert_eq!(config.header_read_timeout, Duration::from_secs(10));
         assert!(matches!(config.cors, Cors::Origins(ref o) if o.len() == 2));
         assert_eq!(Cors::parse(&["*".into()]).unwrap(), Cors::Any);
         assert_eq!(Cors::parse(&["".into()]).unwrap(), Cors::Off);
         assert!(Cors::parse(&["a.test".into()]).is_err());
         let cli = Cli::try_parse_from(["x", "--workers", "0"]).unwrap();
         assert!(Config::from_args(&cli.serve).is_err());
+    }
+
+    #[test]
+    fn the_header_read_timeout_is_set_in_milliseconds_and_never_0() {
+        let cli = Cli::try_parse_from(["x", "--header-read-timeout-ms", "1500"]).unwrap();
+        assert_eq!(Config::from_args(&cli.serve).unwrap().header_read_timeout, Duration::from_millis(1500));
+        let cli = Cli::try_parse_from(["x", "--header-read-timeout-ms", "0"]).unwrap();
+        let e = Config::from_args(&cli.serve).unwrap_err().to_string();
+        assert!(e.contains("FACESYNTH_HEADER_READ_TIMEOUT_MS"), "{e}");
     }
 }

@@ -11,8 +11,10 @@ pub const CONTENT_TYPE: &str = "application/openmetrics-text; version=1.0.0; cha
 
 #[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
 pub struct RequestLabels {
+    /// [`route_of`] the path.
     pub route: &'static str,
-    pub method: String,
+    /// [`method_of`] the method.
+    pub method: &'static str,
     pub status: u16,
 }
 
@@ -104,6 +106,24 @@ impl Metrics {
     }
 }
 
+/// The method as a label: one of the nine standard methods (RFC 9110 and PATCH), or
+/// `other` for every extension method (bounded label cardinality: the method is the
+/// client's choice, any token of any length).
+pub fn method_of(method: &axum::http::Method) -> &'static str {
+    match method.as_str() {
+        "GET" => "GET",
+        "HEAD" => "HEAD",
+        "POST" => "POST",
+        "PUT" => "PUT",
+        "DELETE" => "DELETE",
+        "CONNECT" => "CONNECT",
+        "OPTIONS" => "OPTIONS",
+        "TRACE" => "TRACE",
+        "PATCH" => "PATCH",
+        _ => "other",
+    }
+}
+
 /// The route template a path belongs to (bounded label cardinality).
 pub fn route_of(path: &str) -> &'static str {
     match path {
@@ -127,7 +147,7 @@ mod tests {
     #[test]
     fn families_encode_with_the_documented_names() {
         let m = Metrics::new();
-        m.requests.get_or_create(&RequestLabels { route: "/healthz", method: "GET".into(), status: 200 }).inc();
+        m.requests.get_or_create(&RequestLabels { route: "/healthz", method: "GET", status: 200 }).inc();
         m.duration.get_or_create(&RouteLabels { route: "/healthz" }).observe(0.001);
         m.stage("shape", 0.002);
         m.glb_bytes.observe(1e6);
@@ -150,5 +170,29 @@ mod tests {
         assert_eq!(route_of("/v1/examples/S001"), "/v1/examples/{id}");
         assert_eq!(route_of("/v1/examples/S001/x"), "other");
         assert_eq!(route_of("/nope"), "other");
+        assert_eq!(route_of("/v1/synthesize/"), "other");
+        assert_eq!(route_of(&format!("/{}", "x".repeat(2000))), "other");
+    }
+
+    #[test]
+    fn only_the_standard_methods_are_labels() {
+        use axum::http::Method;
+        for m in [
+            Method::GET,
+            Method::HEAD,
+            Method::POST,
+            Method::PUT,
+            Method::DELETE,
+            Method::CONNECT,
+            Method::OPTIONS,
+            Method::TRACE,
+            Method::PATCH,
+        ] {
+            assert_eq!(method_of(&m), m.as_str());
+        }
+        let long = "M".repeat(2000);
+        for m in ["M123", "get", "PROPFIND", "QUERY", long.as_str()] {
+            assert_eq!(method_of(&Method::from_bytes(m.as_bytes()).unwrap()), "other", "{m}");
+        }
     }
 }

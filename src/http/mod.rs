@@ -5,8 +5,11 @@
 //! ([`render`]), answer with the .glb or a problem+json ([`problem`]).
 //!
 //! Middleware, outermost first: request id, tracing span, access log and metrics
-//! (`observe`); CORS (when configured); the request deadline (504); then per route the API
-//! key check (`/v1/*` only, [`auth`]) and the 64 KiB body limit.
+//! (`observe`); CORS (when configured); the request deadline (504); the 64 KiB body limit;
+//! the API key check (every path under `/v1/`, before the router's 404 and 405, [`auth`]).
+//!
+//! Connections are served by hyper's HTTP/1 server directly ([`serve`]), not
+//! `axum::serve`, which has no header read timeout.
 
 pub mod auth;
 pub mod body;
@@ -18,7 +21,7 @@ pub mod problem;
 mod render;
 pub mod web;
 
-use std::future::{Future, IntoFuture};
+use std::future::Future;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
@@ -97,8 +100,7 @@ fn router(state: AppState) -> Router {
         .route("/v1/synthesize", post(handlers::synthesize))
         .route("/v1/transfer", post(handlers::transfer))
         .route("/v1/model", get(handlers::model_description))
-        .route("/v1/examples/{id}", get(handlers::example))
-        .route_layer(from_fn_with_state(state.clone(), auth::require_key));
+        .route("/v1/examples/{id}", get(handlers::example));
     let ops = Router::new()
         .route("/healthz", get(handlers::healthz))
         .route("/readyz", get(handlers::readyz))
@@ -109,6 +111,9 @@ fn router(state: AppState) -> Router {
         .merge(web::routes(state.config().web.clone()))
         .fallback(handlers::not_found)
         .method_not_allowed_fallback(handlers::method_not_allowed)
+        // After every route and both fallbacks, so that it wraps them all: an unknown
+        // `/v1` path or a wrong method on one is a 401 without a key, like a real route.
+        .layer(from_fn_with_state(state.clone(), auth::require_key))
         .layer(DefaultBodyLimit::max(body::MAX_BODY_BYTES))
         .layer(from_fn_with_state(state.clone(), deadline));
     if let Some(cors) = cors_layer(&state.config().cors) {
@@ -181,10 +186,12 @@ async fn observe(State(state): State<AppState>, mut request: Request, next: Next
     let started = Instant::now();
     let id = request_id(&request);
     request.headers_mut().insert(REQUEST_ID, id.clone());
-    let method = request.method().clone();
+    // Labels from fixed sets only: a client's invented method or path must not make a series.
+    let method = metrics::method_of(request.method());
     let route = metrics::route_of(request.uri().path());
+    let logged_method: String = request.method().as_str().chars().take(32).collect();
     let path: String = request.uri().path().chars().take(200).collect();
-    let span = info_span!("request", id = id.to_str().unwrap_or(""), method = %method, path = %path);
+    let span = info_span!("request", id = id.to_str().unwrap_or(""), method = %logged_method, path = %path);
     let metrics = state.metrics();
     metrics.in_flight.inc();
     let _in_flight = InFlight(&metrics.in_flight);
@@ -192,7 +199,7 @@ async fn observe(State(state): State<AppState>, mut request: Request, next: Next
     let seconds = started.elapsed().as_secs_f64();
     let status = response.status().as_u16();
     response.headers_mut().insert(REQUEST_ID, id);
-    metrics.requests.get_or_create(&RequestLabels { route, method: method.as_str().to_string(), status }).inc();
+    metrics.requests.get_or_create(&RequestLabels { route, method, status }).inc();
     metrics.duration.get_or_create(&RouteLabels { route }).observe(seconds);
     span.in_scope(|| info!(status, ms = (seconds * 1e4).round() / 10.0, "served"));
     response
@@ -200,6 +207,12 @@ async fn observe(State(state): State<AppState>, mut request: Request, next: Next
 
 /// Serves `model` (once it is in the slot) on `listener` until `shutdown` resolves, then
 /// lets in-flight requests finish (for at most the request timeout plus 5 s).
+///
+/// Each connection is HTTP/1.1 (what `axum::serve` offered with axum's default features)
+/// with a header read timeout: a client that has not sent a whole request head within
+/// `config.header_read_timeout` of the server starting to read one (a new connection, or
+/// an idle keep-alive connection after its last answer) is disconnected, without an
+/// answer, however it drips its bytes.
 pub async fn serve<F>(
     listener: tokio::net::TcpListener,
     config: Config,
@@ -210,23 +223,49 @@ where
     F: Future<Output = ()> + Send + 'static,
 {
     let grace = config.request_timeout + Duration::from_secs(5);
+    let header_read_timeout = config.header_read_timeout;
     let app = app(config, model)?;
-    let listener = listener.tap_io(|tcp| {
+    let mut listener = listener.tap_io(|tcp| {
         // Responses go out in more than one write: without this, Nagle's algorithm and
         // delayed ACKs would add tens of milliseconds to each.
         let _ = tcp.set_nodelay(true);
     });
-    let stopping = Arc::new(tokio::sync::Notify::new());
-    let notify = stopping.clone();
-    let server = axum::serve(listener, app)
-        .with_graceful_shutdown(async move {
-            shutdown.await;
-            notify.notify_one();
-        })
-        .into_future();
+    // `stop` tells the connections to finish; each holds a receiver of `open` until it is
+    // closed, so `open.closed()` resolves when the last one is.
+    let (stop, stopping) = tokio::sync::watch::channel(false);
+    let (open, connection) = tokio::sync::watch::channel(());
+    let mut shutdown = std::pin::pin!(shutdown);
+    loop {
+        let (tcp, _remote) = tokio::select! {
+            accepted = axum::serve::Listener::accept(&mut listener) => accepted,
+            () = &mut shutdown => break,
+        };
+        let service = hyper_util::service::TowerToHyperService::new(app.clone());
+        let mut stopping = stopping.clone();
+        let connection = connection.clone();
+        tokio::spawn(async move {
+            let mut http1 = hyper::server::conn::http1::Builder::new();
+            http1.timer(hyper_util::rt::TokioTimer::new()).header_read_timeout(header_read_timeout);
+            let conn = http1.serve_connection(hyper_util::rt::TokioIo::new(tcp), service);
+            let mut conn = std::pin::pin!(conn);
+            tokio::select! {
+                _ = conn.as_mut() => {}
+                () = async { drop(stopping.wait_for(|stop| *stop).await) } => {
+                    // Closes an idle connection at once, a busy one after its answer.
+                    conn.as_mut().graceful_shutdown();
+                    let _ = conn.await;
+                }
+            }
+            drop(connection);
+        });
+    }
+    // The listener closes at once: new connections are refused.
+    drop(listener);
+    drop(connection);
+    stop.send_replace(true);
     tokio::select! {
-        result = server => result,
-        () = async { stopping.notified().await; tokio::time::sleep(grace).await } => {
+        () = open.closed() => Ok(()),
+        () = tokio::time::sleep(grace) => {
             warn!(grace_ms = grace.as_millis() as u64, "requests still in flight after the grace period; stopping anyway");
             Ok(())
         }
@@ -360,4 +399,56 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         info!("stopped");
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::http::auth::ApiKeys;
+    use axum::body::Body;
+    use tower::ServiceExt;
+
+    async fn status(app: &Router, method: &str, uri: &str, key: Option<&str>) -> u16 {
+        let mut request = Request::builder().method(method).uri(uri);
+        if let Some(key) = key {
+            request = request.header("x-api-key", key);
+        }
+        app.clone().oneshot(request.body(Body::empty()).unwrap()).await.unwrap().status().as_u16()
+    }
+
+    #[tokio::test]
+    async fn with_keys_every_v1_path_and_method_is_401_before_404_or_405() {
+        let keyed = Config { api_keys: Some(ApiKeys::parse("k1\n")), workers: 1, ..Config::default() };
+        let app = router(AppState::new(keyed, ModelSlot::default()).unwrap());
+        for (method, uri, with_key) in [
+            ("GET", "/v1/synthesize", 405),
+            ("DELETE", "/v1/model", 405),
+            ("M123", "/v1/transfer", 405),
+            ("POST", "/v1/nope", 404),
+            ("GET", "/v1", 404),
+            ("GET", "/v1/examples/S001/x", 404),
+            // Past the key check (what comes next is the handlers' business; 0: not 401).
+            ("POST", "/v1/synthesize", 0),
+            ("GET", "/v1/model", 0),
+        ] {
+            assert_eq!(status(&app, method, uri, None).await, 401, "{method} {uri}");
+            assert_eq!(status(&app, method, uri, Some("k2")).await, 401, "{method} {uri}");
+            let got = status(&app, method, uri, Some("k1")).await;
+            if with_key == 0 {
+                assert_ne!(got, 401, "{method} {uri}");
+            } else {
+                assert_eq!(got, with_key, "{method} {uri}");
+            }
+        }
+        // The public paths and unknown paths outside /v1 are as without keys.
+        for (method, uri, expected) in
+            [("GET", "/healthz", 200), ("GET", "/openapi.yaml", 200), ("GET", "/nope", 404), ("POST", "/healthz", 405)]
+        {
+            assert_eq!(status(&app, method, uri, None).await, expected, "{method} {uri}");
+        }
+        // Without keys nothing changes.
+        let open = router(AppState::new(Config { workers: 1, ..Config::default() }, ModelSlot::default()).unwrap());
+        assert_eq!(status(&open, "GET", "/v1/synthesize", None).await, 405);
+        assert_eq!(status(&open, "POST", "/v1/nope", None).await, 404);
+    }
 }
