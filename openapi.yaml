@@ -1,7 +1,7 @@
 openapi: 3.1.0
 info:
   title: facesynth
-  version: 0.1.0
+  version: 0.3.0
   summary: Textured 3D heads from statistical local feature models (after Zhang & Badler).
   license:
     name: MIT OR Apache-2.0
@@ -171,6 +171,13 @@ paths:
                 value:
                   output:
                     level: 7
+              bad_quality:
+                summary: A JPEG quality that is not an integer
+                value:
+                  output:
+                    texture:
+                      format: jpeg
+                      quality: 50.5
               unknown_example:
                 summary: A base that is no example
                 value:
@@ -192,7 +199,7 @@ paths:
                     type: https://facesynth.invalid/problems/malformed-json
                     title: Malformed JSON
                     status: 400
-                    detail: EOF while parsing an object at line 1 column 19
+                    detail: EOF while parsing a value at line 1 column 19
         '401':
           $ref: '#/components/responses/Unauthorized'
         '404':
@@ -251,14 +258,14 @@ paths:
                     type: https://facesynth.invalid/problems/invalid-field
                     title: Invalid field
                     status: 422
-                    detail: 'invalid type: string "large", expected f64'
+                    detail: 'invalid type: string "large", expected a number'
                     pointer: /features/nose/caricature
                 out_of_range:
                   value:
                     type: https://facesynth.invalid/problems/out-of-range
                     title: Value out of the accepted range
                     status: 422
-                    detail: nose_width = 90 mm is outside the accepted range 23.4402–48.0333mm
+                    detail: nose_width = 90 mm is outside the accepted range 17.7859–51.8699 mm
                     pointer: /features/nose/measurements/nose_width
                 twice:
                   value:
@@ -281,6 +288,13 @@ paths:
                     status: 422
                     detail: the mesh level must be 0, 1 or 2, got 7
                     pointer: /output/level
+                bad_quality:
+                  value:
+                    type: https://facesynth.invalid/problems/invalid-field
+                    title: Invalid field
+                    status: 422
+                    detail: 'invalid type: number `50.5`, expected an integer from 1 to 100'
+                    pointer: /output/texture/quality
         '500':
           $ref: '#/components/responses/Internal'
         '503':
@@ -511,12 +525,12 @@ paths:
                   value:
                     id: S001
                     sex: female
-                    age: 19.2
-                    ancestry: african-american
+                    age: 18.7
+                    ancestry: caucasian
                     measurements:
-                      nose_width: 35.1
+                      nose_width: 30.128631121450518
                     attributes:
-                      nose_redness: 0.41
+                      nose_redness: 0.2403
         '304':
           $ref: '#/components/responses/NotModified'
         '401':
@@ -1262,8 +1276,19 @@ components:
           type: string
           enum: [synthesize, transfer]
         request:
-          description: The request as canonicalized (defaults filled in); posting it again gives the same file.
+          description: |
+            The request as canonicalized (defaults filled in). Posting it again (to the route
+            named by `kind`, same bundle) gives a byte-identical file: this is how to
+            regenerate a face exactly.
           type: object
         resolved:
-          description: Every parameter the synthesis used, per feature.
+          description: |
+            The values the synthesis used, per feature: all its measurements and attributes,
+            whether drawn (`random`), completed (conditional mean) or given, with `specified`
+            and `specified_attributes` listing the given ones. They lie within the accepted
+            ranges, so posting them back as `measurements` is accepted, but that specifies
+            all of them: the correction step, which pulls only specified measurements onto
+            their targets, then pulls the drawn and completed ones too, and the face comes out
+            near the original, not identical (by several mm). To regenerate a face exactly,
+            post `request`.
           type: object

@@ -53,12 +53,13 @@ fn model() -> &'static Model {
     MODEL.get_or_init(|| Model::open(bundle()).unwrap())
 }
 
-const SERVICE_VARS: [&str; 9] = [
+const SERVICE_VARS: [&str; 10] = [
     "FACESYNTH_BUNDLE",
     "FACESYNTH_ADDR",
     "FACESYNTH_MAX_CONCURRENCY",
     "FACESYNTH_WORKERS",
     "FACESYNTH_REQUEST_TIMEOUT_MS",
+    "FACESYNTH_HEADER_READ_TIMEOUT_MS",
     "FACESYNTH_API_KEYS_FILE",
     "FACESYNTH_CORS_ORIGINS",
     "FACESYNTH_LOG",
@@ -1262,4 +1263,383 @@ fn readiness_waits_for_the_model_while_health_answers_at_once() {
     assert_eq!(post("{}").status(), 200);
     stop.send(()).unwrap();
     runtime.block_on(server).unwrap().unwrap();
+}
+
+// ---------------------------------------------------------------------------------------
+// Operational limits: metric labels, slow request heads, API keys before routing
+
+/// `(route, method)` of every `http_requests_total` series.
+fn request_series(metrics: &str) -> Vec<(String, String)> {
+    let label = |line: &str, name: &str| {
+        let start = line.find(&format!("{name}=\"")).unwrap_or_else(|| panic!("no {name} in {line}")) + name.len() + 2;
+        line[start..start + line[start..].find('"').unwrap()].to_string()
+    };
+    metrics
+        .lines()
+        .filter(|l| l.starts_with("http_requests_total{"))
+        .map(|l| (label(l, "route"), label(l, "method")))
+        .collect()
+}
+
+#[test]
+fn invented_methods_and_paths_make_no_metric_series() {
+    let server = Server::start(&[]);
+    let long = "Q".repeat(2000);
+    let methods = ["M123", "PROPFIND", "get", "INVENTEDVERB", long.as_str()];
+    let paths = ["/x", "/v1/probe-abc123", "/v1/examples/S001/deeper-xyz", "/assets/unlisted-qwe.js", "/v1/synthesize"];
+    for method in methods {
+        let method = reqwest::Method::from_bytes(method.as_bytes()).unwrap();
+        for path in paths {
+            let r = client().request(method.clone(), server.url(path)).send().unwrap();
+            assert!(r.status() == 404 || r.status() == 405, "{method} {path}: {}", r.status());
+        }
+    }
+    for path in paths {
+        assert_eq!(client().delete(server.url(path)).send().unwrap().status().as_u16() / 100, 4, "{path}");
+    }
+    let text = server.get("/metrics").text().unwrap();
+    let labels = methods.iter().map(|m| format!("method=\"{m}\""));
+    for name in
+        labels.chain(["probe-abc123", "deeper-xyz", "unlisted-qwe", "route=\"/x\"", long.as_str()].map(String::from))
+    {
+        assert!(!text.contains(&name), "{} is in /metrics:\n{text}", &name[..name.len().min(40)]);
+    }
+    let standard = ["GET", "HEAD", "POST", "PUT", "DELETE", "CONNECT", "OPTIONS", "TRACE", "PATCH", "other"];
+    let routes = [
+        "/v1/synthesize",
+        "/v1/transfer",
+        "/v1/model",
+        "/v1/examples/{id}",
+        "/healthz",
+        "/readyz",
+        "/metrics",
+        "/openapi.yaml",
+        "/",
+        "other",
+    ];
+    let series = request_series(&text);
+    for (route, method) in &series {
+        assert!(routes.contains(&route.as_str()), "route label {route}:\n{text}");
+        assert!(standard.contains(&method.as_str()), "method label {method}:\n{text}");
+    }
+    // The 25 requests with invented methods went into three series: 404 on the three
+    // unknown paths, 405 on an asset (a route, but not one with its own label) and on
+    // /v1/synthesize.
+    assert!(text.contains(r#"http_requests_total{route="other",method="other",status="404"} 15"#), "{text}");
+    assert!(text.contains(r#"http_requests_total{route="other",method="other",status="405"} 5"#), "{text}");
+    assert!(text.contains(r#"http_requests_total{route="/v1/synthesize",method="other",status="405"} 5"#), "{text}");
+    assert!(text.contains(r#"http_requests_total{route="/v1/synthesize",method="DELETE",status="405"} 1"#), "{text}");
+}
+
+/// Reads until the server closes the connection: `Ok(bytes)` when it did (EOF or reset),
+/// `Err` when the read timed out first.
+fn read_until_closed(stream: &mut std::net::TcpStream) -> Result<Vec<u8>, std::io::Error> {
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    loop {
+        match stream.read(&mut buf) {
+            Ok(0) => return Ok(got),
+            Ok(n) => got.extend_from_slice(&buf[..n]),
+            Err(e)
+                if matches!(e.kind(), std::io::ErrorKind::ConnectionReset | std::io::ErrorKind::ConnectionAborted) =>
+            {
+                return Ok(got)
+            }
+            Err(e) => return Err(e),
+        }
+    }
+}
+
+#[test]
+fn a_stalled_or_dripped_request_head_is_disconnected_after_the_header_timeout() {
+    let server = Server::start(&[("FACESYNTH_HEADER_READ_TIMEOUT_MS", "1000")]);
+    // A partial head, then nothing: the server closes the connection without an answer.
+    let mut stalled = std::net::TcpStream::connect(server.addr()).unwrap();
+    stalled.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    stalled.write_all(b"POST /v1/synthesize HTTP/1.1\r\nHost: x\r\n").unwrap();
+    let got = read_until_closed(&mut stalled).expect("the server kept a stalled request head open for 30 s");
+    assert!(got.is_empty(), "{}", String::from_utf8_lossy(&got));
+    // A head dripped a byte at a time (well inside the timeout each) is cut off all the same.
+    let mut dripped = std::net::TcpStream::connect(server.addr()).unwrap();
+    dripped.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    dripped.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Slow: ").unwrap();
+    let mut reader = dripped.try_clone().unwrap();
+    let (done_tx, done_rx) = mpsc::channel();
+    let reading = std::thread::spawn(move || {
+        let result = read_until_closed(&mut reader);
+        let _ = done_tx.send(());
+        result
+    });
+    // At most 30 s of dripping; the write fails once the server has gone.
+    for _ in 0..150 {
+        if done_rx.recv_timeout(Duration::from_millis(200)).is_ok() || dripped.write_all(b"a").is_err() {
+            break;
+        }
+    }
+    let got = reading.join().unwrap().expect("the server kept a dripped request head open for 30 s");
+    assert!(got.is_empty(), "{}", String::from_utf8_lossy(&got));
+    // A whole head is served as before, on a new connection as on a kept-alive one.
+    let mut whole = std::net::TcpStream::connect(server.addr()).unwrap();
+    whole.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    whole.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\nGET /healthz HTTP/1.1\r\nHost: x\r\n\r\n").unwrap();
+    let got = read_until_closed(&mut whole).expect("an idle kept-alive connection stays open no longer either");
+    let text = String::from_utf8_lossy(&got);
+    assert_eq!(text.matches("HTTP/1.1 200 OK").count(), 2, "{text}");
+    assert_eq!(server.get("/healthz").status(), 200);
+}
+
+#[test]
+fn with_api_keys_unknown_v1_paths_and_wrong_methods_are_401_too() {
+    let dir = tempfile::tempdir().unwrap();
+    let keys = dir.path().join("keys");
+    std::fs::write(&keys, "key-one\n").unwrap();
+    let server = Server::start(&[("FACESYNTH_API_KEYS_FILE", keys.to_str().unwrap())]);
+    let send = |method: reqwest::Method, path: &str, key: Option<&str>| {
+        let mut r = client().request(method, server.url(path)).header("content-type", "application/json").body("{}");
+        if let Some(key) = key {
+            r = r.header("authorization", format!("Bearer {key}"));
+        }
+        r.send().unwrap()
+    };
+    use reqwest::Method as M;
+    for (method, path) in [
+        (M::GET, "/v1/synthesize"),
+        (M::POST, "/v1/nope"),
+        (M::POST, "/v1/synthesize"),
+        (M::DELETE, "/v1/model"),
+        (M::GET, "/v1"),
+        (M::GET, "/v1/examples/S001/x"),
+    ] {
+        for key in [None, Some("key-two")] {
+            let r = send(method.clone(), path, key);
+            assert_eq!(header(&r, "www-authenticate").as_deref(), Some("Bearer"), "{method} {path}");
+            let (status, body) = problem(r);
+            assert_eq!((status, problem_type(&body)), (401, "unauthorized"), "{method} {path} {key:?}");
+        }
+    }
+    assert_eq!(send(M::GET, "/v1/synthesize", Some("key-one")).status(), 405);
+    assert_eq!(send(M::POST, "/v1/nope", Some("key-one")).status(), 404);
+    assert_eq!(send(M::POST, "/v1/synthesize", Some("key-one")).status(), 200);
+    for path in ["/healthz", "/readyz", "/metrics", "/openapi.yaml", "/"] {
+        assert_eq!(send(M::GET, path, None).status(), 200, "{path}");
+    }
+    assert_eq!(send(M::GET, "/nope", None).status(), 404);
+}
+
+// ---------------------------------------------------------------------------------------
+// Error details: documented text and API words
+
+/// Every problem example documented for a request example of the synthesize and transfer
+/// routes carries the `detail` the server gives for that request (the numbers of a range
+/// depend on the bundle: the documented ones are the default bundle's, so there only the
+/// text around them is compared).
+#[test]
+fn documented_problem_details_are_what_the_server_says() {
+    let server = Server::start(&[]);
+    let range = |s: &str| -> String {
+        let mut out = String::new();
+        let mut in_number = false;
+        for c in s.chars() {
+            let digit = c.is_ascii_digit() || (in_number && c == '.');
+            if !digit {
+                out.push(c);
+            } else if !in_number {
+                out.push('#');
+            }
+            in_number = digit;
+        }
+        out
+    };
+    let mut compared = 0;
+    for path in ["/v1/synthesize", "/v1/transfer"] {
+        let examples = spec()
+            .pointer(&format!("/paths/{}/post/requestBody/content/application~1json/examples", token(path)))
+            .and_then(Value::as_object)
+            .unwrap();
+        for (name, example) in examples {
+            let (status, Some(documented)) = expected_for(path, "post", name) else { continue };
+            let body = match (example.get("value"), example.get("x-raw-body")) {
+                (Some(v), _) => v.to_string(),
+                (None, Some(raw)) => raw.as_str().unwrap().to_string(),
+                _ => panic!("{path} {name}: neither value nor x-raw-body"),
+            };
+            let r =
+                client().post(server.url(path)).header("content-type", "application/json").body(body).send().unwrap();
+            let (got, problem) = problem(r);
+            assert_eq!(got, status, "{path} {name}: {problem}");
+            let (want, have) = (documented["detail"].as_str().unwrap(), problem["detail"].as_str().unwrap());
+            if name == "out_of_range" {
+                assert_eq!(range(have), range(want), "{path} {name}: the server says {have:?}");
+            } else {
+                assert_eq!(have, want, "{path} {name}: the documented detail differs from the server's");
+            }
+            compared += 1;
+        }
+    }
+    assert!(compared >= 15, "only {compared} documented problem examples were compared");
+    // The documented version is the program's.
+    assert_eq!(spec()["info"]["version"], env!("CARGO_PKG_VERSION"));
+}
+
+/// Shape errors name what the API expects, not Rust's types, and point at the member at
+/// fault, below the texture object too.
+#[test]
+fn shape_errors_speak_the_api_and_point_at_the_member() {
+    let server = Server::start(&[]);
+    let cases: [(&str, &str, &str, &str, &str); 13] = [
+        (
+            "/v1/synthesize",
+            r#"{"features": {"nose": {"caricature": "x"}}}"#,
+            "invalid-field",
+            "/features/nose/caricature",
+            r#"invalid type: string "x", expected a number"#,
+        ),
+        (
+            "/v1/synthesize",
+            r#"{"output": {"level": "x"}}"#,
+            "invalid-field",
+            "/output/level",
+            r#"invalid type: string "x", expected an integer: 0, 1 or 2"#,
+        ),
+        (
+            "/v1/synthesize",
+            r#"{"random": {"seed": "x"}}"#,
+            "invalid-field",
+            "/random/seed",
+            r#"invalid type: string "x", expected an integer from 0 to 18446744073709551615"#,
+        ),
+        ("/v1/synthesize", "42", "invalid-field", "", "invalid type: integer `42`, expected an object"),
+        (
+            "/v1/synthesize",
+            r#"{"output": {"texture": "png"}}"#,
+            "invalid-field",
+            "/output/texture",
+            r#"invalid type: string "png", expected an object with a `format` of "png" or "jpeg""#,
+        ),
+        (
+            "/v1/synthesize",
+            r#"{"output": {"texture": {"format": "png", "quality": 50}}}"#,
+            "invalid-field",
+            "/output/texture/quality",
+            "a png texture takes no members besides `format` (`quality` applies to jpeg)",
+        ),
+        (
+            "/v1/synthesize",
+            r#"{"output": {"level": -1}}"#,
+            "out-of-range",
+            "/output/level",
+            "the mesh level must be 0, 1 or 2, got -1",
+        ),
+        (
+            "/v1/synthesize",
+            r#"{"output": {"level": 99999999999999999999}}"#,
+            "out-of-range",
+            "/output/level",
+            "the mesh level must be 0, 1 or 2, got 1e20",
+        ),
+        (
+            "/v1/synthesize",
+            r#"{"random": {"seed": 18446744073709551616}}"#,
+            "out-of-range",
+            "/random/seed",
+            "the seed must be an integer from 0 to 18446744073709551615, got 1.84467e19",
+        ),
+        (
+            "/v1/synthesize",
+            r#"{"output": {"texture": {"format": "jpeg", "quality": 50.5}}}"#,
+            "invalid-field",
+            "/output/texture/quality",
+            "invalid type: number `50.5`, expected an integer from 1 to 100",
+        ),
+        (
+            "/v1/synthesize",
+            r#"{"output": {"texture": {"format": "jpeg", "quality": 300}}}"#,
+            "out-of-range",
+            "/output/texture/quality",
+            "the JPEG quality must be 1–100, got 300",
+        ),
+        (
+            "/v1/transfer",
+            r#"{"features": {}}"#,
+            "invalid-field",
+            "/features",
+            "invalid type: object, expected an array",
+        ),
+        (
+            "/v1/transfer",
+            r#"{"features": [{"feature": "nose", "from": "S001", "mode": "exact"}]}"#,
+            "invalid-field",
+            "/features/0/from",
+            r#"invalid type: string "S001", expected an object"#,
+        ),
+    ];
+    for (path, body, kind, pointer, detail) in cases {
+        let r = client().post(server.url(path)).header("content-type", "application/json").body(body).send().unwrap();
+        let (status, problem) = problem(r);
+        assert_eq!(
+            (status, problem_type(&problem), problem["pointer"].as_str(), problem["detail"].as_str()),
+            (422, kind, Some(pointer), Some(detail)),
+            "{path} {body}"
+        );
+        for rust in
+            ["f64", "u8", "u64", "struct ", "enum ", "sequence", "a map", "floating point", "there are no fields"]
+        {
+            assert!(!detail.contains(rust), "{path} {body}: {detail}");
+        }
+    }
+}
+
+/// A forensic store or a cache files a face under its ETag: requests for the same face in
+/// other words (explicit defaults, a list in another order, `1.0` for an integer) get the
+/// same ETag and the same bytes, and a different face a different ETag.
+#[test]
+fn requests_for_the_same_face_in_other_words_share_the_etag_and_the_bytes() {
+    let server = Server::start(&[]);
+    let answer = |body: Value| {
+        let r = server.post("/v1/synthesize", &body);
+        assert_eq!(r.status().as_u16(), 200, "{body}");
+        (header(&r, "etag").unwrap(), r.bytes().unwrap().to_vec())
+    };
+    let groups = [
+        vec![
+            json!({"features": {"nose": {"measurements": {"nose_width": 36}}}, "output": {"level": 0}}),
+            json!({"features": {"nose": {"measurements": {"nose_width": 36.0}, "caricature": 1}, "eyes": {}},
+                   "base": "average", "output": {"level": 0.0, "texture": {"format": "png"}}}),
+        ],
+        vec![
+            json!({"random": {"seed": 11}, "output": {"level": 0}}),
+            json!({"random": {"seed": 11.0, "features": ["mouth", "chin", "nose", "eyes", "nose"]}, "output": {"level": 0}}),
+        ],
+        vec![
+            json!({"random": {"seed": 11, "features": ["eyes", "nose"]}, "output": {"level": 0}}),
+            json!({"random": {"seed": 11, "features": ["nose", "eyes"]}, "output": {"level": 0}}),
+        ],
+    ];
+    let mut etags = Vec::new();
+    for group in &groups {
+        let (etag, bytes) = answer(group[0].clone());
+        for other in &group[1..] {
+            let (e, b) = answer(other.clone());
+            assert_eq!(e, etag, "{other} and {}", group[0]);
+            assert!(b == bytes, "{other} and {} gave other bytes", group[0]);
+        }
+        etags.push(etag);
+    }
+    etags.sort();
+    etags.dedup();
+    assert_eq!(etags.len(), groups.len(), "different faces shared an ETag");
+
+    let transfer = |items: Value| {
+        let r = server.post("/v1/transfer", &json!({"features": items, "output": {"level": 0}}));
+        assert_eq!(r.status().as_u16(), 200, "{items}");
+        (header(&r, "etag").unwrap(), r.bytes().unwrap().to_vec())
+    };
+    let description: Value = server.get("/v1/model").json().unwrap();
+    let example = description["examples"][0]["id"].as_str().unwrap().to_string();
+    let nose = json!({"feature": "nose", "from": {"example": example}});
+    let chin = json!({"feature": "chin", "from": {"example": example}, "mode": "exact"});
+    assert!(
+        transfer(json!([nose, chin])) == transfer(json!([chin, nose])),
+        "the order of the items changed the answer"
+    );
 }

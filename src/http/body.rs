@@ -9,7 +9,9 @@
 //!    else that is not JSON becomes `400 malformed-json`;
 //! 2. the typed parse (serde_path_to_error for the path): on JSON that is known to be
 //!    well-formed, every error is a shape error, `422 invalid-field` (or `out-of-range`
-//!    for an integer beyond its type);
+//!    for an integer beyond its type), its message put in the API's words by
+//!    `api_detail` (no Rust type names) and its pointer completed below an internally
+//!    tagged enum, whose members serde_path_to_error cannot see (`buffered_member`);
 //! 3. serde's derived structs also accept a JSON array of their fields in order
 //!    (`"output": [1]` would be level 1); the API is objects only, so where the parsed
 //!    request re-serializes to an object the body must have had an object (checked only
@@ -31,7 +33,7 @@ use serde::Serialize;
 use serde_json::Value;
 
 use crate::http::problem::Problem;
-use crate::synth::pointer_token;
+use crate::synth::{pointer_token, short_number};
 
 /// Largest accepted request body.
 pub const MAX_BODY_BYTES: usize = 64 * 1024;
@@ -84,7 +86,7 @@ pub fn read_json<T: DeserializeOwned + Serialize>(
 pub fn parse<T: DeserializeOwned + Serialize>(bytes: &[u8]) -> Result<(T, Value), Problem> {
     let has_arrays = scan(bytes)?;
     let mut de = serde_json::Deserializer::from_slice(bytes);
-    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| shape_problem(&e))?;
+    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| shape_problem(bytes, &e))?;
     let canonical = serde_json::to_value(&value)
         .map_err(|e| Problem::invalid_field("", format!("the request cannot be represented: {e}")))?;
     if has_arrays {
@@ -141,7 +143,7 @@ fn quoted_after<'a>(text: &'a str, prefix: &str) -> Option<&'a str> {
     rest.split('`').next()
 }
 
-fn shape_problem(e: &serde_path_to_error::Error<serde_json::Error>) -> Problem {
+fn shape_problem(bytes: &[u8], e: &serde_path_to_error::Error<serde_json::Error>) -> Problem {
     let mut pointer = path_pointer(e.path());
     let msg = message(e.inner());
     // An internally tagged enum buffers its content, so the path stops at the object: name the member.
@@ -153,11 +155,219 @@ fn shape_problem(e: &serde_path_to_error::Error<serde_json::Error>) -> Problem {
             }
         }
     }
-    if msg.starts_with("invalid value: integer") {
-        Problem::out_of_range(pointer, msg)
-    } else {
-        Problem::invalid_field(pointer, msg)
+    // The body is known to be well-formed JSON (pass 1), so this parse only fails on a bug.
+    let original: Option<Value> = serde_json::from_slice(bytes).ok();
+    let at = |pointer: &str| original.as_ref().and_then(|v| v.pointer(pointer));
+    if let Some(member) = at(&pointer).and_then(|v| buffered_member(v, &pointer, &msg)) {
+        pointer.push('/');
+        pointer.push_str(&pointer_token(&member));
     }
+    let (out_of_range, detail) = api_detail(&msg, &pointer, at(&pointer));
+    if out_of_range {
+        Problem::out_of_range(pointer, detail)
+    } else {
+        Problem::invalid_field(pointer, detail)
+    }
+}
+
+/// The name of [`crate::synth::TextureOutput`]'s tag, the one internally tagged enum of the
+/// requests.
+const TEXTURE_TAG: &str = "format";
+
+/// The member of a texture object (`…/output/texture`) that a type or value error raised
+/// inside it is about.
+///
+/// serde reads an internally tagged enum into a buffer first and the variant from that, so
+/// serde_path_to_error sees no member below the object and the path stops there. Inside
+/// the object, such an error is about a member other than the tag (an error in the tag is
+/// tracked to `…/format`); when there are several, the one holding the value the message
+/// names.
+fn buffered_member(value: &Value, pointer: &str, msg: &str) -> Option<String> {
+    let Value::Object(members) = value else { return None };
+    if !pointer.ends_with("/output/texture") {
+        return None;
+    }
+    let (unexpected, expected) = split_type_error(msg)?;
+    if expected.starts_with("internally tagged enum") || expected == "variant identifier" {
+        return None;
+    }
+    let mut candidates: Vec<&String> = members.keys().filter(|k| *k != TEXTURE_TAG).collect();
+    if candidates.len() > 1 {
+        candidates.retain(|k| matches_unexpected(unexpected, &members[k.as_str()]));
+    }
+    match candidates[..] {
+        [only] => Some(only.clone()),
+        _ => None,
+    }
+}
+
+/// serde's "invalid type: U, expected E" or "invalid value: U, expected E" as (U, E).
+fn split_type_error(msg: &str) -> Option<(&str, &str)> {
+    let rest = msg.strip_prefix("invalid type: ").or_else(|| msg.strip_prefix("invalid value: "))?;
+    // U may be a string holding ", expected "; E (a type's description) never does.
+    rest.rsplit_once(", expected ")
+}
+
+/// Whether serde's description of an unexpected value (`string "x"`, `integer `3``,
+/// `floating point `1.5``, `boolean `true``, `sequence`, `map`) is of `value`.
+fn matches_unexpected(unexpected: &str, value: &Value) -> bool {
+    let quoted = |prefix: &str| unexpected.strip_prefix(prefix).and_then(|r| r.strip_prefix('`')?.strip_suffix('`'));
+    match value {
+        Value::String(s) => unexpected.strip_prefix("string ") == Some(format!("{s:?}").as_str()),
+        Value::Bool(b) => quoted("boolean ") == Some(if *b { "true" } else { "false" }),
+        Value::Number(n) => {
+            if let Some(i) = quoted("integer ").and_then(|t| t.parse::<i128>().ok()) {
+                n.as_i64().map(i128::from).or(n.as_u64().map(i128::from)) == Some(i)
+            } else if let Some(x) = quoted("floating point ").and_then(|t| t.parse::<f64>().ok()) {
+                n.as_f64() == Some(x)
+            } else {
+                false
+            }
+        }
+        Value::Array(_) => unexpected == "sequence",
+        Value::Object(_) => unexpected == "map",
+        Value::Null => unexpected == "null" || unexpected == "unit value",
+    }
+}
+
+/// An integer member of the requests: its name and the values it accepts.
+struct IntegerMember {
+    name: &'static str,
+    /// As in "… must be 0, 1 or 2".
+    accepted: &'static str,
+    /// As in "expected an integer: 0, 1 or 2".
+    expected: &'static str,
+}
+
+/// The integer member at `pointer`, by its place in the requests (`/output/level` of
+/// either route, `/random/seed` of a synthesize request or a transfer's source).
+fn integer_member(pointer: &str) -> Option<IntegerMember> {
+    if pointer.ends_with("/output/level") {
+        Some(IntegerMember { name: "the mesh level", accepted: "0, 1 or 2", expected: "an integer: 0, 1 or 2" })
+    } else if pointer.ends_with("/output/texture/quality") {
+        Some(IntegerMember { name: "the JPEG quality", accepted: "1–100", expected: "an integer from 1 to 100" })
+    } else if pointer.ends_with("/random/seed") {
+        Some(IntegerMember {
+            name: "the seed",
+            accepted: "an integer from 0 to 18446744073709551615",
+            expected: "an integer from 0 to 18446744073709551615",
+        })
+    } else {
+        None
+    }
+}
+
+/// The largest value of a Rust unsigned integer type, by serde's name for it.
+fn unsigned_max(type_name: &str) -> Option<u64> {
+    Some(match type_name {
+        "u8" => u8::MAX.into(),
+        "u16" => u16::MAX.into(),
+        "u32" => u32::MAX.into(),
+        "u64" | "usize" => u64::MAX,
+        _ => return None,
+    })
+}
+
+/// What serde expects, in the API's words.
+fn expected_words(expected: &str, pointer: &str) -> String {
+    let words = match expected {
+        "f64" | "f32" => "a number",
+        "a sequence" => "an array",
+        "a map" => "an object",
+        "internally tagged enum TextureOutput" => "an object with a `format` of \"png\" or \"jpeg\"",
+        "variant identifier" if pointer.ends_with("/format") => "\"png\" or \"jpeg\"",
+        "variant identifier" | "field identifier" => "a string",
+        e if unsigned_max(e).is_some() => {
+            return integer_member(pointer).map_or("a non-negative integer", |m| m.expected).to_string()
+        }
+        e if e.starts_with("struct ") || e.starts_with("tuple struct ") || e.starts_with("internally tagged enum ") => {
+            "an object"
+        }
+        e if e.starts_with("enum ") => "a string",
+        e => e,
+    };
+    words.to_string()
+}
+
+/// serde's description of the value it got, in the API's words.
+fn unexpected_words(unexpected: &str) -> String {
+    match unexpected {
+        "sequence" => "array".to_string(),
+        "map" => "object".to_string(),
+        "unit value" => "null".to_string(),
+        u => match u.strip_prefix("floating point ") {
+            Some(x) => format!("number {x}"),
+            None => u.to_string(),
+        },
+    }
+}
+
+/// A JSON value described as [`unexpected_words`] would.
+fn describe(value: &Value) -> String {
+    match value {
+        Value::String(s) => format!("string {s:?}"),
+        Value::Bool(b) => format!("boolean `{b}`"),
+        Value::Number(n) if n.is_f64() => format!("number `{n}`"),
+        Value::Number(n) => format!("integer `{n}`"),
+        Value::Array(_) => "array".to_string(),
+        Value::Object(_) => "object".to_string(),
+        Value::Null => "null".to_string(),
+    }
+}
+
+/// serde's message for a shape error at `pointer` in the API's words (no Rust type
+/// names), and whether it is an out-of-range value rather than a wrong type. `found` is
+/// the request's value at `pointer`, when it has one.
+fn api_detail(msg: &str, pointer: &str, found: Option<&Value>) -> (bool, String) {
+    if let Some((unexpected, expected)) = split_type_error(msg) {
+        if let Some(max) = unsigned_max(expected) {
+            // An integer beyond the type (serde_json reads an integer beyond 64 bits as a
+            // float, so an integral float beyond it is one too).
+            let got = if let Some(i) = unexpected.strip_prefix("integer `").and_then(|r| r.strip_suffix('`')) {
+                i.parse::<i128>().ok().filter(|&i| i < 0 || i > i128::from(max)).map(|_| i.to_string())
+            } else {
+                unexpected
+                    .strip_prefix("floating point `")
+                    .and_then(|r| r.strip_suffix('`'))
+                    .and_then(|x| x.parse::<f64>().ok())
+                    .filter(|x| x.fract() == 0.0 && (*x < 0.0 || *x >= max as f64 + 1.0))
+                    .map(short_number)
+            };
+            if let Some(got) = got {
+                let detail = match integer_member(pointer) {
+                    Some(m) => format!("{} must be {}, got {got}", m.name, m.accepted),
+                    None => format!("the value must be an integer from 0 to {max}, got {got}"),
+                };
+                return (true, detail);
+            }
+        }
+        let kind = msg.split(':').next().unwrap_or("invalid type");
+        return (
+            false,
+            format!("{kind}: {}, expected {}", unexpected_words(unexpected), expected_words(expected, pointer)),
+        );
+    }
+    if let Some(field) = msg.strip_prefix("unknown field `").and_then(|r| r.strip_suffix("`, there are no fields")) {
+        let parent = pointer.rsplit_once('/').map_or("", |(p, _)| p);
+        let detail = if !parent.ends_with("/output/texture") {
+            format!("unknown field `{field}`: this object takes no members")
+        } else if field == "quality" {
+            "a png texture takes no members besides `format` (`quality` applies to jpeg)".to_string()
+        } else {
+            format!("unknown field `{field}`: a png texture takes no members besides `format`")
+        };
+        return (false, detail);
+    }
+    if msg.starts_with("invalid length ") && msg.contains(", expected struct ") {
+        // serde's derived structs also read an array of their fields.
+        return (false, "invalid type: array, expected an object".to_string());
+    }
+    if msg == "expected value" {
+        // serde_json's word for an externally tagged enum given neither a string nor an object.
+        let expected = if pointer.ends_with("/mode") { "\"measurements\" or \"exact\"" } else { "a string" };
+        return (false, format!("invalid type: {}, expected {expected}", found.map_or("a value".into(), describe)));
+    }
+    (false, msg.to_string())
 }
 
 /// A serde_path_to_error path as a JSON pointer.
@@ -473,6 +683,199 @@ mod tests {
             h.insert(CONTENT_TYPE, HeaderValue::from_static(bad));
             assert_eq!(check_content_type(&h).unwrap_err().status, StatusCode::UNSUPPORTED_MEDIA_TYPE, "{bad}");
         }
+    }
+
+    fn refused_detail(body: &str) -> (&'static str, String, String) {
+        let p = synth(body).expect_err(body);
+        (p.kind, p.pointer.unwrap_or_default(), p.detail)
+    }
+
+    #[test]
+    fn serde_messages_are_put_in_api_words() {
+        for (msg, pointer, want) in [
+            (
+                r#"invalid type: string "x", expected f64"#,
+                "/features/nose/caricature",
+                r#"invalid type: string "x", expected a number"#,
+            ),
+            (
+                r#"invalid type: string "x", expected u8"#,
+                "/output/level",
+                r#"invalid type: string "x", expected an integer: 0, 1 or 2"#,
+            ),
+            (
+                r#"invalid type: string "x", expected u8"#,
+                "/output/texture/quality",
+                r#"invalid type: string "x", expected an integer from 1 to 100"#,
+            ),
+            (
+                r#"invalid type: string "x", expected u64"#,
+                "/random/seed",
+                r#"invalid type: string "x", expected an integer from 0 to 18446744073709551615"#,
+            ),
+            (
+                r#"invalid type: string "x", expected u64"#,
+                "/elsewhere",
+                r#"invalid type: string "x", expected a non-negative integer"#,
+            ),
+            (
+                "invalid type: integer `42`, expected struct SynthesizeRequest",
+                "",
+                "invalid type: integer `42`, expected an object",
+            ),
+            (
+                "invalid type: integer `5`, expected struct variant TextureOutput::Jpeg",
+                "/output/texture",
+                "invalid type: integer `5`, expected an object",
+            ),
+            (
+                r#"invalid type: string "png", expected internally tagged enum TextureOutput"#,
+                "/output/texture",
+                r#"invalid type: string "png", expected an object with a `format` of "png" or "jpeg""#,
+            ),
+            (
+                "invalid type: integer `5`, expected variant identifier",
+                "/output/texture/format",
+                r#"invalid type: integer `5`, expected "png" or "jpeg""#,
+            ),
+            ("invalid type: map, expected a sequence", "/random/features", "invalid type: object, expected an array"),
+            ("invalid type: sequence, expected a map", "/features", "invalid type: array, expected an object"),
+            (
+                "invalid type: floating point `1.5`, expected u64",
+                "/random/seed",
+                "invalid type: number `1.5`, expected an integer from 0 to 18446744073709551615",
+            ),
+            // A string that holds serde's own words is left alone.
+            (
+                r#"invalid type: string "a, expected f64", expected a string"#,
+                "/base",
+                r#"invalid type: string "a, expected f64", expected a string"#,
+            ),
+            (
+                "invalid length 0, expected struct RandomRequest with 2 elements",
+                "/random",
+                "invalid type: array, expected an object",
+            ),
+            ("missing field `format`", "/output/texture/format", "missing field `format`"),
+        ] {
+            let (out_of_range, detail) = api_detail(msg, pointer, None);
+            assert_eq!(detail, want, "{msg}");
+            assert!(!out_of_range, "{msg}");
+            for rust in ["f64", "u8", "u64", "struct", "enum", "sequence", "map", "floating point"] {
+                assert!(!detail.contains(rust) || msg.contains("a, expected f64"), "{detail}");
+            }
+        }
+    }
+
+    #[test]
+    fn integers_beyond_their_type_are_out_of_range_with_the_accepted_values() {
+        for (msg, pointer, want) in [
+            ("invalid value: integer `-1`, expected u8", "/output/level", "the mesh level must be 0, 1 or 2, got -1"),
+            ("invalid value: integer `300`, expected u8", "/output/level", "the mesh level must be 0, 1 or 2, got 300"),
+            (
+                "invalid type: floating point `1e+20`, expected u8",
+                "/output/level",
+                "the mesh level must be 0, 1 or 2, got 1e20",
+            ),
+            (
+                "invalid value: integer `300`, expected u8",
+                "/output/texture/quality",
+                "the JPEG quality must be 1–100, got 300",
+            ),
+            (
+                "invalid type: floating point `1.8446744073709552e+19`, expected u64",
+                "/source/random/seed",
+                "the seed must be an integer from 0 to 18446744073709551615, got 1.84467e19",
+            ),
+            (
+                "invalid value: integer `-1`, expected u64",
+                "/random/seed",
+                "the seed must be an integer from 0 to 18446744073709551615, got -1",
+            ),
+            ("invalid value: integer `256`, expected u8", "/x", "the value must be an integer from 0 to 255, got 256"),
+        ] {
+            assert_eq!(api_detail(msg, pointer, None), (true, want.to_string()), "{msg}");
+        }
+        // An integral float within the type is a float where an integer belongs.
+        assert!(!api_detail("invalid type: floating point `2.0`, expected u8", "/output/level", None).0);
+    }
+
+    #[test]
+    fn the_review_cases_read_in_api_words_at_the_right_member() {
+        for (body, kind, pointer, want) in [
+            (
+                r#"{"features": {"nose": {"caricature": "x"}}}"#,
+                "invalid-field",
+                "/features/nose/caricature",
+                r#"invalid type: string "x", expected a number"#,
+            ),
+            ("42", "invalid-field", "", "invalid type: integer `42`, expected an object"),
+            (
+                r#"{"output": {"texture": "png"}}"#,
+                "invalid-field",
+                "/output/texture",
+                r#"invalid type: string "png", expected an object with a `format` of "png" or "jpeg""#,
+            ),
+            (
+                r#"{"output": {"texture": {"format": "png", "quality": 50}}}"#,
+                "invalid-field",
+                "/output/texture/quality",
+                "a png texture takes no members besides `format` (`quality` applies to jpeg)",
+            ),
+            (
+                r#"{"output": {"level": -1}}"#,
+                "out-of-range",
+                "/output/level",
+                "the mesh level must be 0, 1 or 2, got -1",
+            ),
+            (
+                r#"{"output": {"level": 99999999999999999999}}"#,
+                "out-of-range",
+                "/output/level",
+                "the mesh level must be 0, 1 or 2, got 1e20",
+            ),
+            (
+                r#"{"random": {"seed": 18446744073709551616}}"#,
+                "out-of-range",
+                "/random/seed",
+                "the seed must be an integer from 0 to 18446744073709551615, got 1.84467e19",
+            ),
+            (
+                r#"{"output": {"texture": {"format": "jpeg", "quality": 50.5}}}"#,
+                "invalid-field",
+                "/output/texture/quality",
+                "invalid type: number `50.5`, expected an integer from 1 to 100",
+            ),
+            (
+                r#"{"output": {"texture": {"quality": "jpeg", "format": "jpeg"}}}"#,
+                "invalid-field",
+                "/output/texture/quality",
+                r#"invalid type: string "jpeg", expected an integer from 1 to 100"#,
+            ),
+            (
+                r#"{"output": {"texture": {"format": "jpeg", "quality": {}}}}"#,
+                "invalid-field",
+                "/output/texture/quality",
+                "invalid type: object, expected an integer from 1 to 100",
+            ),
+            (
+                r#"{"output": {"texture": {"format": "jpeg", "quality": 300}}}"#,
+                "out-of-range",
+                "/output/texture/quality",
+                "the JPEG quality must be 1–100, got 300",
+            ),
+            // Only the texture's members are looked for below the path serde reports.
+            (
+                r#"{"features": {"nose": {"caricature": {"a": {}}}}}"#,
+                "invalid-field",
+                "/features/nose/caricature",
+                "invalid type: object, expected a number",
+            ),
+        ] {
+            assert_eq!(refused_detail(body), (kind, pointer.to_string(), want.to_string()), "{body}");
+        }
+        let p = parse::<TransferRequest>(br#"{"features": [{"feature": "nose", "from": {}, "mode": 3}]}"#).unwrap_err();
+        assert_eq!(p.detail, r#"invalid type: integer `3`, expected "measurements" or "exact""#);
     }
 
     #[test]

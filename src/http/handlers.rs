@@ -86,7 +86,7 @@ fn check_output(output: &OutputOptions, pointer: &str) -> Result<(), Problem> {
         if !(1..=100).contains(&quality) {
             return Err(Problem::out_of_range(
                 format!("{pointer}/texture/quality"),
-                format!("JPEG quality {quality} is outside 1–100"),
+                format!("the JPEG quality must be 1–100, got {quality}"),
             ));
         }
     }

@@ -205,6 +205,18 @@ mod tests {
     }
 
     #[test]
+    fn openapi_states_the_crate_version() {
+        let yaml = include_str!("../../openapi.yaml");
+        let info = yaml.split("\ninfo:\n").nth(1).expect("openapi.yaml has an `info:` block");
+        let version = info
+            .lines()
+            .take_while(|l| l.starts_with(' ') || l.is_empty())
+            .find_map(|l| l.strip_prefix("  version: "))
+            .expect("`info` has a `version`");
+        assert_eq!(version.trim().trim_matches(['\'', '"']), env!("CARGO_PKG_VERSION"));
+    }
+
+    #[test]
     fn responses_carry_the_media_type_and_extra_headers() {
         let r = Problem::overloaded().into_response();
         assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);

@@ -33,8 +33,8 @@ use crate::rbf::{Kernel, Rbf};
 use crate::stats::Gaussian;
 use crate::synth::build::PRIOR_WEIGHT;
 use crate::synth::request::{
-    feature_index, pointer_token, FaceRequest, FeatureRequest, OutputOptions, RequestError, SynthesizeRequest,
-    TransferMode, TransferRequest, AVERAGE,
+    feature_index, pointer_token, short_number, FaceRequest, FeatureRequest, OutputOptions, RequestError,
+    SynthesizeRequest, TransferMode, TransferRequest, AVERAGE,
 };
 use crate::texture::{HEIGHT, WIDTH};
 
@@ -207,6 +207,16 @@ thread_local! {
 
 /// Gauss–Newton rounds of the correction step.
 pub const CORRECTION_ROUNDS: usize = 3;
+
+/// A requested value in a message: as given when its magnitude is ordinary (so a value
+/// just past a bound does not print as the bound), else short (`1e308`, not 309 digits).
+fn shown(x: f64) -> String {
+    if (1e-3..1e6).contains(&x.abs()) {
+        x.to_string()
+    } else {
+        short_number(x)
+    }
+}
 
 fn feature_list() -> String {
     Region::FEATURES.iter().map(|r| r.name()).collect::<Vec<_>>().join(", ")
@@ -1022,15 +1032,15 @@ impl Model {
                 let c = &sf.controls[q];
                 if !(c.min..=c.max).contains(&real) {
                     let (lo, hi, shown) = if normalized {
-                        (c.min / sf.maxima[q], c.max / sf.maxima[q], format!("{value}"))
+                        (c.min / sf.maxima[q], c.max / sf.maxima[q], shown(value))
                     } else {
-                        (c.min, c.max, format!("{value} {}", c.unit))
+                        (c.min, c.max, format!("{} {}", shown(value), c.unit))
                     };
                     return Err(RequestError::out_of_range(
                         here,
                         format!(
                             "{id} = {shown} is outside the accepted range {lo:.4}–{hi:.4}{}",
-                            if normalized { "" } else { c.unit }
+                            if normalized { String::new() } else { format!(" {}", c.unit) }
                         ),
                     ));
                 }
@@ -1061,7 +1071,7 @@ impl Model {
             if !(value.is_finite() && (c.min..=c.max).contains(&value)) {
                 return Err(RequestError::out_of_range(
                     here,
-                    format!("{id} = {value} is outside the accepted range {}–{}", c.min, c.max),
+                    format!("{id} = {} is outside the accepted range {}–{}", shown(value), c.min, c.max),
                 ));
             }
             attributes.push((q, value));
@@ -1070,7 +1080,7 @@ impl Model {
             if !(eta.is_finite() && eta > 0.0 && eta <= MAX_CARICATURE) {
                 return Err(RequestError::out_of_range(
                     format!("{at}/caricature"),
-                    format!("the caricature factor must be in (0, {MAX_CARICATURE}], got {eta}"),
+                    format!("the caricature factor must be in (0, {MAX_CARICATURE}], got {}", shown(eta)),
                 ));
             }
         }

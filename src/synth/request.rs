@@ -168,6 +168,7 @@ pub struct FeatureRequest {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RandomRequest {
+    #[serde(deserialize_with = "integer")]
     pub seed: u64,
     /// Default: all four features.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -178,7 +179,7 @@ pub struct RandomRequest {
 #[serde(deny_unknown_fields)]
 pub struct OutputOptions {
     /// Mesh level 0, 1 or 2.
-    #[serde(default = "default_level")]
+    #[serde(default = "default_level", deserialize_with = "integer")]
     pub level: u8,
     #[serde(default)]
     pub texture: TextureOutput,
@@ -205,7 +206,7 @@ pub enum TextureOutput {
     Png {},
     Jpeg {
         /// 1–100.
-        #[serde(default = "default_quality")]
+        #[serde(default = "default_quality", deserialize_with = "integer")]
         quality: u8,
     },
 }
@@ -218,6 +219,49 @@ impl Default for TextureOutput {
 
 fn default_quality() -> u8 {
     DEFAULT_JPEG_QUALITY
+}
+
+/// An unsigned integer member, also given as a number with no fraction (`1.0`, `4e1`):
+/// JSON has one number type, and JSON Schema's `integer` (openapi.yaml) admits both, so
+/// a client that writes `1.0` sends a valid request. A fraction, a negative number or one
+/// beyond the type is refused with serde's usual message ("invalid type: floating point
+/// `1.5`, expected u8"; `crate::http::body` puts it in the API's words).
+fn integer<'de, D, T>(deserializer: D) -> Result<T, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: TryFrom<u64>,
+{
+    struct Integer<T>(std::marker::PhantomData<T>);
+    impl<T: TryFrom<u64>> serde::de::Visitor<'_> for Integer<T> {
+        type Value = T;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            // The Rust type's name, as serde's own integer visitors say it.
+            let name = std::any::type_name::<T>();
+            f.write_str(name.rsplit("::").next().unwrap_or(name))
+        }
+        fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<T, E> {
+            T::try_from(v).map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(v), &self))
+        }
+        fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<T, E> {
+            match u64::try_from(v) {
+                Ok(v) => self.visit_u64(v),
+                Err(_) => Err(E::invalid_value(serde::de::Unexpected::Signed(v), &self)),
+            }
+        }
+        fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<T, E> {
+            if v.fract() != 0.0 || !v.is_finite() {
+                return Err(E::invalid_type(serde::de::Unexpected::Float(v), &self));
+            }
+            // Below 2^64, an integral f64 converts to u64 exactly.
+            if (0.0..18_446_744_073_709_551_616.0).contains(&v) {
+                if let Ok(t) = T::try_from(v as u64) {
+                    return Ok(t);
+                }
+            }
+            Err(E::invalid_value(serde::de::Unexpected::Float(v), &self))
+        }
+    }
+    deserializer.deserialize_any(Integer(std::marker::PhantomData))
 }
 
 /// `POST /v1/transfer`.
@@ -319,6 +363,29 @@ impl RequestError {
     }
     pub fn not_found(pointer: impl Into<String>, detail: impl Into<String>) -> Self {
         RequestError { kind: RequestErrorKind::NotFound, pointer: pointer.into(), detail: detail.into() }
+    }
+}
+
+/// A number for a message: at most 6 significant digits, in scientific notation when
+/// |x| ≥ 1e6 or |x| < 1e-3 (`1e20`, `1.84467e19`, `36.5`).
+pub fn short_number(x: f64) -> String {
+    let trim = |s: &str| -> String {
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s.to_string()
+        }
+    };
+    let a = x.abs();
+    if x == 0.0 || !x.is_finite() {
+        format!("{x}")
+    } else if !(1e-3..1e6).contains(&a) {
+        let s = format!("{x:.5e}");
+        let (mantissa, exponent) = s.split_once('e').unwrap_or((&s, "0"));
+        format!("{}e{exponent}", trim(mantissa))
+    } else {
+        let decimals = (5 - a.log10().floor() as i32).max(0) as usize;
+        trim(&format!("{x:.decimals$}"))
     }
 }
 
@@ -424,6 +491,57 @@ mod tests {
         let source: TransferRequest =
             serde_json::from_str(r#"{"source": {"features": {"eyes": {"caricature": 1}}}, "features": []}"#).unwrap();
         assert_eq!(source.canonical(), TransferRequest::default().canonical());
+    }
+
+    #[test]
+    fn integer_members_take_numbers_without_a_fraction() {
+        let r: SynthesizeRequest = serde_json::from_str(
+            r#"{"random": {"seed": 7.0}, "output": {"level": 1.0, "texture": {"format": "jpeg", "quality": 8e1}}}"#,
+        )
+        .unwrap();
+        assert_eq!(r.random.as_ref().unwrap().seed, 7);
+        assert_eq!(r.output.level, 1);
+        assert_eq!(r.output.texture, TextureOutput::Jpeg { quality: 80 });
+        assert_eq!(
+            r.canonical(),
+            serde_json::from_str::<SynthesizeRequest>(
+                r#"{"random": {"seed": 7}, "output": {"level": 1, "texture": {"format": "jpeg", "quality": 80}}}"#,
+            )
+            .unwrap()
+            .canonical()
+        );
+        let seed: RandomRequest = serde_json::from_str(r#"{"seed": 18446744073709551615}"#).unwrap();
+        assert_eq!(seed.seed, u64::MAX);
+        for (body, message) in [
+            (r#"{"output": {"level": 1.5}}"#, "invalid type: floating point `1.5`, expected u8"),
+            (r#"{"output": {"level": -1}}"#, "invalid value: integer `-1`, expected u8"),
+            (r#"{"output": {"level": 256}}"#, "invalid value: integer `256`, expected u8"),
+            (r#"{"output": {"level": 1e20}}"#, "invalid value: floating point `1e+20`, expected u8"),
+            (r#"{"random": {"seed": 18446744073709551616}}"#, "expected u64"),
+            (r#"{"random": {"seed": "7"}}"#, "invalid type: string \"7\", expected u64"),
+        ] {
+            let err = serde_json::from_str::<SynthesizeRequest>(body).unwrap_err().to_string();
+            assert!(err.contains(message), "{body}: {err}");
+        }
+    }
+
+    #[test]
+    fn numbers_in_messages_are_short() {
+        for (x, want) in [
+            (1e308, "1e308"),
+            (-1e20, "-1e20"),
+            (18446744073709551616.0, "1.84467e19"),
+            (1e-320, "9.99989e-321"),
+            (0.0001234, "1.234e-4"),
+            (36.5, "36.5"),
+            (-1.0, "-1"),
+            (0.001, "0.001"),
+            (123456.7, "123457"),
+            (2.0 / 3.0, "0.666667"),
+            (0.0, "0"),
+        ] {
+            assert_eq!(short_number(x), want, "{x:e}");
+        }
     }
 
     #[test]
