@@ -18,13 +18,15 @@ info:
     `application/problem+json` (RFC 9457) with `type`, `title`, `status`, `detail` and,
     when one member of the request body is at fault, `pointer` (a JSON pointer, RFC 6901,
     into the body). Unknown routes answer `404` and known routes with the wrong method
-    `405` (with `Allow`), both as problems.
+    `405` (with `Allow`), both as problems; with API keys configured, every path under
+    `/v1/` without a valid key is `401` first, so the routes do not show.
 
     **Determinism and caching.** The same request to the same bundle gives a
     byte-identical `.glb`. Its `ETag` is a strong validator computed from the program
     version, the bundle id and the canonical request (the request re-serialized with
-    defaults filled in), without synthesizing; `If-None-Match` with it answers `304`
-    without doing the work. A `.glb` is served `Cache-Control: public,
+    the output options filled in and what changes nothing left out, lists that are sets
+    sorted; docs/api.md gives the rules), without synthesizing; `If-None-Match` with it
+    answers `304` without doing the work. A `.glb` is served `Cache-Control: public,
     max-age=31536000, immutable`: because the ETag includes the bundle id, a new bundle
     gives new ETags, so treat a (bundle, request) pair as the identity of a file, like a
     versioned URL. `GET /v1/model` and `GET /v1/examples/{id}` are `no-cache` with an
@@ -1277,7 +1279,8 @@ components:
           enum: [synthesize, transfer]
         request:
           description: |
-            The request as canonicalized (defaults filled in). Posting it again (to the route
+            The request in its canonical form (what the ETag is computed from; requests
+            for the same face in other words have the same one). Posting it again (to the route
             named by `kind`, same bundle) gives a byte-identical file: this is how to
             regenerate a face exactly.
           type: object

@@ -69,7 +69,9 @@ if [ ! -x "$BIN" ]; then
     cargo build --release --locked >&2 || die "cargo build failed"
 fi
 BUNDLE=${FACESYNTH_TEST_BUNDLE:-$ROOT/.cache/bundles/small.facesynth}
-if [ ! -f "$BUNDLE" ]; then
+# A cached bundle left by an older version (another format) is rebuilt; a given one is
+# used as it is (the server says what is wrong with it).
+if [ ! -f "$BUNDLE" ] || { [ -z "${FACESYNTH_TEST_BUNDLE:-}" ] && ! "$BIN" inspect "$BUNDLE" >/dev/null 2>&1; }; then
     echo "schemathesis.sh: building a small bundle into ${BUNDLE#"$ROOT"/} (about 15 s)" >&2
     mkdir -p "$(dirname "$BUNDLE")"
     "$BIN" build --count 24 --seed 5 --out "$BUNDLE" >&2 || die "bundle build failed"
@@ -78,7 +80,8 @@ fi
 # The server: an ephemeral port, read back from its "listening on http://…" line.
 LOG=$WORK/server.log
 env -u FACESYNTH_API_KEYS_FILE -u FACESYNTH_ADDR -u FACESYNTH_BUNDLE -u FACESYNTH_CORS_ORIGINS \
-    -u FACESYNTH_MAX_CONCURRENCY -u FACESYNTH_WORKERS -u FACESYNTH_REQUEST_TIMEOUT_MS RUST_LOG=warn,facesynth=info \
+    -u FACESYNTH_MAX_CONCURRENCY -u FACESYNTH_WORKERS -u FACESYNTH_REQUEST_TIMEOUT_MS \
+    -u FACESYNTH_HEADER_READ_TIMEOUT_MS RUST_LOG=warn,facesynth=info \
     "$BIN" serve --bundle "$BUNDLE" --addr 127.0.0.1:0 >"$LOG" 2>&1 &
 SERVER=$!
 # shellcheck disable=SC2317,SC2329  # invoked by the EXIT trap

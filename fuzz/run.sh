@@ -58,12 +58,13 @@ fi
 
 if [ -z "${FACESYNTH_FUZZ_BUNDLE+set}" ]; then
     bundle=$ROOT/.cache/bundles/small.facesynth
-    if [ ! -f "$bundle" ]; then
-        bin=${FACESYNTH_BIN:-target/release/facesynth}
-        if [ ! -x "$bin" ]; then
-            echo "fuzz: building $bin (for the small bundle)" >&2
-            cargo build --release --locked >&2
-        fi
+    bin=${FACESYNTH_BIN:-target/release/facesynth}
+    if [ ! -x "$bin" ]; then
+        echo "fuzz: building $bin (for the small bundle)" >&2
+        cargo build --release --locked >&2
+    fi
+    # A bundle left by an older version (another format) is rebuilt, not fuzzed against.
+    if [ ! -f "$bundle" ] || ! "$bin" inspect "$bundle" >/dev/null 2>&1; then
         echo "fuzz: building a small bundle into .cache/bundles (about 15 s)" >&2
         mkdir -p "$(dirname "$bundle")"
         "$bin" build --count 24 --seed 5 --out "$bundle" >&2

@@ -5,13 +5,15 @@
 //! 1. `facesynth::http::body::parse::<T>` for both request types: it must return a
 //!    request or a 4xx problem (never panic, never a 5xx), and a problem's body must
 //!    serialize;
-//! 2. an accepted request's canonical JSON must parse again to the same request and the
-//!    same canonical JSON (the ETag is a hash of it: a canonical form that moved on a
-//!    second pass would give one file two ETags);
+//! 2. an accepted request's canonical form (`canonical()`, what the ETag hashes) must
+//!    parse again to a request with the same canonical form (a canonical form that moved
+//!    on a second pass would give one file two ETags);
 //! 3. when `FACESYNTH_FUZZ_BUNDLE` names a bundle (load a small one: `facesynth build
 //!    --count 24 --seed 5`), the model resolves the request (`Model::synthesize` /
 //!    `Model::transfer`: completion of measurements and attributes, examples, presets,
-//!    random draws, range checks, the synthesis): a face or a 4xx, never a panic. Valid
+//!    random draws, range checks, the synthesis): a face or a 4xx, never a panic; and the
+//!    request rebuilt from its canonical form gets the same answer, the same face or a
+//!    refusal too (an invalid request must never share an ETag with a valid one). Valid
 //!    mesh levels are evaluated at level 0 (the level only picks which precomputed mesh is
 //!    filled in, not how the parameters resolve) to keep the rate of executions up;
 //!    invalid ones are passed on as they are, to be refused.
@@ -24,7 +26,7 @@ use std::sync::OnceLock;
 
 use facesynth::http::body::parse;
 use facesynth::http::problem::Problem;
-use facesynth::synth::{Model, SynthesizeRequest, TransferRequest};
+use facesynth::synth::{Face, Model, RequestError, SynthesizeRequest, TransferRequest};
 use libfuzzer_sys::fuzz_target;
 use serde_json::Value;
 
@@ -47,25 +49,48 @@ fn client_error(p: &Problem, data: &[u8]) {
     assert_eq!(body["status"], p.status.as_u16());
 }
 
-/// Parses `data` as `T`; on success checks that the canonical form is a fixed point.
-fn parsed<T>(data: &[u8]) -> Option<T>
+/// Parses `data` as `T`; on success checks that the canonical form (`canonical`, tagged
+/// `{kind: …}`) is a fixed point, and returns the request with the one rebuilt from it.
+fn parsed<T>(data: &[u8], kind: &str, canonical: fn(&T) -> Value) -> Option<(T, T)>
 where
-    T: serde::de::DeserializeOwned + serde::Serialize + PartialEq + std::fmt::Debug,
+    T: serde::de::DeserializeOwned + serde::Serialize,
 {
     match parse::<T>(data) {
-        Ok((request, canonical)) => {
-            let text = serde_json::to_vec(&canonical).expect("canonical JSON serializes");
-            let (again, canonical_again) = parse::<T>(&text).unwrap_or_else(|p| {
+        Ok(request) => {
+            let form = canonical(&request);
+            let text = serde_json::to_vec(&form[kind]).expect("canonical JSON serializes");
+            let again = parse::<T>(&text).unwrap_or_else(|p| {
                 panic!("the canonical form {} is refused: {} {}", String::from_utf8_lossy(&text), p.status, p.detail)
             });
-            assert_eq!(again, request, "canonical form {}", String::from_utf8_lossy(&text));
-            assert_eq!(canonical_again, canonical);
-            Some(request)
+            assert_eq!(canonical(&again), form, "canonical form {}", String::from_utf8_lossy(&text));
+            Some((request, again))
         }
         Err(p) => {
             client_error(&p, data);
             None
         }
+    }
+}
+
+/// The model's answers to a request and to the one rebuilt from its canonical form agree:
+/// both a face (the same one) or both refused.
+fn same_answer(original: Result<Face, RequestError>, rebuilt: Result<Face, RequestError>, data: &[u8]) {
+    match (original, rebuilt) {
+        (Ok(a), Ok(b)) => {
+            assert!(
+                a.positions == b.positions && a.texture == b.texture,
+                "canonical form changed the face: {:?}",
+                String::from_utf8_lossy(data)
+            );
+            assert_eq!(a.provenance, b.provenance);
+        }
+        (Err(e), Err(_)) => client_error(&Problem::from(e), data),
+        (a, b) => panic!(
+            "a request and its canonical form got different answers ({} / {}): {:?}",
+            a.is_ok(),
+            b.is_ok(),
+            String::from_utf8_lossy(data)
+        ),
     }
 }
 
@@ -76,19 +101,17 @@ fn cheap_level(level: &mut u8) {
 }
 
 fuzz_target!(|data: &[u8]| {
-    let synthesize = parsed::<SynthesizeRequest>(data);
-    let transfer = parsed::<TransferRequest>(data);
+    let synthesize = parsed::<SynthesizeRequest>(data, "synthesize", SynthesizeRequest::canonical);
+    let transfer = parsed::<TransferRequest>(data, "transfer", TransferRequest::canonical);
     let Some(model) = model() else { return };
-    if let Some(mut request) = synthesize {
+    if let Some((mut request, mut rebuilt)) = synthesize {
         cheap_level(&mut request.output.level);
-        if let Err(e) = model.synthesize(&request) {
-            client_error(&Problem::from(e), data);
-        }
+        cheap_level(&mut rebuilt.output.level);
+        same_answer(model.synthesize(&request), model.synthesize(&rebuilt), data);
     }
-    if let Some(mut request) = transfer {
+    if let Some((mut request, mut rebuilt)) = transfer {
         cheap_level(&mut request.output.level);
-        if let Err(e) = model.transfer(&request) {
-            client_error(&Problem::from(e), data);
-        }
+        cheap_level(&mut rebuilt.output.level);
+        same_answer(model.transfer(&request), model.transfer(&rebuilt), data);
     }
 });

@@ -17,8 +17,8 @@
 //!    request re-serializes to an object the body must have had an object (checked only
 //!    when the body holds an array at all).
 //!
-//! The result comes with the request's canonical JSON (re-serialized: defaults filled in
-//! or dropped per the serde attributes), which the ETag is computed from.
+//! The ETag and the provenance come from the parsed request's canonical form
+//! (`SynthesizeRequest::canonical`, `TransferRequest::canonical`), not from the body.
 
 use std::cell::RefCell;
 use std::collections::BTreeSet;
@@ -67,7 +67,7 @@ pub fn check_content_type(headers: &HeaderMap) -> Result<(), Problem> {
 pub fn read_json<T: DeserializeOwned + Serialize>(
     headers: &HeaderMap,
     body: Result<Bytes, BytesRejection>,
-) -> Result<(T, Value), Problem> {
+) -> Result<T, Problem> {
     check_content_type(headers)?;
     let bytes = match body {
         Ok(b) => b,
@@ -82,23 +82,23 @@ pub fn read_json<T: DeserializeOwned + Serialize>(
     parse(&bytes)
 }
 
-/// Parses a request body into `T` and its canonical JSON; see the module documentation.
-pub fn parse<T: DeserializeOwned + Serialize>(bytes: &[u8]) -> Result<(T, Value), Problem> {
+/// Parses a request body into `T`; see the module documentation.
+pub fn parse<T: DeserializeOwned + Serialize>(bytes: &[u8]) -> Result<T, Problem> {
     let has_arrays = scan(bytes)?;
     let mut de = serde_json::Deserializer::from_slice(bytes);
     let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| shape_problem(bytes, &e))?;
-    let canonical = serde_json::to_value(&value)
-        .map_err(|e| Problem::invalid_field("", format!("the request cannot be represented: {e}")))?;
     if has_arrays {
+        let reserialized = serde_json::to_value(&value)
+            .map_err(|e| Problem::invalid_field("", format!("the request cannot be represented: {e}")))?;
         let original: Value = serde_json::from_slice(bytes).map_err(|e| Problem::malformed_json(e.to_string()))?;
-        objects_where_expected(&original, &canonical, &mut String::new())?;
+        objects_where_expected(&original, &reserialized, &mut String::new())?;
     }
-    Ok((value, canonical))
+    Ok(value)
 }
 
-/// Pass 3: wherever `canonical` has an object, `original` must not have had an array.
-fn objects_where_expected(original: &Value, canonical: &Value, pointer: &mut String) -> Result<(), Problem> {
-    match (original, canonical) {
+/// Pass 3: wherever `reserialized` has an object, `original` must not have had an array.
+fn objects_where_expected(original: &Value, reserialized: &Value, pointer: &mut String) -> Result<(), Problem> {
+    match (original, reserialized) {
         (Value::Array(_), Value::Object(_)) => {
             Err(Problem::invalid_field(pointer.clone(), "invalid type: array, expected an object"))
         }
@@ -552,7 +552,7 @@ mod tests {
     use axum::http::HeaderValue;
 
     fn synth(body: &str) -> Result<SynthesizeRequest, Problem> {
-        parse(body.as_bytes()).map(|(r, _)| r)
+        parse(body.as_bytes())
     }
 
     fn refused(body: &str) -> (u16, String, Option<String>) {
@@ -657,11 +657,12 @@ mod tests {
         assert_eq!((p.kind, p.pointer.as_deref()), ("invalid-field", Some("/features")));
         let p = parse::<TransferRequest>(br#"{"features": [{"feature": "nose", "from": ["S001"]}]}"#).unwrap_err();
         assert_eq!(p.pointer.as_deref(), Some("/features/0/from"));
-        let (r, canonical) =
+        let r =
             parse::<TransferRequest>(br#"{"features": [{"feature": "nose", "from": {"example": "S001"}}]}"#).unwrap();
         assert_eq!(r.features[0].from.example.as_deref(), Some("S001"));
-        assert_eq!(canonical["features"][0]["mode"], "measurements");
-        assert_eq!(canonical["output"]["level"], 2);
+        let canonical = r.canonical();
+        assert_eq!(canonical["transfer"]["features"][0]["mode"], "measurements");
+        assert_eq!(canonical["transfer"]["output"]["level"], 2);
     }
 
     #[test]

@@ -98,7 +98,7 @@ pub async fn synthesize(
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
 ) -> Response {
-    let (request, _): (SynthesizeRequest, _) = match read_json(&headers, body) {
+    let request: SynthesizeRequest = match read_json(&headers, body) {
         Ok(r) => r,
         Err(p) => return p.into_response(),
     };
@@ -113,7 +113,7 @@ pub async fn transfer(
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
 ) -> Response {
-    let (request, _): (TransferRequest, _) = match read_json(&headers, body) {
+    let request: TransferRequest = match read_json(&headers, body) {
         Ok(r) => r,
         Err(p) => return p.into_response(),
     };

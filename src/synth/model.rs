@@ -910,7 +910,11 @@ impl Model {
         }
         // Random faces: the unspecified controls of the random features drawn jointly.
         let mut drawn: HashMap<usize, f64> = HashMap::new();
-        if let Some(r) = &face.random {
+        // Nothing to draw (no random feature, or every control of them given) is no
+        // random at all, as the canonical form says: not even a failed conditioning.
+        let anything_random = face.random.is_some()
+            && (0..4).any(|fi| random[fi] && specified_measurements[fi].len() < self.shape[fi].measurements.len());
+        if let Some(r) = face.random.as_ref().filter(|_| anything_random) {
             let mut unknown: Vec<usize> = Vec::new();
             for fi in (0..4).filter(|&fi| random[fi]) {
                 for (q, &j) in self.shape[fi].measurements.iter().enumerate() {
