@@ -9,7 +9,7 @@
 #
 # - schemathesis (pinned) is installed into a venv in .cache/tools/venv-schemathesis when
 #   missing (python3 -m venv; pip from the configured package index);
-# - the server: $FACESYNTH_BIN (default target/release/facesynth, built when missing);
+# - the server: $FACESYNTH_BIN, else target/release/facesynth (cargo build --release first);
 # - the bundle: FACESYNTH_TEST_BUNDLE=FILE, else .cache/bundles/small.facesynth (24 subjects,
 #   seed 5, built once: ~15 s);
 # - the JUnit XML report and the server log go to .cache/schemathesis/, replacing the last
@@ -64,8 +64,10 @@ if ! "$VENV/bin/schemathesis" --version 2>/dev/null | grep -q "$SCHEMATHESIS_VER
 fi
 
 BIN=${FACESYNTH_BIN:-target/release/facesynth}
-if [ ! -x "$BIN" ]; then
-    echo "schemathesis.sh: building $BIN" >&2
+# The default binary is brought up to date (the server under test must be this code); a
+# given one is used as it is.
+if [ -z "${FACESYNTH_BIN:-}" ] || [ ! -x "$BIN" ]; then
+    echo "schemathesis.sh: cargo build --release" >&2
     cargo build --release --locked >&2 || die "cargo build failed"
 fi
 BUNDLE=${FACESYNTH_TEST_BUNDLE:-$ROOT/.cache/bundles/small.facesynth}

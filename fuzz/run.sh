@@ -6,7 +6,8 @@
 # - installs cargo-fuzz (pinned) into .cache/tools when it is not on PATH;
 # - resolution needs a model: FACESYNTH_FUZZ_BUNDLE=FILE uses that bundle; unset, a small
 #   bundle (24 subjects, seed 5) is built once into .cache/bundles/small.facesynth with
-#   $FACESYNTH_BIN (default target/release/facesynth, built first when missing);
+#   $FACESYNTH_BIN, else target/release/facesynth (cargo build --release first), and
+#   rebuilt when that binary refuses it (an older format);
 #   FACESYNTH_FUZZ_BUNDLE= (set but empty) fuzzes the parser only;
 # - seeds: fuzz/corpus/request/ (request bodies from docs/api.md, read only); what the
 #   fuzzer finds goes to .cache/fuzz/corpus/request/ (kept between runs), a crashing input
@@ -59,8 +60,10 @@ fi
 if [ -z "${FACESYNTH_FUZZ_BUNDLE+set}" ]; then
     bundle=$ROOT/.cache/bundles/small.facesynth
     bin=${FACESYNTH_BIN:-target/release/facesynth}
-    if [ ! -x "$bin" ]; then
-        echo "fuzz: building $bin (for the small bundle)" >&2
+    # The default binary is brought up to date (a stale one would build, or pass, a
+    # bundle of its own format); a given one is used as it is.
+    if [ -z "${FACESYNTH_BIN:-}" ] || [ ! -x "$bin" ]; then
+        echo "fuzz: cargo build --release (for the small bundle)" >&2
         cargo build --release --locked >&2
     fi
     # A bundle left by an older version (another format) is rebuilt, not fuzzed against.

@@ -77,8 +77,10 @@ where
 fn same_answer(original: Result<Face, RequestError>, rebuilt: Result<Face, RequestError>, data: &[u8]) {
     match (original, rebuilt) {
         (Ok(a), Ok(b)) => {
+            // Bit patterns, so that a NaN (a bug of its own) does not read as a difference.
+            let bits = |f: &Face| f.positions.iter().flatten().map(|x| x.to_bits()).collect::<Vec<u32>>();
             assert!(
-                a.positions == b.positions && a.texture == b.texture,
+                bits(&a) == bits(&b) && a.texture == b.texture,
                 "canonical form changed the face: {:?}",
                 String::from_utf8_lossy(data)
             );

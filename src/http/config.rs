@@ -9,6 +9,11 @@ use axum::http::HeaderValue;
 use crate::http::auth::ApiKeys;
 use crate::http::web::Site;
 
+/// How much longer than the request timeout a shutdown waits for requests in flight.
+pub const SHUTDOWN_MARGIN_MS: u64 = 5_000;
+/// The header read timeout unless set (slow-header clients are cut off after it).
+const DEFAULT_HEADER_READ_TIMEOUT_MS: u64 = 10_000;
+
 /// Log line format.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum LogFormat {
@@ -37,9 +42,10 @@ pub struct ServeArgs {
     pub request_timeout_ms: u64,
     /// Longest a client may take to send a request's head (request line and headers, from
     /// the moment the server starts reading it; also how long an idle keep-alive connection
-    /// stays open); the connection is then closed without an answer.
-    #[arg(long, env = "FACESYNTH_HEADER_READ_TIMEOUT_MS", default_value_t = 10_000)]
-    pub header_read_timeout_ms: u64,
+    /// stays open); the connection is then closed without an answer. At most the request
+    /// timeout + 5 s [default: 10 s, or the request timeout + 5 s when that is shorter].
+    #[arg(long, env = "FACESYNTH_HEADER_READ_TIMEOUT_MS")]
+    pub header_read_timeout_ms: Option<u64>,
     /// File of API keys (one per line, `#` comments); when given, `/v1/*` needs one.
     #[arg(long, env = "FACESYNTH_API_KEYS_FILE")]
     pub api_keys_file: Option<PathBuf>,
@@ -88,7 +94,7 @@ impl Default for Config {
             max_concurrency: 8 * cores(),
             workers: cores(),
             request_timeout: Duration::from_millis(10_000),
-            header_read_timeout: Duration::from_millis(10_000),
+            header_read_timeout: Duration::from_millis(DEFAULT_HEADER_READ_TIMEOUT_MS),
             api_keys: None,
             cors: Cors::Off,
             web: Site::placeholder(),
@@ -129,14 +135,24 @@ impl Config {
         if args.request_timeout_ms == 0 {
             anyhow::bail!("FACESYNTH_REQUEST_TIMEOUT_MS must be at least 1");
         }
-        if args.header_read_timeout_ms == 0 {
-            anyhow::bail!("FACESYNTH_HEADER_READ_TIMEOUT_MS must be at least 1");
-        }
+        // A connection that has not sent its first request head yet is closed only by the
+        // header timeout, and shutdown waits at most the request timeout + 5 s (`serve`).
+        let header_limit = args.request_timeout_ms.saturating_add(SHUTDOWN_MARGIN_MS);
+        let header_read_timeout_ms = match args.header_read_timeout_ms {
+            None => DEFAULT_HEADER_READ_TIMEOUT_MS.min(header_limit),
+            Some(0) => anyhow::bail!("FACESYNTH_HEADER_READ_TIMEOUT_MS must be at least 1"),
+            Some(ms) if ms > header_limit => anyhow::bail!(
+                "FACESYNTH_HEADER_READ_TIMEOUT_MS ({ms} ms) must be at most FACESYNTH_REQUEST_TIMEOUT_MS + \
+                 {SHUTDOWN_MARGIN_MS} ({header_limit} ms): a shutdown waits that long at most, and a \
+                 connection still sending its request head would hold it to the end"
+            ),
+            Some(ms) => ms,
+        };
         Ok(Config {
             max_concurrency: positive(args.max_concurrency, defaults.max_concurrency, "FACESYNTH_MAX_CONCURRENCY")?,
             workers: positive(args.workers, defaults.workers, "FACESYNTH_WORKERS")?,
             request_timeout: Duration::from_millis(args.request_timeout_ms),
-            header_read_timeout: Duration::from_millis(args.header_read_timeout_ms),
+            header_read_timeout: Duration::from_millis(header_read_timeout_ms),
             api_keys: args.api_keys_file.as_deref().map(ApiKeys::load).transpose()?,
             cors: Cors::parse(&args.cors_origins)?,
             web: Site::from_arg(args.web_dir.as_deref())?,
@@ -181,5 +197,13 @@ mod tests {
         let cli = Cli::try_parse_from(["x", "--header-read-timeout-ms", "0"]).unwrap();
         let e = Config::from_args(&cli.serve).unwrap_err().to_string();
         assert!(e.contains("FACESYNTH_HEADER_READ_TIMEOUT_MS"), "{e}");
+        let cli = Cli::try_parse_from(["x", "--header-read-timeout-ms", "15000"]).unwrap();
+        assert_eq!(Config::from_args(&cli.serve).unwrap().header_read_timeout, Duration::from_secs(15));
+        let cli = Cli::try_parse_from(["x", "--header-read-timeout-ms", "15001"]).unwrap();
+        let e = Config::from_args(&cli.serve).unwrap_err().to_string();
+        assert!(e.contains("at most FACESYNTH_REQUEST_TIMEOUT_MS + 5000 (15000 ms)"), "{e}");
+        // Unset, it follows a short request timeout down.
+        let cli = Cli::try_parse_from(["x", "--request-timeout-ms", "400"]).unwrap();
+        assert_eq!(Config::from_args(&cli.serve).unwrap().header_read_timeout, Duration::from_millis(5400));
     }
 }

@@ -222,7 +222,7 @@ pub async fn serve<F>(
 where
     F: Future<Output = ()> + Send + 'static,
 {
-    let grace = config.request_timeout + Duration::from_secs(5);
+    let grace = config.request_timeout + Duration::from_millis(config::SHUTDOWN_MARGIN_MS);
     let header_read_timeout = config.header_read_timeout;
     let app = app(config, model)?;
     let mut listener = listener.tap_io(|tcp| {

@@ -218,6 +218,19 @@ fn shown(x: f64) -> String {
     }
 }
 
+/// `lo–hi` to 4 decimals, or to as many more as it takes for `value`, which lies
+/// outside, to read outside too (17.78592 against a minimum of 17.785942…: "17.78594–…").
+fn range(lo: f64, hi: f64, value: f64) -> String {
+    let shown = shown(value).parse::<f64>().unwrap_or(value);
+    let decimals = (4..=15)
+        .find(|&d| {
+            let (l, h) = (format!("{lo:.d$}"), format!("{hi:.d$}"));
+            !(l.parse::<f64>().unwrap_or(lo)..=h.parse::<f64>().unwrap_or(hi)).contains(&shown)
+        })
+        .unwrap_or(15);
+    format!("{lo:.decimals$}–{hi:.decimals$}")
+}
+
 fn feature_list() -> String {
     Region::FEATURES.iter().map(|r| r.name()).collect::<Vec<_>>().join(", ")
 }
@@ -910,8 +923,9 @@ impl Model {
         }
         // Random faces: the unspecified controls of the random features drawn jointly.
         let mut drawn: HashMap<usize, f64> = HashMap::new();
-        // Nothing to draw (no random feature, or every control of them given) is no
-        // random at all, as the canonical form says: not even a failed conditioning.
+        // Nothing to draw (no random feature, or every control of them given) draws
+        // nothing, not even a conditioning that could fail: a `random` naming no feature
+        // has the canonical form of no `random`, and must get the same answer.
         let anything_random = face.random.is_some()
             && (0..4).any(|fi| random[fi] && specified_measurements[fi].len() < self.shape[fi].measurements.len());
         if let Some(r) = face.random.as_ref().filter(|_| anything_random) {
@@ -1035,16 +1049,15 @@ impl Model {
                 let real = if normalized { value * sf.maxima[q] } else { value };
                 let c = &sf.controls[q];
                 if !(c.min..=c.max).contains(&real) {
-                    let (lo, hi, shown) = if normalized {
-                        (c.min / sf.maxima[q], c.max / sf.maxima[q], shown(value))
-                    } else {
-                        (c.min, c.max, format!("{} {}", shown(value), c.unit))
-                    };
+                    let (lo, hi) =
+                        if normalized { (c.min / sf.maxima[q], c.max / sf.maxima[q]) } else { (c.min, c.max) };
+                    let unit = if normalized { String::new() } else { format!(" {}", c.unit) };
                     return Err(RequestError::out_of_range(
                         here,
                         format!(
-                            "{id} = {shown} is outside the accepted range {lo:.4}–{hi:.4}{}",
-                            if normalized { String::new() } else { format!(" {}", c.unit) }
+                            "{id} = {}{unit} is outside the accepted range {}{unit}",
+                            shown(value),
+                            range(lo, hi, value)
                         ),
                     ));
                 }
@@ -1424,7 +1437,16 @@ pub fn build_default_bundle(out: &Path) -> anyhow::Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::round_texels;
+    use super::{range, round_texels};
+
+    #[test]
+    fn a_value_just_outside_the_range_reads_outside_it() {
+        assert_eq!(range(17.785942, 51.869901, 90.0), "17.7859–51.8699");
+        assert_eq!(range(17.785942, 51.869901, 17.78592), "17.78594–51.86990");
+        assert_eq!(range(17.785942, 51.869901, 51.86991), "17.7859–51.8699");
+        assert_eq!(range(17.785942, 51.869951, 51.86996), "17.78594–51.86995");
+        assert_eq!(range(0.25, 0.75, 1e308), "0.2500–0.7500");
+    }
 
     /// Exactly the bytes of `v.clamp(0.0, 255.0).round() as u8`: at and beside every half
     /// integer up to 256, on special values, and on a sample of all 2³² bit patterns (the

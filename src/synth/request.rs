@@ -225,7 +225,10 @@ fn default_quality() -> u8 {
 /// JSON has one number type, and JSON Schema's `integer` (openapi.yaml) admits both, so
 /// a client that writes `1.0` sends a valid request. A fraction, a negative number or one
 /// beyond the type is refused with serde's usual message ("invalid type: floating point
-/// `1.5`, expected u8"; `crate::http::body` puts it in the API's words).
+/// `1.5`, expected u8"; `crate::http::body` puts it in the API's words). So is a number
+/// written with a fraction or an exponent from 2^53 on: as a double it may already have
+/// been rounded to a neighbouring integer (`9007199254740993.0` reads as …992), and a seed
+/// must not change silently. Numbers are read as doubles, so `0.99999999999999999` is 1.
 fn integer<'de, D, T>(deserializer: D) -> Result<T, D::Error>
 where
     D: serde::Deserializer<'de>,
@@ -253,16 +256,25 @@ where
                 return Err(E::invalid_type(serde::de::Unexpected::Float(v), &self));
             }
             // Below 2^64, an integral f64 converts to u64 exactly.
-            if (0.0..18_446_744_073_709_551_616.0).contains(&v) {
-                if let Ok(t) = T::try_from(v as u64) {
-                    return Ok(t);
-                }
+            let Some(t) =
+                (0.0..18_446_744_073_709_551_616.0).contains(&v).then(|| T::try_from(v as u64).ok()).flatten()
+            else {
+                return Err(E::invalid_value(serde::de::Unexpected::Float(v), &self));
+            };
+            if v >= EXACT_INTEGERS {
+                return Err(E::custom(format_args!(
+                    "the number {v:e} is 2^53 or more, where a number with a fraction or an exponent \
+                     may have been rounded; write it as an integer (digits only)"
+                )));
             }
-            Err(E::invalid_value(serde::de::Unexpected::Float(v), &self))
+            Ok(t)
         }
     }
     deserializer.deserialize_any(Integer(std::marker::PhantomData))
 }
+
+/// 2^53: below it, every integer is exactly a double and no other integer rounds to it.
+const EXACT_INTEGERS: f64 = 9_007_199_254_740_992.0;
 
 /// `POST /v1/transfer`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -512,12 +524,16 @@ mod tests {
         );
         let seed: RandomRequest = serde_json::from_str(r#"{"seed": 18446744073709551615}"#).unwrap();
         assert_eq!(seed.seed, u64::MAX);
+        let seed: RandomRequest = serde_json::from_str(r#"{"seed": 9007199254740991.0}"#).unwrap();
+        assert_eq!(seed.seed, (1 << 53) - 1);
         for (body, message) in [
             (r#"{"output": {"level": 1.5}}"#, "invalid type: floating point `1.5`, expected u8"),
             (r#"{"output": {"level": -1}}"#, "invalid value: integer `-1`, expected u8"),
             (r#"{"output": {"level": 256}}"#, "invalid value: integer `256`, expected u8"),
             (r#"{"output": {"level": 1e20}}"#, "invalid value: floating point `1e+20`, expected u8"),
             (r#"{"random": {"seed": 18446744073709551616}}"#, "expected u64"),
+            (r#"{"random": {"seed": 9007199254740993.0}}"#, "is 2^53 or more"),
+            (r#"{"random": {"seed": 1e19}}"#, "write it as an integer (digits only)"),
             (r#"{"random": {"seed": "7"}}"#, "invalid type: string \"7\", expected u64"),
         ] {
             let err = serde_json::from_str::<SynthesizeRequest>(body).unwrap_err().to_string();
