@@ -80,7 +80,8 @@ usage: bash docker/loadtest.sh [options]
   -h, --help                  this text
 
 Environment for the server (passed through when set): FACESYNTH_WORKERS,
-FACESYNTH_MAX_CONCURRENCY, FACESYNTH_REQUEST_TIMEOUT_MS, RUST_LOG; OHA=path picks oha.
+FACESYNTH_MAX_CONCURRENCY, FACESYNTH_REQUEST_TIMEOUT_MS, FACESYNTH_HEADER_READ_TIMEOUT_MS, RUST_LOG;
+OHA=path picks oha.
 EOF
 }
 
@@ -788,7 +789,7 @@ if [ -z "$URL" ] && [ -f "$BUNDLE" ]; then
 fi
 meta bundle_mb "$bundle_mb"
 server_env=
-for v in FACESYNTH_WORKERS FACESYNTH_MAX_CONCURRENCY FACESYNTH_REQUEST_TIMEOUT_MS RUST_LOG; do
+for v in FACESYNTH_WORKERS FACESYNTH_MAX_CONCURRENCY FACESYNTH_REQUEST_TIMEOUT_MS FACESYNTH_HEADER_READ_TIMEOUT_MS RUST_LOG; do
     if [ -n "${!v:-}" ]; then server_env+="${server_env:+, }$v=${!v}"; fi
 done
 meta server_env "$server_env"

@@ -33,12 +33,13 @@ const EXE: &str = env!("CARGO_BIN_EXE_facesynth");
 
 /// Every variable `facesynth serve` reads: removed from the child's environment so that the
 /// caller's shell cannot change a test.
-const SERVICE_VARS: [&str; 9] = [
+const SERVICE_VARS: [&str; 10] = [
     "FACESYNTH_BUNDLE",
     "FACESYNTH_ADDR",
     "FACESYNTH_MAX_CONCURRENCY",
     "FACESYNTH_WORKERS",
     "FACESYNTH_REQUEST_TIMEOUT_MS",
+    "FACESYNTH_HEADER_READ_TIMEOUT_MS",
     "FACESYNTH_API_KEYS_FILE",
     "FACESYNTH_CORS_ORIGINS",
     "FACESYNTH_LOG",
