@@ -15,7 +15,7 @@ use crate::http::body::read_json;
 use crate::http::problem::Problem;
 use crate::http::render::{self, Failure, Job};
 use crate::http::{metrics, AppState};
-use crate::synth::{Model, OutputOptions, SynthesizeRequest, TextureOutput, TransferRequest};
+use crate::synth::{Model, SynthesizeRequest, TransferRequest};
 
 pub const GLB_TYPE: &str = "model/gltf-binary";
 pub const JSON_TYPE: &str = "application/json";
@@ -80,19 +80,6 @@ fn cached_json(headers: &HeaderMap, etag: HeaderValue, body: Bytes) -> Response 
         .into_response()
 }
 
-/// Output options the core would only clamp: refused here instead.
-fn check_output(output: &OutputOptions, pointer: &str) -> Result<(), Problem> {
-    if let TextureOutput::Jpeg { quality } = output.texture {
-        if !(1..=100).contains(&quality) {
-            return Err(Problem::out_of_range(
-                format!("{pointer}/texture/quality"),
-                format!("the JPEG quality must be 1–100, got {quality}"),
-            ));
-        }
-    }
-    Ok(())
-}
-
 pub async fn synthesize(
     State(state): State<AppState>,
     headers: HeaderMap,
@@ -102,8 +89,8 @@ pub async fn synthesize(
         Ok(r) => r,
         Err(p) => return p.into_response(),
     };
-    if let Err(p) = check_output(&request.output, "/output") {
-        return p.into_response();
+    if let Err(e) = request.output.check() {
+        return Problem::from(e).into_response();
     }
     produce(state, &headers, request.canonical(), Job::Synthesize(request)).await
 }
@@ -117,8 +104,8 @@ pub async fn transfer(
         Ok(r) => r,
         Err(p) => return p.into_response(),
     };
-    if let Err(p) = check_output(&request.output, "/output") {
-        return p.into_response();
+    if let Err(e) = request.output.check() {
+        return Problem::from(e).into_response();
     }
     produce(state, &headers, request.canonical(), Job::Transfer(request)).await
 }
@@ -284,15 +271,5 @@ mod tests {
         assert!(!names_etag(&h, &tag));
         h.insert(IF_NONE_MATCH, HeaderValue::from_static("*, \"abc123\""));
         assert!(names_etag(&h, &tag));
-    }
-
-    #[test]
-    fn jpeg_quality_outside_1_to_100_is_refused() {
-        let mut o = OutputOptions::default();
-        assert!(check_output(&o, "/output").is_ok());
-        o.texture = TextureOutput::Jpeg { quality: 0 };
-        assert_eq!(check_output(&o, "/output").unwrap_err().pointer.as_deref(), Some("/output/texture/quality"));
-        o.texture = TextureOutput::Jpeg { quality: 100 };
-        assert!(check_output(&o, "/output").is_ok());
     }
 }

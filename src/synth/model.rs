@@ -768,7 +768,7 @@ impl Model {
             }
             plan.resolved["from"] = serde_json::to_value(&item.from).expect("serializes");
         }
-        check_level(&request.output)?;
+        request.output.check()?;
         let resolve_time = started.elapsed().as_secs_f64();
         self.execute(base, plans, &request.output, request.canonical(), resolve_time)
     }
@@ -784,7 +784,7 @@ impl Model {
         canonical: Value,
     ) -> Result<Face, RequestError> {
         let started = Instant::now();
-        check_level(output)?;
+        output.check()?;
         let (base, plans) = self.compile_face(face, pointer)?;
         self.execute(base, plans, output, canonical, started.elapsed().as_secs_f64())
     }
@@ -1365,24 +1365,6 @@ fn reconstruct(mean: &[f32], basis: &[f32], a: &DVector<f64>) -> Vec<f32> {
 
 fn named(controls: &[Control], values: &[f64]) -> Value {
     controls.iter().zip(values).map(|(c, v)| (c.id.to_string(), json!(v))).collect::<serde_json::Map<_, _>>().into()
-}
-
-fn check_level(output: &OutputOptions) -> Result<(), RequestError> {
-    if output.level as usize > crate::synth::compile::LEVELS {
-        return Err(RequestError::out_of_range(
-            "/output/level",
-            format!("the mesh level must be 0, 1 or 2, got {}", output.level),
-        ));
-    }
-    if let crate::synth::TextureOutput::Jpeg { quality } = output.texture {
-        if !(1..=100).contains(&quality) {
-            return Err(RequestError::out_of_range(
-                "/output/texture/quality",
-                format!("the JPEG quality must be 1–100, got {quality}"),
-            ));
-        }
-    }
-    Ok(())
 }
 
 /// Where a transferred feature comes from.

@@ -185,6 +185,29 @@ pub struct OutputOptions {
     pub texture: TextureOutput,
 }
 
+impl OutputOptions {
+    /// The level and the JPEG quality in range. The handlers check this before the ETag
+    /// (no 304 for options the model would refuse) and the model again for its own
+    /// callers.
+    pub fn check(&self) -> Result<(), RequestError> {
+        if self.level as usize > crate::fit::LEVELS {
+            return Err(RequestError::out_of_range(
+                "/output/level",
+                format!("the mesh level must be 0, 1 or 2, got {}", self.level),
+            ));
+        }
+        if let TextureOutput::Jpeg { quality } = self.texture {
+            if !(1..=100).contains(&quality) {
+                return Err(RequestError::out_of_range(
+                    "/output/texture/quality",
+                    format!("the JPEG quality must be 1–100, got {quality}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 fn default_level() -> u8 {
     DEFAULT_LEVEL
 }
@@ -558,6 +581,18 @@ mod tests {
         ] {
             assert_eq!(short_number(x), want, "{x:e}");
         }
+    }
+
+    #[test]
+    fn jpeg_quality_outside_1_to_100_is_refused() {
+        let mut o = OutputOptions::default();
+        assert!(o.check().is_ok());
+        o.texture = TextureOutput::Jpeg { quality: 0 };
+        assert_eq!(o.check().unwrap_err().pointer, "/output/texture/quality");
+        o.texture = TextureOutput::Jpeg { quality: 100 };
+        assert!(o.check().is_ok());
+        o.level = 3;
+        assert_eq!(o.check().unwrap_err().pointer, "/output/level");
     }
 
     #[test]
