@@ -36,7 +36,8 @@ info:
     of concurrent synthesis requests (`FACESYNTH_MAX_CONCURRENCY`); a request that finds
     every slot taken is answered `503` (`overloaded`) at once with `Retry-After`, rather
     than queued. A request that takes longer than `FACESYNTH_REQUEST_TIMEOUT_MS` is
-    answered `504`. Until the bundle is open, `/readyz` and `/v1/*` answer `503`
+    answered `504`, or `408` (with `Connection: close`) when its body had not all
+    arrived by then. Until the bundle is open, `/readyz` and `/v1/*` answer `503`
     (`not-ready`); `/healthz` answers from the first moment.
 
     **Request ids.** Every response carries `X-Request-Id`: the caller's (1–128 visible
@@ -301,6 +302,8 @@ paths:
           $ref: '#/components/responses/Internal'
         '503':
           $ref: '#/components/responses/Unavailable'
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '504':
           $ref: '#/components/responses/Timeout'
   /v1/transfer:
@@ -454,6 +457,8 @@ paths:
           $ref: '#/components/responses/Internal'
         '503':
           $ref: '#/components/responses/Unavailable'
+        '408':
+          $ref: '#/components/responses/BodyTimeout'
         '504':
           $ref: '#/components/responses/Timeout'
   /v1/model:
@@ -852,6 +857,25 @@ components:
             title: Request timed out
             status: 504
             detail: the request took longer than the service's limit of 10000 ms
+    BodyTimeout:
+      description: >-
+        The request body had not all arrived when the timeout ran out (the client
+        stalled). The connection is closed after this response.
+      headers:
+        Connection:
+          description: Always `close`.
+          schema:
+            type: string
+            enum: [close]
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+          example:
+            type: https://facesynth.invalid/problems/body-timeout
+            title: Request body not received in time
+            status: 408
+            detail: the request body had not all arrived when the service's limit of 10000 ms ran out
     MethodNotAllowed:
       description: The route exists but not with this method.
       headers:
@@ -905,6 +929,7 @@ components:
             - https://facesynth.invalid/problems/overloaded
             - https://facesynth.invalid/problems/not-ready
             - https://facesynth.invalid/problems/timeout
+            - https://facesynth.invalid/problems/body-timeout
             - https://facesynth.invalid/problems/internal
         title:
           type: string

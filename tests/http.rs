@@ -1137,18 +1137,23 @@ fn sigterm_lets_the_request_in_flight_finish_then_exits_0() {
 }
 
 #[test]
-fn a_request_over_the_timeout_gets_504() {
+fn a_body_that_stops_arriving_gets_408_after_the_timeout_and_the_connection_closes() {
     let server = Server::start(&[("FACESYNTH_REQUEST_TIMEOUT_MS", "400")]);
-    let body = json!({"base": "average"}).to_string();
-    let mut stream = start_slow_request(&server.addr(), &body, 1);
+    // Half of a 40-byte body on a keep-alive connection; the rest never comes.
+    let mut stream = std::net::TcpStream::connect(server.addr()).unwrap();
+    let head =
+        "POST /v1/synthesize HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 40\r\n\r\n";
+    stream.write_all(format!("{head}{{\"base\": \"aver").as_bytes()).unwrap();
     std::thread::sleep(Duration::from_millis(900));
-    // The rest of the body never comes: the answer is already there (or comes at once).
+    // The answer is already there (or comes at once), and the server closes the
+    // connection after it (end of stream, not the read timeout).
     stream.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
     let mut response = Vec::new();
-    let _ = stream.read_to_end(&mut response);
+    let closed = stream.read_to_end(&mut response);
     let text = String::from_utf8_lossy(&response);
-    assert!(text.starts_with("HTTP/1.1 504"), "{text}");
-    assert!(text.contains("application/problem+json") && text.contains("problems/timeout"), "{text}");
+    assert!(text.starts_with("HTTP/1.1 408"), "{text}");
+    assert!(text.contains("application/problem+json") && text.contains("problems/body-timeout"), "{text}");
+    assert!(closed.is_ok(), "the connection stayed open after the 408: {closed:?}");
     assert_eq!(server.post("/v1/synthesize", &json!({"output": {"level": 0}})).status(), 200);
 }
 

@@ -5,7 +5,8 @@
 //! ([`render`]), answer with the .glb or a problem+json ([`problem`]).
 //!
 //! Middleware, outermost first: request id, tracing span, access log and metrics
-//! (`observe`); CORS (when configured); the request deadline (504); the 64 KiB body limit;
+//! (`observe`); CORS (when configured); the request deadline (408 for a body that never
+//! finished arriving, else 504); the 64 KiB body limit;
 //! the API key check (every path under `/v1/`, before the router's 404 and 405, [`auth`]).
 //!
 //! Connections are served by hyper's HTTP/1 server directly ([`serve`]), not
@@ -23,12 +24,14 @@ pub mod web;
 
 use std::future::Future;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
+use std::task::Poll;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use axum::body::Bytes;
+use axum::body::{Body, Bytes, HttpBody};
 use axum::extract::{DefaultBodyLimit, Request, State};
 use axum::http::header::{AUTHORIZATION, CONTENT_DISPOSITION, CONTENT_TYPE, ETAG, IF_NONE_MATCH, RETRY_AFTER};
 use axum::http::{HeaderName, HeaderValue, Method};
@@ -37,6 +40,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::serve::ListenerExt;
 use axum::Router;
+use http_body::{Frame, SizeHint};
 use tower_http::cors::{AllowOrigin, CorsLayer};
 use tracing::{error, info, info_span, warn, Instrument};
 
@@ -139,16 +143,64 @@ fn cors_layer(cors: &Cors) -> Option<CorsLayer> {
     )
 }
 
-/// 504 for a request that outlives the configured timeout. Its synthesis job, if any,
-/// still finishes on the pool (holding its concurrency slot until then).
+/// The request deadline: a request still unanswered after the configured timeout gets
+/// 408 when its body had not all arrived by then (the client stalled: RFC 9110 §15.5.9,
+/// with `Connection: close`, since the rest of the body would be read as the next
+/// request), else 504 (the service was too slow). A synthesis job, if any, still
+/// finishes on the pool (holding its concurrency slot until then).
 async fn deadline(State(state): State<AppState>, request: Request, next: Next) -> Response {
     let limit = state.config().request_timeout;
+    let (request, received) = track_body(request);
     match tokio::time::timeout(limit, next.run(request)).await {
         Ok(response) => response,
+        Err(_) if !received.load(Ordering::Acquire) => {
+            warn!(timeout_ms = limit.as_millis() as u64, "request body not received in time");
+            Problem::body_timeout(limit.as_millis()).into_response()
+        }
         Err(_) => {
             warn!(timeout_ms = limit.as_millis() as u64, "request timed out");
             Problem::timeout(limit.as_millis()).into_response()
         }
+    }
+}
+
+/// The request with its body wrapped in a [`ReceivedBody`], and the flag that says
+/// whether all of it has arrived (set at once for a request without a body).
+fn track_body(request: Request) -> (Request, Arc<AtomicBool>) {
+    let (parts, body) = request.into_parts();
+    let received = Arc::new(AtomicBool::new(body.is_end_stream()));
+    let tracked = ReceivedBody { inner: body, received: received.clone() };
+    (Request::from_parts(parts, Body::new(tracked)), received)
+}
+
+/// A request body that records when its last byte has arrived, so that the deadline can
+/// tell a client that never finished sending from a request the service was slow on.
+struct ReceivedBody {
+    inner: Body,
+    received: Arc<AtomicBool>,
+}
+
+impl HttpBody for ReceivedBody {
+    type Data = Bytes;
+    type Error = axum::Error;
+
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> Poll<Option<Result<Frame<Bytes>, axum::Error>>> {
+        let polled = Pin::new(&mut self.inner).poll_frame(cx);
+        if matches!(polled, Poll::Ready(None)) || self.inner.is_end_stream() {
+            self.received.store(true, Ordering::Release);
+        }
+        polled
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.inner.is_end_stream()
+    }
+
+    fn size_hint(&self) -> SizeHint {
+        self.inner.size_hint()
     }
 }
 
@@ -405,7 +457,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
 mod tests {
     use super::*;
     use crate::http::auth::ApiKeys;
-    use axum::body::Body;
+    use axum::http::StatusCode;
     use tower::ServiceExt;
 
     async fn status(app: &Router, method: &str, uri: &str, key: Option<&str>) -> u16 {
@@ -414,6 +466,72 @@ mod tests {
             request = request.header("x-api-key", key);
         }
         app.clone().oneshot(request.body(Body::empty()).unwrap()).await.unwrap().status().as_u16()
+    }
+
+    /// A body whose client sent `first` and then stopped sending.
+    struct Stalled {
+        first: Option<Bytes>,
+    }
+
+    impl HttpBody for Stalled {
+        type Data = Bytes;
+        type Error = axum::Error;
+
+        fn poll_frame(
+            mut self: Pin<&mut Self>,
+            _: &mut std::task::Context<'_>,
+        ) -> Poll<Option<Result<Frame<Bytes>, axum::Error>>> {
+            match self.first.take() {
+                Some(bytes) => Poll::Ready(Some(Ok(Frame::data(bytes)))),
+                None => Poll::Pending,
+            }
+        }
+    }
+
+    /// The deadline around two handlers that read their whole body: one answers at once,
+    /// one takes 5 s.
+    fn behind_the_deadline(timeout: Duration) -> Router {
+        let state =
+            AppState::new(Config { request_timeout: timeout, workers: 1, ..Config::default() }, ModelSlot::default())
+                .unwrap();
+        Router::new()
+            .route("/echo", post(|body: Bytes| async move { body }))
+            .route(
+                "/slow",
+                post(|body: Bytes| async move {
+                    tokio::time::sleep(Duration::from_secs(5)).await;
+                    body
+                }),
+            )
+            .layer(from_fn_with_state(state.clone(), deadline))
+            .with_state(state)
+    }
+
+    async fn answer(app: &Router, uri: &str, body: Body) -> Response {
+        app.clone().oneshot(Request::builder().method("POST").uri(uri).body(body).unwrap()).await.unwrap()
+    }
+
+    #[tokio::test]
+    async fn a_stalled_body_is_408_and_closes_the_connection_and_a_slow_answer_is_504() {
+        let app = behind_the_deadline(Duration::from_millis(100));
+        let stalled = answer(&app, "/echo", Body::new(Stalled { first: Some(Bytes::from_static(b"{\"ba")) })).await;
+        assert_eq!(stalled.status(), StatusCode::REQUEST_TIMEOUT);
+        assert_eq!(stalled.headers()["connection"], "close");
+        let text = axum::body::to_bytes(stalled.into_body(), 1 << 16).await.unwrap();
+        let problem: serde_json::Value = serde_json::from_slice(&text).unwrap();
+        assert!(problem["type"].as_str().unwrap().ends_with("/body-timeout"), "{problem}");
+        assert!(problem["detail"].as_str().unwrap().contains("100 ms"), "{problem}");
+
+        // The whole body arrived (at once, or with no body at all): the service was slow.
+        for body in [Body::from("{}"), Body::empty()] {
+            let slow = answer(&app, "/slow", body).await;
+            assert_eq!(slow.status(), StatusCode::GATEWAY_TIMEOUT);
+            assert!(!slow.headers().contains_key("connection"));
+        }
+        // And within the limit nothing changes.
+        let quick = answer(&app, "/echo", Body::from("{}")).await;
+        assert_eq!(quick.status(), StatusCode::OK);
+        assert_eq!(axum::body::to_bytes(quick.into_body(), 16).await.unwrap(), "{}");
     }
 
     #[tokio::test]

@@ -1,7 +1,7 @@
 //! Errors as `application/problem+json` (RFC 9457): one constructor per documented
 //! `type`, each with its status and title (openapi.yaml `components/schemas/Problem`).
 
-use axum::http::header::{HeaderName, HeaderValue, CONTENT_TYPE, RETRY_AFTER, WWW_AUTHENTICATE};
+use axum::http::header::{HeaderName, HeaderValue, CONNECTION, CONTENT_TYPE, RETRY_AFTER, WWW_AUTHENTICATE};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
@@ -139,6 +139,17 @@ impl Problem {
             "Request timed out",
             format!("the request took longer than the service's limit of {ms} ms"),
         )
+    }
+
+    /// With `Connection: close`: the rest of the body, should it come, is not a request.
+    pub fn body_timeout(ms: u128) -> Problem {
+        Problem::new(
+            StatusCode::REQUEST_TIMEOUT,
+            "body-timeout",
+            "Request body not received in time",
+            format!("the request body had not all arrived when the service's limit of {ms} ms ran out"),
+        )
+        .with_header(CONNECTION, "close")
     }
 
     pub fn internal() -> Problem {
