@@ -15,7 +15,8 @@
 //! 3. serde's derived structs also accept a JSON array of their fields in order
 //!    (`"output": [1]` would be level 1); the API is objects only, so where the parsed
 //!    request re-serializes to an object the body must have had an object (checked only
-//!    when the body holds an array at all).
+//!    when the body holds an array at all); where the parse failed inside such an array,
+//!    the error names the array, not one of its elements (`array_above`).
 //!
 //! The ETag and the provenance come from the parsed request's canonical form
 //! (`SynthesizeRequest::canonical`, `TransferRequest::canonical`), not from the body.
@@ -99,9 +100,7 @@ pub fn parse<T: DeserializeOwned + Serialize>(bytes: &[u8]) -> Result<T, Problem
 /// Pass 3: wherever `reserialized` has an object, `original` must not have had an array.
 fn objects_where_expected(original: &Value, reserialized: &Value, pointer: &mut String) -> Result<(), Problem> {
     match (original, reserialized) {
-        (Value::Array(_), Value::Object(_)) => {
-            Err(Problem::invalid_field(pointer.clone(), "invalid type: array, expected an object"))
-        }
+        (Value::Array(_), Value::Object(_)) => Err(Problem::invalid_field(pointer.clone(), ARRAY_FOR_OBJECT)),
         (Value::Object(o), Value::Object(c)) => {
             for (key, value) in o {
                 if let Some(canonical) = c.get(key) {
@@ -157,6 +156,9 @@ fn shape_problem(bytes: &[u8], e: &serde_path_to_error::Error<serde_json::Error>
     }
     // The body is known to be well-formed JSON (pass 1), so this parse only fails on a bug.
     let original: Option<Value> = serde_json::from_slice(bytes).ok();
+    if let Some(array) = original.as_ref().and_then(|v| array_above(v, &pointer)) {
+        return Problem::invalid_field(array, ARRAY_FOR_OBJECT);
+    }
     let at = |pointer: &str| original.as_ref().and_then(|v| v.pointer(pointer));
     if let Some(member) = at(&pointer).and_then(|v| buffered_member(v, &pointer, &msg)) {
         pointer.push('/');
@@ -170,9 +172,27 @@ fn shape_problem(bytes: &[u8], e: &serde_path_to_error::Error<serde_json::Error>
     }
 }
 
+/// The detail of an array given where the API has an object.
+const ARRAY_FOR_OBJECT: &str = "invalid type: array, expected an object";
+
+/// The pointer of an array strictly above `pointer` in `original` that the API has as an
+/// object: serde reads an array into a struct field by field, so an error inside it
+/// would otherwise point at one of its elements (`/output/1` for `"output": [1, 2]`). The
+/// API's only arrays are the members named `features` (a transfer's items, a `random`'s
+/// feature list).
+fn array_above(original: &Value, pointer: &str) -> Option<String> {
+    pointer.match_indices('/').map(|(i, _)| &pointer[..i]).find_map(|above| {
+        let misplaced = matches!(original.pointer(above), Some(Value::Array(_))) && !above.ends_with("/features");
+        misplaced.then(|| above.to_string())
+    })
+}
+
 /// The name of [`crate::synth::TextureOutput`]'s tag, the one internally tagged enum of the
 /// requests.
 const TEXTURE_TAG: &str = "format";
+
+/// The members of a texture object besides its tag (a jpeg's).
+const TEXTURE_MEMBERS: [&str; 1] = ["quality"];
 
 /// The member of a texture object (`…/output/texture`) that a type or value error raised
 /// inside it is about.
@@ -181,7 +201,7 @@ const TEXTURE_TAG: &str = "format";
 /// serde_path_to_error sees no member below the object and the path stops there. Inside
 /// the object, such an error is about a member other than the tag (an error in the tag is
 /// tracked to `…/format`); when there are several, the one holding the value the message
-/// names.
+/// names, and of those the one the texture knows.
 fn buffered_member(value: &Value, pointer: &str, msg: &str) -> Option<String> {
     let Value::Object(members) = value else { return None };
     if !pointer.ends_with("/output/texture") {
@@ -194,6 +214,10 @@ fn buffered_member(value: &Value, pointer: &str, msg: &str) -> Option<String> {
     let mut candidates: Vec<&String> = members.keys().filter(|k| *k != TEXTURE_TAG).collect();
     if candidates.len() > 1 {
         candidates.retain(|k| matches_unexpected(unexpected, &members[k.as_str()]));
+    }
+    if candidates.len() > 1 {
+        // An unknown member is refused as unknown, so a type error is about a known one.
+        candidates.retain(|k| TEXTURE_MEMBERS.contains(&k.as_str()));
     }
     match candidates[..] {
         [only] => Some(only.clone()),
@@ -360,7 +384,7 @@ fn api_detail(msg: &str, pointer: &str, found: Option<&Value>) -> (bool, String)
     }
     if msg.starts_with("invalid length ") && msg.contains(", expected struct ") {
         // serde's derived structs also read an array of their fields.
-        return (false, "invalid type: array, expected an object".to_string());
+        return (false, ARRAY_FOR_OBJECT.to_string());
     }
     if msg == "expected value" {
         // serde_json's word for an externally tagged enum given neither a string nor an object.
@@ -865,6 +889,13 @@ mod tests {
                 "/output/texture/quality",
                 "the JPEG quality must be 1–100, got 300",
             ),
+            // Two members hold the value the message names: the known one is at fault.
+            (
+                r#"{"output": {"texture": {"format": "jpeg", "quality": "x", "y": "x"}}}"#,
+                "invalid-field",
+                "/output/texture/quality",
+                r#"invalid type: string "x", expected an integer from 1 to 100"#,
+            ),
             // Only the texture's members are looked for below the path serde reports.
             (
                 r#"{"features": {"nose": {"caricature": {"a": {}}}}}"#,
@@ -877,6 +908,27 @@ mod tests {
         }
         let p = parse::<TransferRequest>(br#"{"features": [{"feature": "nose", "from": {}, "mode": 3}]}"#).unwrap_err();
         assert_eq!(p.detail, r#"invalid type: integer `3`, expected "measurements" or "exact""#);
+    }
+
+    #[test]
+    fn an_array_for_an_object_is_pointed_at_not_one_of_its_elements() {
+        for (body, pointer) in [
+            (r#"{"output": [1, 2, 3]}"#, "/output"),
+            (r#"{"output": [0, {"format": 7}]}"#, "/output"),
+            (r#"{"features": {"nose": [1]}}"#, "/features/nose"),
+            (r#"{"features": {"nose": {"measurements": [{"nose_width": "x"}]}}}"#, "/features/nose/measurements"),
+            (r#"[{"features": 1}]"#, ""),
+        ] {
+            assert_eq!(
+                refused_detail(body),
+                ("invalid-field", pointer.to_string(), ARRAY_FOR_OBJECT.to_string()),
+                "{body}"
+            );
+        }
+        // The API's own arrays keep pointing at the element at fault.
+        assert_eq!(refused_detail(r#"{"random": {"features": [1]}}"#).1, "/random/features/0");
+        let p = parse::<TransferRequest>(br#"{"features": [{"feature": 5, "from": {}}]}"#).unwrap_err();
+        assert_eq!(p.pointer.as_deref(), Some("/features/0/feature"));
     }
 
     #[test]
