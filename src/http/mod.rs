@@ -42,7 +42,7 @@ use axum::serve::ListenerExt;
 use axum::Router;
 use http_body::{Frame, SizeHint};
 use tower_http::cors::{AllowOrigin, CorsLayer};
-use tracing::{error, info, info_span, warn, Instrument};
+use tracing::{debug, error, info, info_span, warn, Instrument};
 
 pub use config::{Config, Cors, LogFormat, ServeArgs};
 pub use handlers::{GLB_TYPE, IMMUTABLE, OPENAPI_YAML};
@@ -301,7 +301,11 @@ where
             let conn = http1.serve_connection(hyper_util::rt::TokioIo::new(tcp), service);
             let mut conn = std::pin::pin!(conn);
             tokio::select! {
-                _ = conn.as_mut() => {}
+                result = conn.as_mut() => {
+                    if let Some(e) = result.err().filter(hyper::Error::is_parse) {
+                        debug!(error = %e, "refused a request that is not HTTP/1.1 (hyper's empty 400)");
+                    }
+                }
                 () = async { drop(stopping.wait_for(|stop| *stop).await) } => {
                     // Closes an idle connection at once, a busy one after its answer.
                     conn.as_mut().graceful_shutdown();
