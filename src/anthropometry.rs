@@ -29,7 +29,7 @@ use anyhow::{anyhow, bail, ensure, Result};
 use nalgebra::{Point3, Vector3};
 
 use crate::fit::generic::{GenericModel, Region};
-use crate::mesh::{barycentric, Hierarchy, Mesh};
+use crate::mesh::{barycentric, segment_distance, Hierarchy, Mesh};
 
 /// The five kinds of Farkas measurement (axial split by axis).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -764,13 +764,6 @@ fn edge_key(a: u32, b: u32) -> (u32, u32) {
     (a.min(b), a.max(b))
 }
 
-fn point_segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
-    let ab = b - a;
-    let len2 = ab.norm_squared();
-    let t = if len2 > 0.0 { ((p - a).dot(&ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
-    (p - (a + ab * t)).norm()
-}
-
 /// Closest point on triangle abc to p (Ericson, Real-Time Collision Detection §5.1.5).
 fn closest_on_triangle(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>, c: &Point3<f64>) -> Point3<f64> {
     let (ab, ac, ap) = (b - a, c - a, p - a);
@@ -935,14 +928,14 @@ impl<'m> Surface<'m> {
             std::iter::once(tp as u32).chain(tri_p.iter().flat_map(|&v| self.topology.triangles_at(v).iter().copied()));
         for t in candidates {
             if let Some(c) = crossing(t as usize) {
-                let d = point_segment_distance(&p, &c[0].1, &c[1].1);
+                let d = segment_distance(&p, &c[0].1, &c[1].1);
                 if start.as_ref().is_none_or(|(bd, _, _)| d < *bd) {
                     start = Some((d, t as usize, c));
                 }
             }
         }
         let (_, t0, c0) = start?;
-        if t0 == tq || point_segment_distance(&q, &c0[0].1, &c0[1].1) < tol {
+        if t0 == tq || segment_distance(&q, &c0[0].1, &c0[1].1) < tol {
             return Some((q - p).norm());
         }
         let walk = |exit: usize| -> Option<f64> {
@@ -957,7 +950,7 @@ impl<'m> Surface<'m> {
                 }
                 let c = crossing(next)?;
                 let out = if c[0].0 == edge { c[1] } else { c[0] };
-                if next == tq || point_segment_distance(&q, &at, &out.1) < tol {
+                if next == tq || segment_distance(&q, &at, &out.1) < tol {
                     return Some(len + (q - at).norm());
                 }
                 len += (out.1 - at).norm();

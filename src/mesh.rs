@@ -433,6 +433,11 @@ pub fn closest_on_segment(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> 
     a + ab * t
 }
 
+/// The distance from `p` to segment a–b.
+pub fn segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
+    (p - closest_on_segment(p, a, b)).norm()
+}
+
 /// The vertices on a border edge, in index order.
 pub fn boundary_vertices(triangles: &[[u32; 3]]) -> Vec<u32> {
     let mut vertices: Vec<u32> = boundary_edges(triangles).into_iter().flatten().collect();

@@ -30,7 +30,7 @@ use serde_json::json;
 use spade::{ConstrainedDelaunayTriangulation, Triangulation};
 
 use crate::assets::Assets;
-use crate::mesh::{barycentric, Mesh};
+use crate::mesh::{barycentric, segment_distance, Mesh};
 use crate::population::head::HeadModel;
 use crate::population::landmarks::{FeatureGroup, FEATURE_POINTS};
 use crate::population::{sampling, Generator};
@@ -1617,13 +1617,6 @@ fn assign_regions(mesh: &Mesh, landmarks: &[Point3<f64>], centre: &Point3<f64>) 
 
 /// Half-width (mm) of the band along the jaw line that belongs to the chin region.
 const JAW_BAND_MM: f64 = 12.0;
-
-/// Distance from `p` to the segment `a`–`b`.
-fn segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f64 {
-    let ab = b - a;
-    let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
-    (p - (a + ab * t)).norm()
-}
 
 /// Keeps the largest connected piece of each region; smaller pieces join the region
 /// most of their neighbours have.
