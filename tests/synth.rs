@@ -389,6 +389,18 @@ fn requests_for_the_same_face_in_other_words_give_the_same_face_and_provenance()
         json!({"random": {"seed": 3, "features": ["nose", "eyes"]}}),
         json!({"random": {"seed": 3, "features": ["eyes", "nose", "nose"]}}),
     );
+    // A random feature with every measurement given: nothing of it is drawn.
+    let all_nose: serde_json::Map<String, serde_json::Value> = facesynth::anthropometry::MEASUREMENTS
+        .iter()
+        .filter(|m| m.feature == facesynth::fit::generic::Region::Nose)
+        .map(|m| (m.id.to_string(), json!(stat(&model, "nose", m.id, "mean"))))
+        .collect();
+    let nose_given = json!({"nose": {"measurements": all_nose}});
+    same(
+        json!({"features": nose_given, "random": {"seed": 3, "features": ["mouth"]}}),
+        json!({"features": nose_given, "random": {"seed": 3, "features": ["nose", "mouth"]}}),
+    );
+    same(json!({"features": nose_given}), json!({"features": nose_given, "random": {"seed": 3, "features": ["nose"]}}));
     // …and a different face is a different face.
     assert_ne!(
         synthesized(json!({"random": {"seed": 3, "features": ["nose"]}})).positions,

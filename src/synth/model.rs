@@ -868,6 +868,11 @@ impl Model {
 
     /// Checks a face request and turns it into a plan per feature.
     fn compile_face(&self, face: &FaceRequest, pointer: &str) -> Result<(Base, Vec<FeaturePlan>), RequestError> {
+        // The canonical face, so that requests with one canonical form (one ETag) resolve
+        // to the same provenance: a random feature with every measurement given is
+        // synthesized, not random. It rewrites only valid parts, so errors still point
+        // into the caller's request.
+        let face = &face.normalized();
         let base = if face.base == AVERAGE {
             Base::Average
         } else {

@@ -9,6 +9,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 
+use crate::anthropometry::MEASUREMENTS;
 use crate::fit::generic::Region;
 
 /// The id of the average head as a base.
@@ -101,7 +102,8 @@ impl FaceRequest {
     /// The same face with every control that changes nothing left out: a caricature
     /// factor of 1, a feature entry with no controls, a `random.features` list in
     /// another order or with repeats (it is a set: sorted into the features' order, and
-    /// left out when it names all four, its default), and a `random` that names no
+    /// left out when it names all four, its default), a random feature whose every
+    /// measurement is given (nothing of it is drawn), and a `random` that names no
     /// feature. Only what is valid is rewritten (unknown feature ids stay as they
     /// are), so a request is valid exactly when its normal form is, and an invalid
     /// request never shares an ETag with a valid one.
@@ -113,31 +115,39 @@ impl FaceRequest {
             }
         }
         features.retain(|id, feature| feature_index(id).is_none() || *feature != FeatureRequest::default());
-        let random = match &self.random {
-            Some(RandomRequest { seed, features: Some(list) }) => {
-                let indices: Option<Vec<usize>> = list.iter().map(|id| feature_index(id)).collect();
-                match indices {
-                    Some(mut indices) => {
-                        indices.sort_unstable();
-                        indices.dedup();
-                        match indices.len() {
-                            0 => None,
-                            n if n == Region::FEATURES.len() => Some(RandomRequest { seed: *seed, features: None }),
-                            _ => Some(RandomRequest {
-                                seed: *seed,
-                                features: Some(
-                                    indices.iter().map(|&i| Region::FEATURES[i].name().to_string()).collect(),
-                                ),
-                            }),
-                        }
-                    }
-                    None => self.random.clone(),
-                }
+        let random = self.random.as_ref().and_then(|random| {
+            let listed: Option<Vec<usize>> = match &random.features {
+                None => Some((0..Region::FEATURES.len()).collect()),
+                Some(list) => list.iter().map(|id| feature_index(id)).collect(),
+            };
+            let Some(mut indices) = listed else { return Some(random.clone()) };
+            // A random face draws measurements only: a feature with all of them given
+            // draws nothing.
+            indices.retain(|&i| !all_measurements_given(&features, Region::FEATURES[i]));
+            indices.sort_unstable();
+            indices.dedup();
+            let seed = random.seed;
+            match indices.len() {
+                0 => None,
+                n if n == Region::FEATURES.len() => Some(RandomRequest { seed, features: None }),
+                _ => Some(RandomRequest {
+                    seed,
+                    features: Some(indices.iter().map(|&i| Region::FEATURES[i].name().to_string()).collect()),
+                }),
             }
-            other => other.clone(),
-        };
+        });
         FaceRequest { base: self.base.clone(), features, random }
     }
+}
+
+/// Whether the request gives every measurement of `feature` (in real units or
+/// normalized).
+fn all_measurements_given(features: &BTreeMap<String, FeatureRequest>, feature: Region) -> bool {
+    let Some(given) = features.get(feature.name()) else { return false };
+    MEASUREMENTS
+        .iter()
+        .filter(|m| m.feature == feature)
+        .all(|m| given.measurements.contains_key(m.id) || given.normalized.contains_key(m.id))
 }
 
 /// The index of a feature id (`eyes`, `nose`, `mouth`, `chin`) in [`Region::FEATURES`].
@@ -495,6 +505,22 @@ mod tests {
             synthesize(r#"{"random": {"seed": 7, "features": ["nose", "eyes"]}}"#)["synthesize"]["random"]["features"],
             json!(["eyes", "nose"])
         );
+        // A random feature with every measurement given (some normalized) draws nothing.
+        let nose_ids: Vec<&str> = MEASUREMENTS.iter().filter(|m| m.feature == Region::Nose).map(|m| m.id).collect();
+        let (real, normalized) = nose_ids.split_at(3);
+        let given = format!(
+            r#""nose": {{"measurements": {{{}}}, "normalized": {{{}}}}}"#,
+            real.iter().map(|id| format!(r#""{id}": 30"#)).collect::<Vec<_>>().join(", "),
+            normalized.iter().map(|id| format!(r#""{id}": 0.5"#)).collect::<Vec<_>>().join(", ")
+        );
+        same(
+            &format!(r#"{{"features": {{{given}}}}}"#),
+            &format!(r#"{{"features": {{{given}}}, "random": {{"seed": 7, "features": ["nose"]}}}}"#),
+        );
+        same(
+            &format!(r#"{{"features": {{{given}}}, "random": {{"seed": 7, "features": ["eyes", "mouth", "chin"]}}}}"#),
+            &format!(r#"{{"features": {{{given}}}, "random": {{"seed": 7}}}}"#),
+        );
     }
 
     #[test]
@@ -504,6 +530,18 @@ mod tests {
         differ("{}", r#"{"random": {"seed": 1}}"#);
         differ(r#"{"random": {"seed": 1}}"#, r#"{"random": {"seed": 2}}"#);
         differ(r#"{"random": {"seed": 1}}"#, r#"{"random": {"seed": 1, "features": ["nose"]}}"#);
+        // One measurement short of all: the rest of the feature is still drawn.
+        let almost: Vec<String> = MEASUREMENTS
+            .iter()
+            .filter(|m| m.feature == Region::Chin)
+            .skip(1)
+            .map(|m| format!(r#""{}": 30"#, m.id))
+            .collect();
+        let chin = format!(r#""chin": {{"measurements": {{{}}}}}"#, almost.join(", "));
+        differ(
+            &format!(r#"{{"features": {{{chin}}}}}"#),
+            &format!(r#"{{"features": {{{chin}}}, "random": {{"seed": 1, "features": ["chin"]}}}}"#),
+        );
         differ("{}", r#"{"output": {"level": 1}}"#);
         // An unknown feature id is kept, so the model refuses it (and it shares no ETag).
         differ("{}", r#"{"features": {"nosee": {}}}"#);
