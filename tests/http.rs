@@ -1153,6 +1153,7 @@ fn a_body_that_stops_arriving_gets_408_after_the_timeout_and_the_connection_clos
     let text = String::from_utf8_lossy(&response);
     assert!(text.starts_with("HTTP/1.1 408"), "{text}");
     assert!(text.contains("application/problem+json") && text.contains("problems/body-timeout"), "{text}");
+    assert!(text.to_ascii_lowercase().contains("\r\nconnection: close\r\n"), "{text}");
     assert!(closed.is_ok(), "the connection stayed open after the 408: {closed:?}");
     assert_eq!(server.post("/v1/synthesize", &json!({"output": {"level": 0}})).status(), 200);
 }

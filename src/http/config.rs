@@ -37,7 +37,8 @@ pub struct ServeArgs {
     /// Threads of the synthesis pool [default: cores].
     #[arg(long, env = "FACESYNTH_WORKERS")]
     pub workers: Option<usize>,
-    /// Longest a request may take before it is answered 504.
+    /// Longest a request may take before it is answered 504 (408 while the service
+    /// waits for more of its body).
     #[arg(long, env = "FACESYNTH_REQUEST_TIMEOUT_MS", default_value_t = 10_000)]
     pub request_timeout_ms: u64,
     /// Longest a client may take to send a request's head (request line and headers, from

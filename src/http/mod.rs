@@ -144,16 +144,16 @@ fn cors_layer(cors: &Cors) -> Option<CorsLayer> {
 }
 
 /// The request deadline: a request still unanswered after the configured timeout gets
-/// 408 when its body had not all arrived by then (the client stalled: RFC 9110 §15.5.9,
-/// with `Connection: close`, since the rest of the body would be read as the next
-/// request), else 504 (the service was too slow). A synthesis job, if any, still
+/// 408 when the service was waiting for more of its body right then (the client stalled,
+/// RFC 9110 §15.5.9; with `Connection: close`, as it advises), else 504 (the service
+/// was too slow, or its handler does not read bodies). A synthesis job, if any, still
 /// finishes on the pool (holding its concurrency slot until then).
 async fn deadline(State(state): State<AppState>, request: Request, next: Next) -> Response {
     let limit = state.config().request_timeout;
-    let (request, received) = track_body(request);
+    let (request, waiting) = watch_body(request);
     match tokio::time::timeout(limit, next.run(request)).await {
         Ok(response) => response,
-        Err(_) if !received.load(Ordering::Acquire) => {
+        Err(_) if waiting.load(Ordering::Acquire) => {
             warn!(timeout_ms = limit.as_millis() as u64, "request body not received in time");
             Problem::body_timeout(limit.as_millis()).into_response()
         }
@@ -164,23 +164,24 @@ async fn deadline(State(state): State<AppState>, request: Request, next: Next) -
     }
 }
 
-/// The request with its body wrapped in a [`ReceivedBody`], and the flag that says
-/// whether all of it has arrived (set at once for a request without a body).
-fn track_body(request: Request) -> (Request, Arc<AtomicBool>) {
+/// The request with its body wrapped in a [`WatchedBody`], and the flag that says
+/// whether the handler is waiting for the client to send more of it.
+fn watch_body(request: Request) -> (Request, Arc<AtomicBool>) {
     let (parts, body) = request.into_parts();
-    let received = Arc::new(AtomicBool::new(body.is_end_stream()));
-    let tracked = ReceivedBody { inner: body, received: received.clone() };
-    (Request::from_parts(parts, Body::new(tracked)), received)
+    let waiting = Arc::new(AtomicBool::new(false));
+    let watched = WatchedBody { inner: body, waiting: waiting.clone() };
+    (Request::from_parts(parts, Body::new(watched)), waiting)
 }
 
-/// A request body that records when its last byte has arrived, so that the deadline can
-/// tell a client that never finished sending from a request the service was slow on.
-struct ReceivedBody {
+/// A request body that records whether its last read found nothing yet (the client has
+/// more to send and is not sending it), so that the deadline can tell a stalled client
+/// from a slow service.
+struct WatchedBody {
     inner: Body,
-    received: Arc<AtomicBool>,
+    waiting: Arc<AtomicBool>,
 }
 
-impl HttpBody for ReceivedBody {
+impl HttpBody for WatchedBody {
     type Data = Bytes;
     type Error = axum::Error;
 
@@ -189,9 +190,7 @@ impl HttpBody for ReceivedBody {
         cx: &mut std::task::Context<'_>,
     ) -> Poll<Option<Result<Frame<Bytes>, axum::Error>>> {
         let polled = Pin::new(&mut self.inner).poll_frame(cx);
-        if matches!(polled, Poll::Ready(None)) || self.inner.is_end_stream() {
-            self.received.store(true, Ordering::Release);
-        }
+        self.waiting.store(polled.is_pending(), Ordering::Release);
         polled
     }
 
@@ -303,7 +302,7 @@ where
             tokio::select! {
                 result = conn.as_mut() => {
                     if let Some(e) = result.err().filter(hyper::Error::is_parse) {
-                        debug!(error = %e, "refused a request that is not HTTP/1.1 (hyper's empty 400)");
+                        debug!(error = %e, "malformed request head: hyper answered it (an empty 400 or 431) or closed the connection");
                     }
                 }
                 () = async { drop(stopping.wait_for(|stop| *stop).await) } => {
@@ -492,8 +491,8 @@ mod tests {
         }
     }
 
-    /// The deadline around two handlers that read their whole body: one answers at once,
-    /// one takes 5 s.
+    /// The deadline around three handlers: two read their whole body and answer at once
+    /// or after 5 s, one never reads its body and answers after 5 s.
     fn behind_the_deadline(timeout: Duration) -> Router {
         let state =
             AppState::new(Config { request_timeout: timeout, workers: 1, ..Config::default() }, ModelSlot::default())
@@ -505,6 +504,12 @@ mod tests {
                 post(|body: Bytes| async move {
                     tokio::time::sleep(Duration::from_secs(5)).await;
                     body
+                }),
+            )
+            .route(
+                "/ignores-body",
+                post(|| async {
+                    tokio::time::sleep(Duration::from_secs(5)).await;
                 }),
             )
             .layer(from_fn_with_state(state.clone(), deadline))
@@ -532,6 +537,9 @@ mod tests {
             assert_eq!(slow.status(), StatusCode::GATEWAY_TIMEOUT);
             assert!(!slow.headers().contains_key("connection"));
         }
+        // A stalled body that the handler is not waiting for is not the client's fault.
+        let ignored = answer(&app, "/ignores-body", Body::new(Stalled { first: None })).await;
+        assert_eq!(ignored.status(), StatusCode::GATEWAY_TIMEOUT);
         // And within the limit nothing changes.
         let quick = answer(&app, "/echo", Body::from("{}")).await;
         assert_eq!(quick.status(), StatusCode::OK);
