@@ -15,8 +15,9 @@
 //! 3. serde's derived structs also accept a JSON array of their fields in order
 //!    (`"output": [1]` would be level 1); the API is objects only, so where the parsed
 //!    request re-serializes to an object the body must have had an object (checked only
-//!    when the body holds an array at all); where the parse failed inside such an array,
-//!    the error names the array, not one of its elements (`array_above`).
+//!    when the body holds an array at all); where the parse failed inside such an array
+//!    (or at a texture object given as one), the error names the array, not one of its
+//!    elements (`array_above`).
 //!
 //! The ETag and the provenance come from the parsed request's canonical form
 //! (`SynthesizeRequest::canonical`, `TransferRequest::canonical`), not from the body.
@@ -175,15 +176,22 @@ fn shape_problem(bytes: &[u8], e: &serde_path_to_error::Error<serde_json::Error>
 /// The detail of an array given where the API has an object.
 const ARRAY_FOR_OBJECT: &str = "invalid type: array, expected an object";
 
-/// The pointer of an array strictly above `pointer` in `original` that the API has as an
+/// Where the API has arrays: a transfer's items and a `random`'s feature list (in a
+/// synthesize request or a transfer's source). (`/features` of a synthesize request is
+/// an object, but serde refuses an array there at `/features` itself.)
+const ARRAYS: [&str; 3] = ["/features", "/random/features", "/source/random/features"];
+
+/// The pointer of an array in `original` at or above `pointer` that the API has as an
 /// object: serde reads an array into a struct field by field, so an error inside it
-/// would otherwise point at one of its elements (`/output/1` for `"output": [1, 2]`). The
-/// API's only arrays are the members named `features` (a transfer's items, a `random`'s
-/// feature list).
+/// would otherwise point at one of its elements (`/output/1` for `"output": [1, 2]`).
+/// At `pointer` itself only a texture object counts: serde reads it buffered, so its
+/// errors stop there (`buffered_member`) whatever the element at fault.
 fn array_above(original: &Value, pointer: &str) -> Option<String> {
-    pointer.match_indices('/').map(|(i, _)| &pointer[..i]).find_map(|above| {
-        let misplaced = matches!(original.pointer(above), Some(Value::Array(_))) && !above.ends_with("/features");
-        misplaced.then(|| above.to_string())
+    let above = pointer.match_indices('/').map(|(i, _)| &pointer[..i]);
+    let texture = pointer.ends_with("/output/texture").then_some(pointer);
+    above.chain(texture).find_map(|at| {
+        let misplaced = matches!(original.pointer(at), Some(Value::Array(_))) && !ARRAYS.contains(&at);
+        misplaced.then(|| at.to_string())
     })
 }
 
@@ -925,10 +933,22 @@ mod tests {
                 "{body}"
             );
         }
+        // A texture object given as an array, and a feature that happens to be called
+        // `features` (unknown, but its array is still not the API's).
+        for (body, pointer) in [
+            (r#"{"output": {"texture": ["jpeg", "x"]}}"#, "/output/texture"),
+            (r#"{"features": {"features": [1]}}"#, "/features/features"),
+        ] {
+            assert_eq!(refused_detail(body).1, pointer, "{body}");
+            assert_eq!(refused_detail(body).2, ARRAY_FOR_OBJECT, "{body}");
+        }
         // The API's own arrays keep pointing at the element at fault.
         assert_eq!(refused_detail(r#"{"random": {"features": [1]}}"#).1, "/random/features/0");
         let p = parse::<TransferRequest>(br#"{"features": [{"feature": 5, "from": {}}]}"#).unwrap_err();
         assert_eq!(p.pointer.as_deref(), Some("/features/0/feature"));
+        let p = parse::<TransferRequest>(br#"{"source": {"random": {"seed": 1, "features": [2]}}, "features": []}"#)
+            .unwrap_err();
+        assert_eq!(p.pointer.as_deref(), Some("/source/random/features/0"));
     }
 
     #[test]
