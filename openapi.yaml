@@ -36,8 +36,8 @@ info:
     of concurrent synthesis requests (`FACESYNTH_MAX_CONCURRENCY`); a request that finds
     every slot taken is answered `503` (`overloaded`) at once with `Retry-After`, rather
     than queued. A request that takes longer than `FACESYNTH_REQUEST_TIMEOUT_MS` is
-    answered `504`, or `408` (with `Connection: close`) when its body had not all
-    arrived by then. Until the bundle is open, `/readyz` and `/v1/*` answer `503`
+    answered `504`, or `408` (with `Connection: close`) when the service was still
+    waiting for more of its body then. Until the bundle is open, `/readyz` and `/v1/*` answer `503`
     (`not-ready`); `/healthz` answers from the first moment.
 
     **Request ids.** Every response carries `X-Request-Id`: the caller's (1–128 visible
@@ -859,8 +859,8 @@ components:
             detail: the request took longer than the service's limit of 10000 ms
     BodyTimeout:
       description: >-
-        The request body had not all arrived when the timeout ran out (the client
-        stalled). The connection is closed after this response.
+        The timeout ran out while the service was waiting for more of the request
+        body (the client stalled). The connection is closed after this response.
       headers:
         Connection:
           description: Always `close`.
