@@ -17,7 +17,7 @@
 //!    request re-serializes to an object the body must have had an object (checked only
 //!    when the body holds an array at all); where the parse failed inside such an array
 //!    (or at a texture object given as one), the error names the array, not one of its
-//!    elements (`array_above`).
+//!    elements (`misplaced_array`).
 //!
 //! The ETag and the provenance come from the parsed request's canonical form
 //! (`SynthesizeRequest::canonical`, `TransferRequest::canonical`), not from the body.
@@ -157,7 +157,7 @@ fn shape_problem(bytes: &[u8], e: &serde_path_to_error::Error<serde_json::Error>
     }
     // The body is known to be well-formed JSON (pass 1), so this parse only fails on a bug.
     let original: Option<Value> = serde_json::from_slice(bytes).ok();
-    if let Some(array) = original.as_ref().and_then(|v| array_above(v, &pointer)) {
+    if let Some(array) = original.as_ref().and_then(|v| misplaced_array(v, &pointer)) {
         return Problem::invalid_field(array, ARRAY_FOR_OBJECT);
     }
     let at = |pointer: &str| original.as_ref().and_then(|v| v.pointer(pointer));
@@ -186,7 +186,7 @@ const ARRAYS: [&str; 3] = ["/features", "/random/features", "/source/random/feat
 /// would otherwise point at one of its elements (`/output/1` for `"output": [1, 2]`).
 /// At `pointer` itself only a texture object counts: serde reads it buffered, so its
 /// errors stop there (`buffered_member`) whatever the element at fault.
-fn array_above(original: &Value, pointer: &str) -> Option<String> {
+fn misplaced_array(original: &Value, pointer: &str) -> Option<String> {
     let above = pointer.match_indices('/').map(|(i, _)| &pointer[..i]);
     let texture = pointer.ends_with("/output/texture").then_some(pointer);
     above.chain(texture).find_map(|at| {

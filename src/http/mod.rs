@@ -5,8 +5,8 @@
 //! ([`render`]), answer with the .glb or a problem+json ([`problem`]).
 //!
 //! Middleware, outermost first: request id, tracing span, access log and metrics
-//! (`observe`); CORS (when configured); the request deadline (408 for a body that never
-//! finished arriving, else 504); the 64 KiB body limit;
+//! (`observe`); CORS (when configured); the request deadline (408 while it waits for more of
+//! the body, else 504); the 64 KiB body limit;
 //! the API key check (every path under `/v1/`, before the router's 404 and 405, [`auth`]).
 //!
 //! Connections are served by hyper's HTTP/1 server directly ([`serve`]), not
