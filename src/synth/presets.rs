@@ -159,21 +159,22 @@ pub fn find_presets(
                 .iter()
                 .map(|&j| (ATTRIBUTES[j].id, mean_of(members, &|i| attributes[(i, j)])))
                 .collect();
-            // Name it by its two most distinctive measurements (in SDs from the mean).
-            let mut distinct: Vec<(usize, f64)> =
-                shape.measurements.iter().enumerate().map(|(q, _)| (q, (measured[q].1 - z[q].1) / z[q].2)).collect();
-            distinct.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
-            let words: Vec<String> = distinct
+            let sd_from_mean = |q: usize, value: f64| (value - z[q].1) / z[q].2;
+            let shape_sds: Vec<(&str, f64)> = shape
+                .measurements
                 .iter()
-                .take(2)
-                .map(|&(q, s)| {
-                    let label = MEASUREMENTS[shape.measurements[q]].label.to_lowercase();
-                    format!("{} {label} ({s:+.1} SD)", if s >= 0.0 { "large" } else { "small" })
-                })
+                .enumerate()
+                .map(|(q, &j)| (MEASUREMENTS[j].label, sd_from_mean(q, measured[q].1)))
+                .collect();
+            let texture_sds: Vec<(&str, f64)> = texture
+                .attributes
+                .iter()
+                .enumerate()
+                .map(|(a, &j)| (ATTRIBUTES[j].label, sd_from_mean(shape.measurements.len() + a, attrs[a].1)))
                 .collect();
             Preset {
                 id: format!("{}-{}", region.name(), c + 1),
-                name: format!("{} {}: {}", capitalized(region.name()), c + 1, words.join(", ")),
+                name: preset_name(region, c + 1, &shape_sds, &texture_sds),
                 feature: region,
                 measurements: measured,
                 attributes: attrs,
@@ -189,6 +190,37 @@ pub fn find_presets(
         .collect())
 }
 
+/// A texture attribute at least this many SDs from the mean is named too: importing the
+/// preset's texture brings it along (a dark nose onto a light face), and the name is
+/// what the user chooses by.
+const NAMED_ATTRIBUTE_SD: f64 = 1.0;
+
+/// "Nose 3: large nasal root depth (+1.6 SD), large … (+1.4 SD); dark skin colour of the
+/// nose (+1.2 SD)": the two most distinctive measurements, then the most distinctive
+/// texture attribute when it is [`NAMED_ATTRIBUTE_SD`] or more from the mean. `shape` and
+/// `texture` are (label, SDs from the mean) in the feature's order; ties go to the
+/// first.
+fn preset_name(region: Region, number: usize, shape: &[(&str, f64)], texture: &[(&str, f64)]) -> String {
+    let by_distinctness = |list: &[(&str, f64)]| {
+        let mut sorted: Vec<(usize, f64)> = list.iter().map(|&(_, s)| s).enumerate().collect();
+        sorted.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()).then(a.0.cmp(&b.0)));
+        sorted
+    };
+    let words: Vec<String> = by_distinctness(shape)
+        .iter()
+        .take(2)
+        .map(|&(q, s)| {
+            let label = shape[q].0.to_lowercase();
+            format!("{} {label} ({s:+.1} SD)", if s >= 0.0 { "large" } else { "small" })
+        })
+        .collect();
+    let mut name = format!("{} {number}: {}", capitalized(region.name()), words.join(", "));
+    if let Some(&(a, s)) = by_distinctness(texture).first().filter(|(_, s)| s.abs() >= NAMED_ATTRIBUTE_SD) {
+        name.push_str(&format!("; {} ({s:+.1} SD)", texture[a].0.to_lowercase()));
+    }
+    name
+}
+
 fn capitalized(s: &str) -> String {
     let mut c = s.chars();
     c.next().map(|f| f.to_uppercase().collect::<String>() + c.as_str()).unwrap_or_default()
@@ -197,6 +229,23 @@ fn capitalized(s: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_preset_is_named_by_its_two_most_distinctive_measurements_and_a_distinctive_texture() {
+        let shape = [("Nose width", 0.4), ("Nasal root depth", 1.6), ("Nose height", -1.5)];
+        assert_eq!(
+            preset_name(Region::Nose, 3, &shape, &[("Nose shine", 0.9), ("Dark skin colour of the nose", -0.2)]),
+            "Nose 3: large nasal root depth (+1.6 SD), small nose height (-1.5 SD)"
+        );
+        assert_eq!(
+            preset_name(Region::Nose, 3, &shape, &[("Nose shine", 0.9), ("Dark skin colour of the nose", 1.8)]),
+            "Nose 3: large nasal root depth (+1.6 SD), small nose height (-1.5 SD); dark skin colour of the nose (+1.8 SD)"
+        );
+        assert_eq!(
+            preset_name(Region::Chin, 1, &shape[..1], &[("Beard density", -1.0)]),
+            "Chin 1: large nose width (+0.4 SD); beard density (-1.0 SD)"
+        );
+    }
 
     #[test]
     fn kmeans_separates_well_separated_clusters() {
