@@ -19,7 +19,10 @@ use clap::Parser;
 use facesynth::assets::Assets;
 use facesynth::fit::generic::{GenericModel, TruthMap};
 use facesynth::population::head::HeadModel;
-use nalgebra::Point3;
+
+#[path = "shared/areas.rs"]
+mod areas;
+use areas::area;
 
 #[derive(Parser)]
 struct Args {
@@ -32,27 +35,6 @@ struct Args {
     /// Target names relative to targets/, e.g. forehead/forehead-nubian-incr.
     #[arg(required = true)]
     targets: Vec<String>,
-}
-
-/// Above this height (mm, generic frame: the eyes are near 0) the head is the crown.
-const CROWN_ABOVE_MM: f64 = 90.0;
-/// Azimuths from the front (degrees) that split the rest of the head into the front
-/// (the face and the front of the neck), the sides and the back.
-const SIDES_FROM_DEG: f64 = 60.0;
-const BACK_FROM_DEG: f64 = 120.0;
-
-/// The area of the generic head a vertex lies in.
-fn area(p: &Point3<f64>) -> &'static str {
-    let azimuth = p.x.atan2(p.z).to_degrees().abs();
-    if p.y > CROWN_ABOVE_MM {
-        "crown"
-    } else if azimuth > BACK_FROM_DEG {
-        "back"
-    } else if azimuth > SIDES_FROM_DEG {
-        "sides"
-    } else {
-        "front"
-    }
 }
 
 fn main() -> Result<()> {
