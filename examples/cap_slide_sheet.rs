@@ -26,12 +26,15 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use facesynth::fit::generic::{GenericModel, TruthMap};
 use facesynth::fit::generic_braincase_centre;
-use facesynth::fit::report::posed_truth;
 use facesynth::mesh::{Hierarchy, Mesh};
 use facesynth::population::subject_ids;
 use facesynth::render::{color_ramp, contact_sheet, render_view_colored, RenderOptions};
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
+
+#[path = "shared/homes.rs"]
+mod homes;
+use homes::homes_and_fit;
 
 #[derive(Parser)]
 struct Args {
@@ -97,24 +100,6 @@ fn fine_scalars(hierarchy: &Hierarchy, level0: &[f64]) -> Vec<f64> {
     values
 }
 
-/// A subject's generic vertices: where they truly belong, and where the fit put them.
-type HomesAndFit = (Vec<Point3<f64>>, Vec<Point3<f64>>);
-
-/// The true homes and the fitted base positions of one subject's generic vertices.
-fn homes_and_fit(ctx: &Reference, population: &Path, fits: &Path, id: &str) -> Result<HomesAndFit> {
-    let truth = posed_truth(&population.join(id), &fits.join(id))?;
-    let fitted = Mesh::read_ply(&fits.join(id).join("base.ply")).with_context(|| format!("subject {id}: base.ply"))?;
-    let expected = ctx.generic.mesh.vertex_count();
-    if fitted.positions.len() != expected {
-        bail!(
-            "subject {id}: {}/base.ply has {} vertices, the generic model {expected}; was it fitted with another --generic?",
-            fits.join(id).display(),
-            fitted.positions.len()
-        );
-    }
-    Ok((ctx.truth_map.homes_on(&truth), fitted.positions))
-}
-
 fn checker_sheet(ctx: &Reference, population: &Path, fits: &Path, subjects: &[String]) -> Result<image::RgbImage> {
     let centre = generic_braincase_centre(&ctx.generic)
         .context("the generic model has no tragions (t_l, t_r) to put the checker's centre between")?;
@@ -123,7 +108,7 @@ fn checker_sheet(ctx: &Reference, population: &Path, fits: &Path, subjects: &[St
     let opts = RenderOptions { height: 340, textured: false, background: [255, 255, 255] };
     let mut tiles = Vec::new();
     for id in subjects {
-        let (homes, fitted) = homes_and_fit(ctx, population, fits, id)?;
+        let (homes, fitted) = homes_and_fit(&ctx.generic, &ctx.truth_map, population, fits, id)?;
         let (true_mesh, fit_mesh) = (fine_mesh(ctx, &homes), fine_mesh(ctx, &fitted));
         for view in [Vector3::x(), Vector3::new(0.0, 1.4, -1.0).normalize()] {
             for m in [&true_mesh, &fit_mesh] {
@@ -169,7 +154,7 @@ fn error_sheet(ctx: &Reference, pairs: &[(PathBuf, PathBuf)]) -> Result<image::R
         let errors: Vec<Vec<f64>> = ids
             .par_iter()
             .map(|id| {
-                let (homes, fitted) = homes_and_fit(ctx, population, fits, id)?;
+                let (homes, fitted) = homes_and_fit(&ctx.generic, &ctx.truth_map, population, fits, id)?;
                 Ok(homes.iter().zip(&fitted).map(|(h, f)| (h - f).norm()).collect())
             })
             .collect::<Result<_>>()?;

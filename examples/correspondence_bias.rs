@@ -14,17 +14,18 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use clap::Parser;
 use facesynth::fit::generic::{GenericModel, Region, TruthMap};
-use facesynth::fit::report::posed_truth;
-use facesynth::mesh::Mesh;
 use facesynth::population::subject_ids;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
 #[path = "shared/areas.rs"]
 mod areas;
+#[path = "shared/homes.rs"]
+mod homes;
+use homes::homes_and_fit;
 
 #[derive(Parser)]
 struct Args {
@@ -47,13 +48,8 @@ fn main() -> Result<()> {
     let errors: Vec<Vec<Vector3<f64>>> = ids
         .par_iter()
         .map(|id| {
-            let truth = posed_truth(&args.population.join(id), &args.fits.join(id))?;
-            let fitted = Mesh::read_ply(&args.fits.join(id).join("base.ply"))
-                .with_context(|| format!("subject {id}: base.ply"))?;
-            if fitted.positions.len() != n {
-                bail!("subject {id}: the fit has {} vertices, the generic model {n}", fitted.positions.len());
-            }
-            Ok(truth_map.homes_on(&truth).iter().zip(&fitted.positions).map(|(h, p)| p - h).collect())
+            let (homes, fitted) = homes_and_fit(&generic, &truth_map, &args.population, &args.fits, id)?;
+            Ok(homes.iter().zip(&fitted).map(|(h, p)| p - h).collect())
         })
         .collect::<Result<_>>()?;
     let subjects = errors.len() as f64;
