@@ -152,7 +152,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = Cli::try_parse().unwrap_or_else(|error| exit_with_env_hint(error));
     match run(cli.command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -160,6 +160,26 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// clap reports a `FACESYNTH_*` variable set to the empty string as an empty value of its
+/// flag (`invalid value '' for '--workers'`), without naming the variable. An operator
+/// whose manifest or shell exports one empty needs the name, so it is added. Empty is
+/// refused rather than read as unset: an empty `FACESYNTH_API_KEYS_FILE` silently taken
+/// as "no keys" would open the API.
+fn exit_with_env_hint(error: clap::Error) -> ! {
+    let empty: Vec<String> = std::env::vars_os()
+        .filter(|(_, value)| value.is_empty())
+        .filter_map(|(name, _)| name.into_string().ok())
+        .filter(|name| name.starts_with("FACESYNTH_"))
+        .collect();
+    if !error.use_stderr() || empty.is_empty() {
+        error.exit();
+    }
+    // Printing to stderr can only fail if stderr is gone, and then nothing can be said.
+    let _ = error.print();
+    eprintln!("note: set but empty in the environment: {} (unset it or give it a value)", empty.join(", "));
+    std::process::exit(error.exit_code());
 }
 
 fn run(command: Command) -> Result<()> {
