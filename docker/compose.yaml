@@ -11,9 +11,11 @@
 # page-cache pages. To serve a bundle built outside the image instead, add the override
 #   -f docker/compose.bundle-volume.yaml      (bind-mounts models/ read-only at /bundle)
 #
-# Sizing for a 2-core host: each replica gets 1 CPU and FACESYNTH_WORKERS=1; three replicas
-# oversubscribe the cores on purpose (one can restart while two serve). On a bigger host
-# raise FACESYNTH_WORKERS and the cpus limit together.
+# Sizing for a 2-core host: each replica gets 1 CPU; three replicas oversubscribe the cores
+# on purpose (one can restart while two serve). The server's defaults follow the cpus
+# limit (it reads the cgroup's CPU quota): one worker per CPU, 8 admitted requests per
+# CPU. On a bigger host raise cpus alone; FACESYNTH_WORKERS and FACESYNTH_MAX_CONCURRENCY
+# set in the calling shell override the defaults.
 
 name: facesynth
 
@@ -21,10 +23,11 @@ x-facesynth-env: &facesynth-env
   - FACESYNTH_ADDR=0.0.0.0:8080
   - FACESYNTH_BUNDLE=/models/default.facesynth
   - FACESYNTH_LOG=json
-  - FACESYNTH_WORKERS=${FACESYNTH_WORKERS:-1}
-  - FACESYNTH_MAX_CONCURRENCY=${FACESYNTH_MAX_CONCURRENCY:-8}
   - FACESYNTH_REQUEST_TIMEOUT_MS=${FACESYNTH_REQUEST_TIMEOUT_MS:-10000}
-  # passed through only when set in the calling shell (or docker/.env)
+  # passed through only when set in the calling shell (or docker/.env); set but empty, the
+  # service refuses to start and names the variable
+  - FACESYNTH_WORKERS
+  - FACESYNTH_MAX_CONCURRENCY
   - FACESYNTH_CORS_ORIGINS
   - RUST_LOG
 
@@ -39,9 +42,10 @@ services:
       resources:
         limits:
           cpus: "1.0"
-          # ~300 MB of the bundle are mapped and faulted in at start (the bundle's hash is
-          # checked over every byte), and those page-cache pages are charged to the
-          # container's memory cgroup; heap per request on top. See docker/k8s/deployment.yaml.
+          # ~280 MB of the bundle are mapped and faulted in at start (every array's CRC-32
+          # is checked), and those page-cache pages are charged to the container's memory
+          # cgroup; the heap on top is small (RssAnon 23 MiB at most in the load test).
+          # See docker/k8s/deployment.yaml.
           memory: 768M
         reservations:
           memory: 512M

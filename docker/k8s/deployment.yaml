@@ -82,22 +82,23 @@ spec:
                   containerName: facesynth
                   resource: limits.cpu
                   divisor: "1"
-            # requests admitted before 503 + Retry-After: 8 × limits.cpu, the server default
-            - name: FACESYNTH_MAX_CONCURRENCY
-              value: "16"
+            # FACESYNTH_MAX_CONCURRENCY (requests admitted before 503 + Retry-After) is left
+            # to the server's default, 8 × the cores it may use, which it reads from the
+            # cgroup's CPU quota: 16 with limits.cpu 2, and it follows a changed limit.
             - name: FACESYNTH_REQUEST_TIMEOUT_MS
               value: "10000"
           resources:
             # Memory: the bundle is ~300 MB, memory-mapped read-only. Its page-cache pages
             # are charged to the memory cgroup of the container that faults them in, and
-            # the service faults in every one at start (Bundle::open hashes the whole file
-            # to verify it), then keeps touching them on every request, so they stay in the
+            # the service faults in every one at start (Bundle::open checks the CRC-32 of
+            # every array), then keeps touching them on every request, so they stay in the
             # cgroup's active file LRU: they count in memory.current, in the kubelet's
             # working set (what eviction and `kubectl top` use) and against this limit.
             # Under the limit the kernel can drop clean bundle pages instead of OOM-killing,
             # but they are read back from disk at once (latency spikes), so the limit must
-            # hold the whole bundle: ~300 MiB mapped + ~100-200 MiB heap (requests in
-            # flight, each with a level-2 mesh and an 800×505 texture to encode) + margin.
+            # hold the whole bundle: ~270 MiB mapped + the heap (requests in flight, each
+            # with a level-2 mesh and an 800×505 texture to encode: RssAnon 23 MiB at most
+            # in docker/loadtest.sh, 28 MiB with 16 requests admitted) + a wide margin.
             # Pods on one node that map the same image file share the pages, but each page
             # is charged to whichever pod touched it first: per-pod figures differ, so size
             # from the sum (docker/loadtest.sh --mode compare shows RSS vs PSS).

@@ -83,7 +83,7 @@ impl Metrics {
         registry.register("http_requests_in_flight", "HTTP requests being served", in_flight.clone());
         registry.register(
             "synthesis_jobs_in_flight",
-            "Synthesis jobs holding a concurrency slot",
+            "Synthesis jobs running on a worker (at most FACESYNTH_WORKERS)",
             jobs_in_flight.clone(),
         );
         registry.register(
