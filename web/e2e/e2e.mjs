@@ -8,9 +8,13 @@
 // Checks: the page loads with the average head rendered; every control is labelled;
 // moving the nose-width slider fires a request and changes the canvas; undo restores the
 // previous parameters and image (redo too); an out-of-range value is shown next to its
-// control; a preset import changes the nose; the download yields a valid .glb
-// (tools/gltf-validator when installed); restoring pasted provenance reproduces the face;
-// the view turns (profile key, orbit drag) and comes back (reset view).
+// control and not committed, and the next edit elsewhere works; a state the service
+// refuses (page.route) leaves the history; a slow answer shows "Synthesizing…", and an
+// operation that bakes waits for the face (Random nose right after Random face); a
+// preset import changes the nose; the download yields a valid .glb (tools/gltf-validator
+// when installed); restoring pasted provenance reproduces the face, and a non-state is
+// refused; a second, partial import of the same feature is accepted; the view turns
+// (profile key, orbit drag) and comes back (reset view).
 // Saves a screenshot (default docs/ui.png, relative to the repository root).
 // Exits 0 when all pass, 1 on a failed check, 2 on bad usage.
 
@@ -361,18 +365,116 @@ try {
     return `nose height ${before.toFixed(1)} → ${h.toFixed(1)} mm, then undone`;
   });
 
-  await check('an out-of-range value is refused and shown next to its control', async () => {
-    const box = page.locator('#n-m-nose-nose_width');
-    await box.fill('95');
+  const history = () => page.evaluate(() => window.__facesynth.history());
+  const errors = () => page.evaluate(() => window.__facesynth.errors);
+  const isAverage = (s) => s.kind === 'synthesize' && Object.keys(s.request).length === 0;
+  const enter = async (selector, value) => {
+    const box = page.locator(selector);
+    await box.fill(String(value));
     await box.press('Enter');
     await settle();
+  };
+
+  await check('an out-of-range value is refused next to its control, not committed; a later edit elsewhere works', async () => {
+    const h0 = await history();
+    const before = editorRequests().length;
+    await enter('#n-m-nose-nose_width', 95);
     const msg = (await page.locator('#err-m-nose-nose_width').textContent())?.trim();
     assert(msg && /nose_width/.test(msg), `no error next to the nose-width control (got "${msg}")`);
-    assert((await box.getAttribute('aria-invalid')) === 'true', 'the control is not marked aria-invalid');
-    await page.keyboard.press('Escape');
+    assert((await page.locator('#n-m-nose-nose_width').getAttribute('aria-invalid')) === 'true', 'the control is not marked aria-invalid');
+    const h1 = await history();
+    assert(h1.length === h0.length && h1.index === h0.index, `the refused value went into the history (${JSON.stringify(h0)} → ${JSON.stringify(h1)})`);
+    assert(isAverage(await state()), `the state holds the refused value: ${JSON.stringify(await state())}`);
+    assert(editorRequests().length === before, 'the refused value was sent');
+    // the next edit of another control goes through, without the refused value
+    const errs = await errors();
+    await enter('#n-m-nose-nose_height', 57);
+    const s = await state();
+    assert(s.request.features?.nose?.measurements?.nose_height === 57 && noseWidth(s) === undefined, `state after the second edit: ${JSON.stringify(s)}`);
+    const last = editorRequests().at(-1);
+    assert(last && last.body?.features?.nose?.measurements?.nose_width === undefined, `the second edit re-sent nose_width: ${JSON.stringify(last?.body)}`);
+    assert((await errors()) === errs, 'the second edit was refused');
+    assert((await page.locator('#error').textContent()) === '', 'an error is still shown');
+    assert(Number(await page.locator('#n-m-nose-nose_width').inputValue()) < 60, 'the nose-width box still shows the refused value');
     await page.locator('#undo').click();
     await settle();
+    assert(isAverage(await state()), 'undo did not return to the average head');
     return `"${msg}"`;
+  });
+
+  await check('a state the service refuses leaves the history; the next edit elsewhere works', async () => {
+    const h0 = await history();
+    const detail = 'nose_height 58.5 is refused (a test answer)';
+    await page.route(
+      '**/v1/synthesize',
+      (route) =>
+        route.fulfill({
+          status: 422,
+          contentType: 'application/problem+json',
+          body: JSON.stringify({ type: 'https://facesynth.invalid/problems/invalid-field', title: 'Invalid field', status: 422, detail, pointer: '/features/nose/measurements/nose_height' }),
+        }),
+      { times: 1 },
+    );
+    await enter('#n-m-nose-nose_height', 58.5); // not 57 (above): that answer is in the page's cache
+    const msg = (await page.locator('#err-m-nose-nose_height').textContent())?.trim();
+    assert(msg?.includes(detail), `no error next to the nose-height control (got "${msg}")`);
+    const h1 = await history();
+    assert(h1.length === h0.length && h1.index === h0.index, `the refused state stayed in the history (${JSON.stringify(h0)} → ${JSON.stringify(h1)})`);
+    assert(isAverage(await state()), `the controls hold the refused state: ${JSON.stringify(await state())}`);
+    assert(!(await page.locator('#download').isDisabled()), 'Download is disabled though the face shown matches the controls');
+    const errs = await errors();
+    await enter('#n-m-nose-nose_width', 35);
+    const s = await state();
+    assert(noseWidth(s) === 35 && s.request.features.nose.measurements.nose_height === undefined, `state after the next edit: ${JSON.stringify(s)}`);
+    assert((await errors()) === errs && (await page.locator('#error').textContent()) === '', 'the next edit was refused');
+    await page.locator('#undo').click();
+    await settle();
+    assert(isAverage(await state()), 'undo did not return to the average head');
+    return `"${msg}"`;
+  });
+
+  await check('a slow answer shows "Synthesizing…"; Random nose before the random face arrives waits for it', async () => {
+    let released = false;
+    await page.route(
+      '**/v1/synthesize',
+      async (route) => {
+        await new Promise((r) => setTimeout(r, 1500));
+        released = true;
+        await route.continue();
+      },
+      { times: 1 },
+    );
+    await page.locator('#random').click();
+    await page.waitForFunction(
+      () => document.getElementById('status').textContent === 'Synthesizing…' && document.getElementById('view').getAttribute('aria-busy') === 'true',
+      null,
+      { timeout: 5000 },
+    );
+    assert(await page.locator('#download').isDisabled(), 'Download is enabled while the face is not the one on the controls');
+    await page.locator('#random-nose').click();
+    const waiting = await page.locator('#status').textContent();
+    assert(!released, 'the delayed answer came too early for this check');
+    assert(/^Waiting/.test(waiting), `Random nose did not wait for the random face (status "${waiting}")`);
+    await settle();
+    assert((await page.locator('#view').getAttribute('aria-busy')) === null, 'aria-busy is still set');
+    assert(/^Face shown/.test(await page.locator('#status').textContent()), `status "${await page.locator('#status').textContent()}"`);
+    assert(!(await page.locator('#download').isDisabled()), 'Download is disabled after the face arrived');
+    const s = await state();
+    assert(JSON.stringify(s.request.random?.features) === '["nose"]', `state after Random nose: ${JSON.stringify(s)}`);
+    // the other three are the random face's values (not the average's), measurements only
+    await page.locator('#undo').click();
+    await settle();
+    const face = (await page.evaluate(() => window.__facesynth.provenance())).resolved.features;
+    assert(face.eyes.shape === 'random', `after undo the face is not the random face (${face.eyes.shape})`);
+    for (const f of ['eyes', 'mouth', 'chin']) {
+      const baked = s.request.features?.[f];
+      assert(baked?.measurements && !baked.texture, `${f}: ${JSON.stringify(baked)}`);
+      for (const [id, v] of Object.entries(face[f].measurements)) assert(Math.abs(baked.measurements[id] - v) < 1e-6, `${f}.${id}: baked ${baked.measurements[id]}, the random face has ${v}`);
+    }
+    await page.locator('#undo').click();
+    await settle();
+    assert(isAverage(await state()), 'two undos did not return to the average head');
+    return `while waiting: "${waiting}"`;
   });
 
   let imported;
@@ -442,8 +544,33 @@ try {
     assert(s.kind === 'transfer' && s.request.features[0]?.from?.preset === 'nose-3', `restored state ${JSON.stringify(s)}`);
     const d = diff(imported, await canvasShot());
     assert(d.mean < 0.5, `the restored face differs (${fmt(d)})`);
+    // a pasted object that is not a state is refused and stays out of the history
+    const h0 = await history();
+    await page.locator('#restore-text').fill('{"bogus":1}');
+    await page.locator('#restore').click();
+    await settle();
+    const msg = (await page.locator('#err-restore').textContent())?.trim();
+    assert(/bogus/.test(msg ?? ''), `no error for {"bogus":1} (got "${msg}")`);
+    const h1 = await history();
+    assert(h1.length === h0.length && h1.index === h0.index, '{"bogus":1} went into the history');
     await page.locator('#restore-details > summary').click();
-    return fmt(d);
+    return `${fmt(d)}; {"bogus":1}: "${msg}"`;
+  });
+
+  await check('a second, partial import of the same feature is accepted', async () => {
+    const errs = await errors();
+    await page.locator('#imp-texture').uncheck();
+    await page.locator('#preset-nose-5').click();
+    await settle();
+    await page.locator('#imp-texture').check();
+    const s = await state();
+    const items = s.request.features.filter((it) => it.feature === 'nose');
+    assert(items.length === 1 && items[0].from.preset === 'nose-5' && items[0].shape === true && items[0].texture === false, `nose items: ${JSON.stringify(items)}`);
+    assert(s.request.source?.features?.nose?.texture, `the earlier texture was not kept as attributes: ${JSON.stringify(s.request.source)}`);
+    assert((await errors()) === errs && (await page.locator('#error').textContent()) === '', `refused: ${await page.locator('#error').textContent()}`);
+    const prov = await page.evaluate(() => window.__facesynth.provenance());
+    assert(prov?.kind === 'transfer' && prov.request.features.length === 1 && prov.request.features[0].from.preset === 'nose-5', `the face shown is not the new import: ${JSON.stringify(prov?.request)}`);
+    return `nose shape ${prov.resolved.features.nose.shape}, texture ${prov.resolved.features.nose.texture}`;
   });
 
   await check('profile, orbit, shaded and reset view', async () => {
@@ -475,7 +602,7 @@ try {
 
   await check(`a screenshot is saved to ${args.screenshot}`, async () => {
     mkdirSync(dirname(screenshotPath), { recursive: true });
-    await page.locator('#feature-nose').evaluate((e) => e.scrollIntoView({ block: 'end' }));
+    await page.locator('#feature-nose').evaluate((e) => e.scrollIntoView({ block: 'start' }));
     await page.evaluate(() => document.activeElement?.blur());
     await settle();
     await page.screenshot({ path: screenshotPath });

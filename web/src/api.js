@@ -77,7 +77,8 @@ export function filenameOf(disposition, etag) {
   return `face-${etag ? etag.slice(0, 12) : 'unsaved'}.glb`;
 }
 
-/** Responses by request body (bounded): undo, redo and thumbnails need no round trip. */
+/** Responses by request body (bounded): undo and redo need no round trip. (The preset
+ * thumbnails do not go through it: each is requested once.) */
 export class ResponseCache {
   constructor(limit = 32) {
     this.limit = limit;
@@ -101,44 +102,65 @@ export class ResponseCache {
 }
 
 /**
- * Sends the face requests: drafts (while dragging) are debounced and coalesced — at most
- * one draft in flight, the newest one waiting — while finals go at once and abort
- * everything older. Responses older than the newest one shown, or than the newest final,
- * are dropped (sequence numbers; AbortController for the fetch itself).
+ * Sends the face requests: drafts (while dragging) are throttled and coalesced — at most
+ * one draft started per `throttleMs`, at most one draft in flight, and only the newest
+ * one waiting — while finals go at once and abort everything older. Responses older than
+ * the newest one shown, or than the newest final, are dropped (sequence numbers;
+ * AbortController for the fetch itself). The clock and timers can be replaced (tests).
  */
 export class Scheduler {
-  constructor({ send, onResult, onError, onDrop, onBusy, debounceMs = 60 }) {
+  constructor({ send, onResult, onError, onDrop, onBusy, throttleMs = 60, now = () => performance.now(), setTimer = (fn, ms) => setTimeout(fn, ms), clearTimer = (id) => clearTimeout(id) }) {
     this.send = send; // (job, signal, isCurrent) -> Promise<result>
     this.onResult = onResult;
     this.onDrop = onDrop;
     this.onError = onError;
     this.onBusy = onBusy;
-    this.debounceMs = debounceMs;
+    this.throttleMs = throttleMs;
+    this.now = now;
+    this.setTimer = setTimer;
+    this.clearTimer = clearTimer;
     this.seq = 0;
     this.shownSeq = 0;
     this.finalSeq = 0;
-    this.timer = null;
+    this.timer = null; // the throttle: set while a draft waits for its turn
+    this.nextDraft = null; // the newest draft not yet let through by the throttle
+    this.lastDraftAt = -Infinity;
     this.pending = null; // a draft waiting for the one in flight
     this.inFlight = new Map(); // seq -> { controller, draft }
   }
 
   request(job) {
     if (job.draft) {
-      clearTimeout(this.timer);
-      this.timer = setTimeout(() => {
-        this.timer = null;
-        const draftBusy = [...this.inFlight.values()].some((x) => x.draft);
-        if (draftBusy) this.pending = job;
-        else this.start(job);
-      }, this.debounceMs);
+      this.nextDraft = job;
+      if (this.timer) return; // the timer sends the newest
+      const wait = this.lastDraftAt + this.throttleMs - this.now();
+      if (wait <= 0) this.releaseDraft();
+      else {
+        this.timer = this.setTimer(() => {
+          this.timer = null;
+          this.releaseDraft();
+        }, wait);
+      }
       return;
     }
-    clearTimeout(this.timer);
+    this.clearTimer(this.timer);
     this.timer = null;
+    this.nextDraft = null;
     this.pending = null;
     for (const x of this.inFlight.values()) x.controller.abort();
     this.inFlight.clear();
     this.start(job);
+  }
+
+  /** The throttle lets the newest draft through: it starts, or waits for the draft in flight. */
+  releaseDraft() {
+    const job = this.nextDraft;
+    this.nextDraft = null;
+    if (!job) return;
+    this.lastDraftAt = this.now();
+    const draftBusy = [...this.inFlight.values()].some((x) => x.draft);
+    if (draftBusy) this.pending = job;
+    else this.start(job);
   }
 
   start(job) {

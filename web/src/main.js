@@ -31,10 +31,14 @@ const app = {
   model: null,
   history: [], // committed states
   index: -1,
+  discarded: null, // { key, states }: the redo states the last commit dropped
   current: null, // the state on the controls (committed, or live while dragging)
   shown: null, // { state, res, provenance, draft }
   resolvedByKey: new Map(),
-  lastResolved: {},
+  lastResolved: {}, // of the face on screen: for showing completed values only, never baked
+  held: [], // operations waiting for the current state's face (see act)
+  failedKey: null,
+  slowTimer: null,
   wide: new Set(), // features whose sliders span the accepted range
   controls: new Map(), // control id -> { kind, feature, spec, range, number, row, err }
   errorTargets: [],
@@ -51,11 +55,15 @@ let scheduler;
 // ---------------------------------------------------------------- history
 
 const committed = () => app.history[app.index];
-const resolvedFor = (state) => app.resolvedByKey.get(S.stateKey(state)) ?? app.lastResolved;
+/** The resolved values answered for exactly this state, or undefined when its face has not
+ * arrived. Only these may be baked into a new state. */
+const resolvedFor = (state) => app.resolvedByKey.get(S.stateKey(state));
+/** For showing completed values on the sliders: this state's, else the face on screen's. */
+const shownResolved = (state) => resolvedFor(state) ?? app.lastResolved;
 
-/** Resolved values fit to be sent back (baked): inside the accepted ranges. The service's
- * random draws can fall just outside them (e.g. a slightly negative chin prominence), and
- * it refuses such values as input. */
+/** Resolved values fit to be sent back (baked): inside the accepted ranges. The service
+ * holds its random draws to those ranges (docs/api.md), so this clamp is only a guard
+ * (against rounding, or a bundle whose ranges differ from the page's model). */
 function bakeable(resolved) {
   const out = {};
   for (const f of app.model?.features ?? []) {
@@ -73,7 +81,43 @@ function bakeable(resolved) {
   }
   return out;
 }
-const bakeFor = (state) => bakeable(resolvedFor(state));
+/** What an operation on `state` may bake: its own resolved values, or, before its face has
+ * arrived, a stand-in that throws S.ResolvedMissing when read (see act). */
+function bakeFor(state) {
+  const r = resolvedFor(state);
+  return r ? bakeable(r) : S.missingResolved();
+}
+
+/** Runs the operation `(committed state, its bakeable resolved values) -> new state` and
+ * commits the result. An operation that needs the resolved values before the committed
+ * state's face has arrived is held, and so is every later one (in order): they are
+ * replayed when that face arrives (replayHeld), never baked from another face. */
+function act(op) {
+  if (app.held.length === 0 && tryOp(op)) return;
+  app.held.push(op);
+  setStatus('Waiting for the current face before applying the change…');
+}
+
+function tryOp(op) {
+  const base = committed();
+  let next;
+  try {
+    next = op(base, bakeFor(base));
+  } catch (err) {
+    if (err instanceof S.ResolvedMissing) return false;
+    throw err;
+  }
+  if (next) commit(next);
+  return true;
+}
+
+function replayHeld() {
+  while (app.held.length && tryOp(app.held[0])) app.held.shift();
+}
+
+function dropHeld() {
+  app.held = [];
+}
 
 function commit(state) {
   const top = committed();
@@ -81,6 +125,8 @@ function commit(state) {
     show(state, false);
     return;
   }
+  // the redo states this commit discards (given back if the service refuses it: rollBack)
+  app.discarded = { key: S.stateKey(state), states: app.history.slice(app.index + 1) };
   app.history = app.history.slice(0, app.index + 1);
   app.history.push(state);
   if (app.history.length > HISTORY_LIMIT) app.history.shift();
@@ -93,12 +139,14 @@ function preview(state) {
 }
 
 function undo() {
+  dropHeld();
   if (app.index <= 0) return;
   app.index--;
   show(committed(), false);
 }
 
 function redo() {
+  dropHeld();
   if (app.index >= app.history.length - 1) return;
   app.index++;
   show(committed(), false);
@@ -109,7 +157,51 @@ function show(state, draft) {
   app.failedKey = null;
   clearErrors();
   renderControls();
+  updateDownload();
   scheduler.request({ state, draft });
+}
+
+/** A refused committed state leaves the history: the controls go back to the state before
+ * it (the message stays), so that the next edit does not send the refused value again. */
+function rollBack(state) {
+  const key = S.stateKey(state);
+  if (app.index <= 0 || S.stateKey(committed()) !== key) return;
+  app.history.splice(app.index, 1);
+  app.index--;
+  if (app.discarded?.key === key && app.index === app.history.length - 1) app.history.push(...app.discarded.states);
+  app.discarded = null;
+  app.current = committed();
+  renderControls();
+  updateDownload();
+  const shown = app.shown;
+  if (!shown || shown.draft || S.stateKey(shown.state) !== S.stateKey(app.current)) scheduler.request({ state: app.current, draft: false });
+}
+
+/** Download is for the final face of the state on the controls, nothing else. */
+function updateDownload() {
+  const s = app.shown;
+  const ok = !!s && !s.draft && !!app.current && S.stateKey(s.state) === S.stateKey(app.current);
+  const btn = $('download');
+  btn.disabled = !ok;
+  if (ok) btn.removeAttribute('title');
+  else btn.title = 'Available once the face for the current settings is shown';
+}
+
+// "Synthesizing…" (and aria-busy on the view) when a final request has been out 250 ms.
+const SLOW_MS = 250;
+function startSlow(isCurrent) {
+  clearTimeout(app.slowTimer);
+  app.slowTimer = setTimeout(() => {
+    app.slowTimer = null;
+    if (!isCurrent()) return;
+    setStatus('Synthesizing…');
+    $('view').setAttribute('aria-busy', 'true');
+  }, SLOW_MS);
+}
+function endSlow() {
+  clearTimeout(app.slowTimer);
+  app.slowTimer = null;
+  $('view').removeAttribute('aria-busy');
 }
 
 // ---------------------------------------------------------------- requests
@@ -119,6 +211,7 @@ async function send(job, signal, isCurrent) {
   let res = cache.get(body);
   const fromCache = !!res;
   if (!res) {
+    if (!job.draft) startSlow(isCurrent);
     res = await postGlb(S.endpoint(job.state), body, signal);
     cache.set(body, res);
   }
@@ -134,6 +227,7 @@ function onResult(job, result) {
   if (!result) return;
   hook.responses++;
   const { res, provenance, mesh, fromCache } = result;
+  endSlow();
   viewer.setMesh(mesh);
   app.shown = { state: job.state, res, provenance, draft: job.draft };
   const resolved = provenance?.resolved?.features ?? {};
@@ -146,11 +240,13 @@ function onResult(job, result) {
   $('rtt').textContent = fromCache
     ? `from memory (level ${level}, ${mb} MB)`
     : `round trip ${Math.round(res.ms)} ms (level ${level}, ${mb} MB)`;
+  updateDownload();
   if (!job.draft) {
     $('provenance').textContent = JSON.stringify(provenance, null, 2);
-    $('download').disabled = false;
     setStatus(`Face shown: ${describe(job.state)}.`);
   }
+  // operations held for this state's resolved values
+  if (app.held.length && S.stateKey(job.state) === S.stateKey(committed())) replayHeld();
 }
 
 function onDrop(result) {
@@ -159,6 +255,7 @@ function onDrop(result) {
 
 function onError(job, err) {
   hook.errors++;
+  endSlow();
   app.failedKey = S.stateKey(job.state);
   if (err instanceof ProblemError && err.status === 401) {
     $('api-key-group').hidden = false;
@@ -176,6 +273,10 @@ function onError(job, err) {
   const what = err instanceof ProblemError ? `${err.problem.title || 'Refused'} (${err.status}): ${err.message}` : `Failed: ${err.message}`;
   showError(where, what);
   setStatus(`The face was not updated: ${err.message}`);
+  if (!job.draft) dropHeld();
+  // the request itself is wrong: it must not stay in the history
+  if (!job.draft && err instanceof ProblemError && [400, 404, 422].includes(err.status)) rollBack(job.state);
+  else updateDownload();
 }
 
 function describe(state) {
@@ -276,26 +377,72 @@ function sliderRow(id, label, spec, feature) {
   }
   const c = { id, spec, feature, range, number, row, track };
   app.controls.set(id, c);
-  range.addEventListener('input', () => preview(apply(c, Number(range.value))));
-  range.addEventListener('change', () => commit(apply(c, Number(range.value))));
+  range.addEventListener('input', () => {
+    // a draft needs the committed state's resolved values when it bakes (a transferred
+    // feature): before they arrive there is no draft, and the release is held (act)
+    const base = committed();
+    try {
+      preview(apply(base, bakeFor(base), c, Number(range.value)));
+    } catch (err) {
+      if (!(err instanceof S.ResolvedMissing)) throw err;
+    }
+  });
+  range.addEventListener('change', () => {
+    const v = Number(range.value);
+    act((base, res) => apply(base, res, c, v));
+  });
   number.addEventListener('change', () => {
     const v = Number(number.value);
     if (number.value.trim() === '' || !Number.isFinite(v)) {
       localError(`err-${id}`, 'Enter a number.');
       return;
     }
-    commit(apply(c, v));
+    const refused = outOfRange(c.spec, v);
+    if (refused) {
+      // not committed: the service would refuse it (422), and the state would keep it
+      clearErrors();
+      showError(whereOf(c), refused);
+      setStatus(`The face was not updated: ${refused}`);
+      return;
+    }
+    act((base, res) => apply(base, res, c, v));
   });
+  // a refused value typed in the box goes when the box is left
+  number.addEventListener('blur', () => renderControls());
   return row;
 }
 
-/** The state with control c set to v (from the committed state: drags don't pile up). */
-function apply(c, v) {
-  const base = committed();
-  const res = bakeFor(base);
+/** The state with control c set to v, from `base` (the committed state: drags don't pile up). */
+function apply(base, res, c, v) {
   if (c.spec.kind === 'measurement') return S.setMeasurement(base, res, c.feature, c.spec.id, v);
   if (c.spec.kind === 'attribute') return S.setAttribute(base, res, c.feature, c.spec.id, v);
   return S.setCaricature(base, res, c.feature, v);
+}
+
+const whereOf = (c) => (c.spec.kind === 'caricature' ? { where: 'caricature', feature: c.feature } : { where: c.spec.kind, feature: c.feature, id: c.spec.id });
+
+/** The message for a value outside the range GET v1/model accepts (`accepted`; for the
+ * caricature (0, 4]), or null when it is inside. The bounds are shown rounded inwards. */
+function outOfRange(spec, v) {
+  const acc = spec.valid ?? spec.accepted;
+  if (!acc) return null;
+  const low = acc.exclusiveMin ? v > acc.min : v >= acc.min;
+  if (low && v <= acc.max) return null;
+  const d = decimals(spec);
+  const f = 10 ** d;
+  const unit = spec.unit === 'degrees' ? '°' : spec.unit ? ` ${spec.unit}` : '';
+  const lo = acc.exclusiveMin ? `above ${acc.min}` : `from ${(Math.ceil(acc.min * f - 1e-9) / f).toFixed(d)}`;
+  const hi = `${acc.exclusiveMin ? 'at most' : 'to'} ${(Math.floor(acc.max * f + 1e-9) / f).toFixed(d)}${unit}`;
+  return `${spec.label ?? spec.id} (${spec.id}) must be ${lo} ${acc.exclusiveMin ? 'and ' : ''}${hi}: ${v} is outside the accepted range.`;
+}
+
+/** The caricature factor's range: from GET v1/model when it gives one, else the API's (0, 4]. */
+function caricatureSpec(model, f) {
+  const given = f.caricature?.accepted ?? model.caricature?.accepted;
+  const valid = given ? { min: given.min, max: given.max, exclusiveMin: given.exclusiveMin ?? given.min <= 0 } : { min: 0, max: 4, exclusiveMin: true };
+  const step = stepOf({ kind: 'caricature' });
+  const lo = valid.exclusiveMin ? valid.min + step : valid.min; // the slider's lowest accepted stop
+  return { kind: 'caricature', id: 'caricature', label: 'Caricature', min: lo, max: valid.max, mean: 1, accepted: { min: lo, max: valid.max }, valid };
 }
 
 function buildFeature(f) {
@@ -310,8 +457,11 @@ function buildFeature(f) {
   const reset = el('button', { type: 'button', id: `reset-${f.id}`, text: `Reset ${lower}` });
   const wide = el('input', { type: 'checkbox', id: `wide-${f.id}` });
   tools.append(rnd, reset, el('span', { class: 'check' }, wide, el('label', { for: `wide-${f.id}`, text: 'Sliders over the accepted range' })));
-  rnd.addEventListener('click', () => commit(S.randomFeature(committed(), bakeFor(committed()), f.id, newSeed())));
-  reset.addEventListener('click', () => commit(S.resetFeature(committed(), bakeFor(committed()), f.id)));
+  rnd.addEventListener('click', () => {
+    const seed = newSeed();
+    act((base, res) => S.randomFeature(base, res, f.id, seed));
+  });
+  reset.addEventListener('click', () => act((base, res) => S.resetFeature(base, res, f.id)));
   wide.addEventListener('change', () => {
     if (wide.checked) app.wide.add(f.id);
     else app.wide.delete(f.id);
@@ -324,7 +474,7 @@ function buildFeature(f) {
     const unitLabel = m.unit === 'degrees' ? '°' : m.unit;
     shape.append(sliderRow(`m-${f.id}-${m.id}`, m.label, { ...m, kind: 'measurement', title: `${m.label} (${unitLabel}; landmarks ${m.landmarks?.join('–')})` }, f.id));
   }
-  shape.append(sliderRow(`c-${f.id}`, 'Caricature', { kind: 'caricature', id: 'caricature', min: 0.25, max: 3, mean: 1, accepted: { min: 0.25, max: 3 } }, f.id));
+  shape.append(sliderRow(`c-${f.id}`, 'Caricature', caricatureSpec(app.model, f), f.id));
   const texture = el('fieldset', { class: 'group-texture' }, el('legend', { text: 'Texture' }));
   for (const a of f.attributes) {
     texture.append(sliderRow(`a-${f.id}-${a.id}`, a.label, { ...a, kind: 'attribute' }, f.id));
@@ -354,7 +504,7 @@ function importFrom(feature, from) {
     localError('err-import', 'Choose shape, texture or both to import.');
     return;
   }
-  commit(S.importFeature(committed(), feature, from, opts));
+  act((base, res) => S.importFeature(base, res, feature, from, opts));
 }
 
 function newSeed() {
@@ -380,8 +530,14 @@ function buildStatic(model) {
     app.draftOutput.level = levels.includes(1) ? Math.min(1, app.finalOutput.level) : app.finalOutput.level;
   }
 
-  base.addEventListener('change', () => commit(S.setBase(committed(), base.value)));
-  $('random').addEventListener('click', () => commit(S.randomFace(committed(), newSeed())));
+  base.addEventListener('change', () => {
+    const id = base.value;
+    act((s) => S.setBase(s, id));
+  });
+  $('random').addEventListener('click', () => {
+    const seed = newSeed();
+    act((s) => S.randomFace(s, seed));
+  });
   const useSeed = () => {
     const raw = $('seed').value.trim();
     if (!/^\d+$/.test(raw) || !Number.isSafeInteger(Number(raw))) {
@@ -389,7 +545,7 @@ function buildStatic(model) {
       localError('err-seed', `A seed is a whole number from 0 to ${Number.MAX_SAFE_INTEGER}.`);
       return;
     }
-    commit(S.setSeed(committed(), Number(raw)));
+    act((s) => S.setSeed(s, Number(raw)));
   };
   $('use-seed').addEventListener('click', useSeed);
   $('seed').addEventListener('keydown', (e) => {
@@ -397,7 +553,7 @@ function buildStatic(model) {
   });
   $('undo').addEventListener('click', undo);
   $('redo').addEventListener('click', redo);
-  $('reset-all').addEventListener('click', () => commit(S.resetAll(committed())));
+  $('reset-all').addEventListener('click', () => act((s) => S.resetAll(s)));
   $('download').addEventListener('click', download);
   $('tr-go').addEventListener('click', () => importFrom($('tr-feature').value, { example: $('tr-example').value }));
   $('restore').addEventListener('click', () => restore($('restore-text').value));
@@ -424,13 +580,13 @@ function restore(text) {
     localError('err-restore', `Cannot restore: ${err.message}`);
     return;
   }
-  commit(state);
-  setStatus('Restored from provenance.');
+  act(() => state);
+  if (!app.held.length) setStatus('Restored from provenance.');
 }
 
 function download() {
   const shown = app.shown;
-  if (!shown) return;
+  if (!shown || $('download').disabled) return;
   const url = URL.createObjectURL(new Blob([shown.res.bytes], { type: 'model/gltf-binary' }));
   const a = el('a', { href: url, download: shown.res.filename });
   document.body.append(a);
@@ -475,7 +631,7 @@ function renderControlsNow() {
   const state = app.current;
   if (!state || !app.model) return;
   const sp = S.synthPart(state);
-  const res = resolvedFor(state);
+  const res = shownResolved(state);
   if (document.activeElement !== $('base')) $('base').value = sp.base ?? 'average';
   if (document.activeElement !== $('seed')) $('seed').value = sp.random?.seed ?? '';
   for (const f of app.model.features) {
@@ -633,7 +789,7 @@ async function start() {
   hook.provenance = () => structuredClone(app.shown?.provenance ?? null);
   hook.settled = () =>
     ((!!app.shown && !app.shown.draft && S.stateKey(app.shown.state) === S.stateKey(app.current)) || app.failedKey === S.stateKey(app.current)) &&
-    scheduler.inFlight.size === 0 && !scheduler.pending && !scheduler.timer && !viewer.pending;
+    scheduler.inFlight.size === 0 && !scheduler.pending && !scheduler.timer && !viewer.pending && app.held.length === 0;
 }
 
 start().catch((err) => {

@@ -7,10 +7,31 @@
 // always without `output` (added when sending: level 1 while dragging, level 2 after).
 //
 // Every operation is a pure function (state, resolved, ...) -> new state. `resolved` is
-// `asset.extras.facesynth.resolved.features` of the face on screen: operations that would
-// otherwise change what the user sees elsewhere "bake" it into explicit values (e.g. a
-// transferred nose becomes its measurements when one of its sliders is moved; the other
-// random features keep their look when one feature is re-drawn).
+// `asset.extras.facesynth.resolved.features` of the face answered for THAT state (never
+// another state's: main.js holds an operation until its state's face has arrived, see
+// `missingResolved`): operations that would otherwise change what the user sees elsewhere
+// "bake" it into explicit values (e.g. a transferred nose becomes its measurements when
+// one of its sliders is moved; the other random features keep their values when one
+// feature is re-drawn). Baked values keep the feature close, not identical: specified
+// measurements go through the service's correction step, so a baked shape can move by a
+// few millimetres.
+
+/** Thrown by an operation that needs the resolved values when they are not known yet. */
+export class ResolvedMissing extends Error {
+  constructor() {
+    super('the resolved values of the current face are not known yet');
+    this.name = 'ResolvedMissing';
+  }
+}
+
+/** A `resolved` to pass when the current state's face has not arrived: reading it throws
+ * ResolvedMissing, so an operation that does not need it still runs. */
+export function missingResolved() {
+  const no = () => {
+    throw new ResolvedMissing();
+  };
+  return new Proxy({}, { get: no, has: no, ownKeys: no, getOwnPropertyDescriptor: no });
+}
 
 export const FEATURES = ['eyes', 'nose', 'mouth', 'chin'];
 
@@ -72,10 +93,12 @@ function bakeShape(sp, f, resolved) {
   fe.measurements = { ...baked, ...(fe.measurements ?? {}) };
 }
 
-/** Writes the feature's current texture attributes (as resolved) into the request. */
+/** Writes the feature's current texture attributes (as resolved) into the request. A
+ * texture that is the base's own ("base") is left alone: giving its attributes would make
+ * the service re-synthesize it, which changes its look. */
 function bakeTexture(sp, f, resolved) {
   const r = resolved?.[f];
-  if (!r?.attributes) return;
+  if (!r?.attributes || r.texture === 'base') return;
   const fe = featureOf(sp, f);
   fe.texture = { ...r.attributes, ...(fe.texture ?? {}) };
 }
@@ -92,7 +115,8 @@ function detach(s, sp, f, aspect, resolved) {
 }
 
 /** Changes the random draw to `draw` with `seed`; features that were random and are not
- * re-drawn (or `drop`ped) keep their look (their values are baked). */
+ * re-drawn (or `drop`ped) keep their values (their shape measurements are baked, and
+ * their texture attributes when the texture is not the base's). */
 function redraw(sp, resolved, draw, seed, drop = []) {
   const before = randomFeatures(sp);
   for (const f of before) {
@@ -168,7 +192,7 @@ export function randomFace(state, seed) {
   return { kind: 'synthesize', request };
 }
 
-/** A new random draw of feature f only (other features keep their look). */
+/** A new random draw of feature f only (the other features keep their values). */
 export function randomFeature(state, resolved, f, seed) {
   const s = clone(state);
   const sp = synthOf(s);
@@ -187,24 +211,38 @@ export function setSeed(state, seed) {
   return tidy(s);
 }
 
+const sameFrom = (a, b) => a.preset === b.preset && a.example === b.example;
+
 /** Imports feature f from `{preset}` or `{example}`: a transfer item (shape and/or texture,
- * mode 'measurements' | 'exact'), replacing what the feature had for those aspects. */
-export function importFeature(state, f, from, { shape = true, texture = true, mode = 'measurements' } = {}) {
+ * mode 'measurements' | 'exact'), replacing what the feature had for those aspects. The
+ * request keeps at most one item per feature (the service refuses a feature transferred
+ * twice): an aspect of an earlier import that is not re-imported either joins the new
+ * item (same `from` and `mode`) or becomes explicit values, baked from `resolved`. */
+export function importFeature(state, resolved, f, from, { shape = true, texture = true, mode = 'measurements' } = {}) {
   if (!shape && !texture) throw new Error('choose shape, texture or both');
   const s = clone(state);
   const t = s.kind === 'transfer' ? s : { kind: 'transfer', request: { source: s.request, features: [] } };
   const sp = synthOf(t);
-  const fe = sp.features?.[f];
-  if (fe) {
-    if (shape) for (const k of ['measurements', 'normalized', 'caricature']) delete fe[k];
-    if (texture) delete fe.texture;
-  }
+  const item = { feature: f, from: { ...from }, shape, texture, mode };
   for (const it of t.request.features) {
     if (it.feature !== f) continue;
-    if (shape) it.shape = false;
-    if (texture) it.texture = false;
+    const keepShape = !shape && it.shape !== false;
+    const keepTexture = !texture && it.texture !== false;
+    if (sameFrom(it.from ?? {}, from) && (it.mode ?? 'measurements') === mode) {
+      if (keepShape) item.shape = true;
+      if (keepTexture) item.texture = true;
+    } else {
+      if (keepShape) bakeShape(sp, f, resolved);
+      if (keepTexture) bakeTexture(sp, f, resolved);
+    }
   }
-  t.request.features.push({ feature: f, from: { ...from }, shape, texture, mode });
+  const fe = sp.features?.[f];
+  if (fe) {
+    if (item.shape) for (const k of ['measurements', 'normalized', 'caricature']) delete fe[k];
+    if (item.texture) delete fe.texture;
+  }
+  t.request.features = t.request.features.filter((it) => it.feature !== f);
+  t.request.features.push(item);
   return tidy(t);
 }
 
@@ -231,8 +269,27 @@ export function stateFromProvenance(value) {
   }
   if (kind !== 'synthesize' && kind !== 'transfer') throw new Error(`unknown kind "${kind}"`);
   delete request.output;
-  if (kind === 'transfer' && !Array.isArray(request.features)) throw new Error('a transfer request needs a features array');
+  checkShape(kind, request);
+  if (kind === 'transfer' && request.source !== undefined) checkShape('synthesize', request.source, 'source.');
   return { kind, request };
+}
+
+const MEMBERS = { synthesize: ['base', 'features', 'random'], transfer: ['source', 'features'] };
+const isObject = (x) => !!x && typeof x === 'object' && !Array.isArray(x);
+
+/** The outline of a request (its members and their JSON types); the service checks the rest. */
+function checkShape(kind, r, at = '') {
+  if (!isObject(r)) throw new Error(`${at ? at.slice(0, -1) : 'the request'} is not a JSON object`);
+  const unknown = Object.keys(r).filter((k) => !MEMBERS[kind].includes(k) && !(at === '' && k === 'output'));
+  if (unknown.length) throw new Error(`unknown member ${unknown.map((k) => `"${at}${k}"`).join(', ')} (a ${kind} request has ${MEMBERS[kind].join(', ')})`);
+  if (kind === 'transfer') {
+    if (!Array.isArray(r.features)) throw new Error('a transfer request needs a features array');
+    if (r.source !== undefined && !isObject(r.source)) throw new Error('"source" is not a JSON object');
+    return;
+  }
+  if (r.features !== undefined && !isObject(r.features)) throw new Error(`"${at}features" is not a JSON object`);
+  if (r.random !== undefined && !isObject(r.random)) throw new Error(`"${at}random" is not a JSON object`);
+  if (r.base !== undefined && typeof r.base !== 'string') throw new Error(`"${at}base" is not a string`);
 }
 
 function isTransferRequest(r) {
