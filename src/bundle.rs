@@ -102,13 +102,21 @@ const PARALLEL_HASH_BYTES: usize = 1 << 20;
 /// Arrays are checksummed in pieces of this many bytes, on all cores.
 const CRC_PIECE_BYTES: usize = 1 << 20;
 
-const REBUILD: &str = "rebuild it with `facesynth build` (or copy a good one over it)";
+/// A bundle in use is memory-mapped: copying over it in place crashes a running server
+/// (SIGBUS) or changes what it serves under the old id, so the advice is to rename.
+const REBUILD: &str = "rebuild it with `facesynth build`, or copy a good one beside the file, then `mv` it over \
+                       (rename, never overwrite in place)";
 
 /// Why a bundle could not be written, opened or read.
 #[derive(Debug, thiserror::Error)]
 pub enum BundleError {
-    #[error("bundle {path}: {source}; check that the path exists and is readable (or its folder writable)")]
-    Io { path: PathBuf, source: std::io::Error },
+    /// The OS error is in the message, not a source, so that a chain printed whole says it once.
+    #[error("cannot read bundle {path}: {error}; check that the file exists and is readable")]
+    Read { path: PathBuf, error: std::io::Error },
+    #[error("cannot write bundle {path}: {error}; check that its folder exists and is writable")]
+    Write { path: PathBuf, error: std::io::Error },
+    #[error("{path} is a folder, not a bundle file; pass the bundle file's path (e.g. models/default.facesynth)")]
+    IsFolder { path: PathBuf },
     #[error(
         "bundle {path} is truncated: it is {actual} bytes but its header declares {expected}; \
          the build or the copy was cut short: {REBUILD}"
@@ -211,7 +219,7 @@ impl BundleWriter {
     ///
     /// A process that has the previous file at `path` mapped keeps seeing the previous file.
     pub fn write(&self, path: &Path) -> Result<String, BundleError> {
-        let io = |source| BundleError::Io { path: path.to_path_buf(), source };
+        let io = |error| BundleError::Write { path: path.to_path_buf(), error };
         let model = serde_json::to_string(&canonical(&self.manifest)).map_err(|e| io(e.into()))?;
         let id = content_hash(
             self.format_version,
@@ -367,6 +375,23 @@ fn parse_hex8(s: &[u8]) -> Option<u32> {
     u32::from_str_radix(std::str::from_utf8(s).ok()?, 16).ok()
 }
 
+/// Whether the file at `path` starts as every facesynth bundle does (the test the reader
+/// makes first, to tell "not ours" from "ours but damaged"): what `facesynth build` may
+/// replace. A file too short to tell is not a bundle.
+pub fn looks_like_bundle(path: &Path) -> std::io::Result<bool> {
+    use std::io::Read;
+    let mut start = vec![0u8; 8 + HEADER_PREFIX.len()];
+    let mut file = File::open(path)?;
+    let mut read = 0;
+    while read < start.len() {
+        match file.read(&mut start[read..])? {
+            0 => return Ok(false),
+            n => read += n,
+        }
+    }
+    Ok(start[8..] == *HEADER_PREFIX.as_bytes())
+}
+
 /// Reads the fixed start of a file's first 8+N bytes (`header`) without parsing the JSON, so that a damaged
 /// header is named as damaged rather than as malformed: the format version (`None` if the header does not start
 /// with one) and, where this version puts it, the offset of the header checksum's digits (`None` if they are not
@@ -437,9 +462,12 @@ impl Bundle {
 
     fn open_inner(path: &Path, verify: bool) -> Result<Bundle, BundleError> {
         let pb = || path.to_path_buf();
-        let io = |source| BundleError::Io { path: pb(), source };
+        let io = |error| BundleError::Read { path: pb(), error };
         let not = |reason: String| BundleError::NotABundle { path: pb(), reason };
         let corrupt = |part: String, detail: String| BundleError::Corrupt { path: pb(), part, detail };
+        if path.is_dir() {
+            return Err(BundleError::IsFolder { path: pb() });
+        }
         let file = File::open(path).map_err(io)?;
         let len = file.metadata().map_err(io)?.len();
         if len == 0 {
@@ -1112,9 +1140,55 @@ mod tests {
         let meta = HashMap::from([("facesynth".to_string(), "{\"magic\":\"other\"}".to_string())]);
         fs::write(&path, safetensors::serialize([("x", &a)], Some(meta)).unwrap()).unwrap();
         assert!(matches!(Bundle::open(&path), Err(BundleError::NotABundle { .. })));
-        // A missing file is an I/O error that name the path.
+        // A missing file is an I/O error that names the path.
         let e = Bundle::open(&path.with_file_name("missing")).unwrap_err();
-        assert!(matches!(e, BundleError::Io { .. }) && e.to_string().contains("missing"), "{e}");
+        assert!(matches!(e, BundleError::Read { .. }) && e.to_string().contains("missing"), "{e}");
+    }
+
+    /// 8a: a folder is named as a folder (not "No such device"); reading and writing say
+    /// which they failed at, and the OS error is said once however the chain is printed.
+    #[test]
+    fn folders_and_missing_paths_get_their_own_messages() {
+        let (d, path) = scratch("x.bin");
+        let e = Bundle::open(d.path()).unwrap_err().to_string();
+        assert!(e.contains("is a folder, not a bundle file") && e.contains(&d.path().display().to_string()), "{e}");
+        assert!(!e.contains("os error"), "{e}");
+        let missing = path.with_file_name("missing.facesynth");
+        let e = format!("{:#}", anyhow::Error::from(Bundle::open(&missing).unwrap_err()));
+        assert!(e.starts_with("cannot read bundle") && e.contains("missing.facesynth"), "{e}");
+        assert_eq!(e.matches("os error").count(), 1, "{e}");
+        assert!(!e.contains("writable"), "{e}");
+        let e =
+            format!("{:#}", anyhow::Error::from(sample().write(&d.path().join("no/such/dir/b.bundle")).unwrap_err()));
+        assert!(e.starts_with("cannot write bundle") && e.contains("writable"), "{e}");
+        assert_eq!(e.matches("os error").count(), 1, "{e}");
+    }
+
+    #[test]
+    fn only_bundles_look_like_bundles() {
+        let (_d, path) = scratch("x.bin");
+        write_sample(&path);
+        assert!(looks_like_bundle(&path).unwrap());
+        let bytes = fs::read(&path).unwrap();
+        fs::write(&path, &bytes[..200]).unwrap();
+        assert!(looks_like_bundle(&path).unwrap(), "a damaged bundle is still one");
+        for other in [&b""[..], b"{\"landmarks\": []}", &bytes[..20]] {
+            fs::write(&path, other).unwrap();
+            assert!(!looks_like_bundle(&path).unwrap());
+        }
+    }
+
+    /// 8b: the advice for a bad bundle is to rename a good copy over it, never to copy
+    /// over it in place (a running server has it mapped).
+    #[test]
+    fn the_advice_is_to_rename_never_to_overwrite_in_place() {
+        let (_d, path) = scratch("x.bin");
+        write_sample(&path);
+        let bytes = fs::read(&path).unwrap();
+        fs::write(&path, &bytes[..bytes.len() - 1]).unwrap();
+        let e = Bundle::open(&path).unwrap_err().to_string();
+        assert!(e.contains("then `mv` it over (rename, never overwrite in place)"), "{e}");
+        assert!(!e.contains("copy a good one over it"), "{e}");
     }
 
     #[test]

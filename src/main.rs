@@ -27,7 +27,7 @@ enum Command {
         seed: u64,
         #[arg(long)]
         out: PathBuf,
-        /// Replace a non-empty output folder.
+        /// Replace an earlier population (a folder with population.json at its top).
         #[arg(long)]
         force: bool,
         /// Hold at their population mean the axes of variation that have a MakeHuman target
@@ -69,8 +69,17 @@ enum Command {
         /// Also render the model (shaded, and by region with its feature points) to this PNG.
         #[arg(long)]
         sheet: Option<PathBuf>,
+        /// Replace an earlier generic model (a folder with generic.json at its top).
+        #[arg(long)]
+        force: bool,
     },
     /// Fit the generic model to every scan of a population (paper §5) and report.
+    ///
+    /// A subject that cannot be fitted is reported with its reason and does not stop the
+    /// others. Exit status: 0 when every subject was fitted; 3 when some were not (the
+    /// others are written, and the last line says how many failed); 1 on any other error,
+    /// including when no subject could be fitted (then nothing is written and an earlier
+    /// output is kept).
     Fit {
         #[arg(long)]
         population: PathBuf,
@@ -98,6 +107,7 @@ enum Command {
         /// lower edge (for scans not cut where the generic model is).
         #[arg(long, conflicts_with_all = ["paper", "no_slide"])]
         no_neck_edge: bool,
+        /// Replace an earlier output of `facesynth fit` (a folder with report.json at its top).
         #[arg(long)]
         force: bool,
     },
@@ -154,7 +164,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::try_parse().unwrap_or_else(|error| exit_with_env_hint(error));
     match run(cli.command) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
@@ -182,7 +192,10 @@ fn exit_with_env_hint(error: clap::Error) -> ! {
     std::process::exit(error.exit_code());
 }
 
-fn run(command: Command) -> Result<()> {
+/// The exit status of `fit` when some subjects, but not all, could not be fitted.
+const SOME_SUBJECTS_FAILED: u8 = 3;
+
+fn run(command: Command) -> Result<ExitCode> {
     match command {
         Command::Population { count, seed, out, force, hold_at_mean } => {
             let started = Instant::now();
@@ -201,7 +214,7 @@ fn run(command: Command) -> Result<()> {
                 started.elapsed().as_secs_f64(),
                 points as f64 / entries.len() as f64
             );
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
         Command::PopulationReport { dir, out, sheet } => {
             if let Some(sheet) = sheet {
@@ -218,7 +231,7 @@ fn run(command: Command) -> Result<()> {
             if let Some(out) = out {
                 std::fs::write(&out, text).with_context(|| format!("writing {}", out.display()))?;
             }
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
         Command::Render { mesh, texture, out, size } => {
             let mesh = Mesh::read_ply(&mesh)?;
@@ -230,12 +243,12 @@ fn run(command: Command) -> Result<()> {
             let opts = render::RenderOptions { height: size, textured: texture.is_some(), ..Default::default() };
             let img = render::render_front_and_profile(&mesh, texture.as_ref(), &opts);
             img.save(&out).with_context(|| format!("writing {}", out.display()))?;
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
-        Command::Generic { count, seed, out, sheet } => {
+        Command::Generic { count, seed, out, sheet, force } => {
             let started = Instant::now();
             let (model, _) =
-                fit::generic::build_generic(&fit::generic::GenericOptions { count, seed, out: out.clone() })?;
+                fit::generic::build_generic(&fit::generic::GenericOptions { count, seed, out: out.clone(), force })?;
             eprintln!(
                 "wrote the generic model ({} vertices, {} triangles) to {} in {:.1} s",
                 model.mesh.vertex_count(),
@@ -248,7 +261,7 @@ fn run(command: Command) -> Result<()> {
                     .save(&path)
                     .with_context(|| format!("writing {}", path.display()))?;
             }
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
         Command::Fit {
             population,
@@ -308,9 +321,6 @@ fn run(command: Command) -> Result<()> {
                 std::fs::write(&path, fit::report::markdown(&summary, &command))
                     .with_context(|| format!("writing {}", path.display()))?;
             }
-            if failed.len() == outcomes.len() {
-                anyhow::bail!("no subject could be fitted");
-            }
             let fitted: Vec<String> = outcomes.iter().filter(|o| o.result.is_ok()).map(|o| o.id.clone()).collect();
             if let Some(path) = mean_texture {
                 fit::report::mean_texture(&out, &fitted)?
@@ -325,12 +335,23 @@ fn run(command: Command) -> Result<()> {
                     .save(&path)
                     .with_context(|| format!("writing {}", path.display()))?;
             }
-            Ok(())
+            if failed.is_empty() {
+                return Ok(ExitCode::SUCCESS);
+            }
+            eprintln!(
+                "{} of {} subjects could not be fitted (their reasons are above); the other {} are in {} \
+                 (exit status {SOME_SUBJECTS_FAILED})",
+                failed.len(),
+                outcomes.len(),
+                outcomes.len() - failed.len(),
+                out.display()
+            );
+            Ok(ExitCode::from(SOME_SUBJECTS_FAILED))
         }
         Command::Assets => {
             let path = assets::locate_wheel()?;
             println!("{} (SHA-256 verified)", path.display());
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
         Command::Build { population, fits, count, seed, generic, out, exclude } => {
             if fits.is_some() && population.is_none() {
@@ -360,7 +381,7 @@ fn run(command: Command) -> Result<()> {
             for (region, shape, texture) in &report.modes {
                 eprintln!("  {:<6} {shape:>3} shape modes, {texture:>3} texture modes", region.name());
             }
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
         Command::Validate { population, fits, generic, excluded, out, sheet, work } => {
             let started = Instant::now();
@@ -372,14 +393,14 @@ fn run(command: Command) -> Result<()> {
             if let Some(out) = out {
                 std::fs::write(&out, text).with_context(|| format!("writing {}", out.display()))?;
             }
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
         Command::Inspect { bundle } => {
             let started = Instant::now();
             let b = facesynth::bundle::Bundle::open(&bundle)?;
             print!("{}", facesynth::synth::compile::summary(&b, started.elapsed().as_secs_f64()));
-            Ok(())
+            Ok(ExitCode::SUCCESS)
         }
-        Command::Serve(args) => facesynth::http::run(args),
+        Command::Serve(args) => facesynth::http::run(args).map(|()| ExitCode::SUCCESS),
     }
 }

@@ -1,7 +1,7 @@
 //! Triangle meshes: the one geometric type every stage of the pipeline shares, plus its
 //! file formats (binary PLY for scans and fitted meshes, OBJ for reading MakeHuman assets).
 
-use std::io::{BufRead, Read, Write};
+use std::io::{BufRead, Write};
 use std::path::Path;
 
 use anyhow::{bail, Context, Result};
@@ -155,11 +155,12 @@ impl Mesh {
             let words: Vec<&str> = l.split_whitespace().collect();
             match words.as_slice() {
                 ["element", "vertex", n] => {
-                    vertex_count = Some(n.parse::<usize>()?);
+                    vertex_count =
+                        Some(n.parse::<usize>().with_context(|| format!("element vertex: bad count '{n}'"))?);
                     current = "vertex";
                 }
                 ["element", "face", n] => {
-                    face_count = Some(n.parse::<usize>()?);
+                    face_count = Some(n.parse::<usize>().with_context(|| format!("element face: bad count '{n}'"))?);
                     current = "face";
                 }
                 ["element", other, _] => bail!("unsupported PLY element '{other}'"),
@@ -189,10 +190,23 @@ impl Mesh {
         );
         let tex = find(&["s", "u", "texture_u"]).zip(find(&["t", "v", "texture_v"]));
         let stride = vertex_props.len() * 4;
-        let mut body = Vec::new();
-        reader.read_to_end(&mut body)?;
-        if body.len() < vertex_count * stride {
-            bail!("truncated: {} vertices need {} bytes, file has {}", vertex_count, vertex_count * stride, body.len());
+        let body = &bytes[reader.position() as usize..];
+        // The counts come from the header, which may say anything: nothing is allocated
+        // for them until the body is known to be large enough to hold them.
+        let vertex_bytes = vertex_count.checked_mul(stride).filter(|&n| n <= body.len()).with_context(|| {
+            format!(
+                "element vertex {vertex_count}: {vertex_count} vertices of {stride} bytes need more than the {} bytes \
+                 after the header (truncated, or a wrong count)",
+                body.len()
+            )
+        })?;
+        // Every face takes at least 13 bytes (a count and three 4-byte indices).
+        if face_count > (body.len() - vertex_bytes) / 13 {
+            bail!(
+                "element face {face_count}: {face_count} faces need at least 13 bytes each, more than the {} bytes \
+                 after the vertices (truncated, or a wrong count)",
+                body.len() - vertex_bytes
+            );
         }
         let f = |off: usize| f32::from_le_bytes(body[off..off + 4].try_into().unwrap());
         let mut positions = Vec::with_capacity(vertex_count);
@@ -204,7 +218,7 @@ impl Mesh {
                 uvs.push([f(base + is * 4), f(base + it * 4)]);
             }
         }
-        let mut off = vertex_count * stride;
+        let mut off = vertex_bytes;
         let mut triangles = Vec::with_capacity(face_count);
         for face in 0..face_count {
             let n = *body.get(off).with_context(|| format!("truncated at face {face}"))? as usize;
@@ -493,6 +507,31 @@ mod tests {
         tetra().write_ply_to(&mut bytes).unwrap();
         let err = Mesh::read_ply_bytes(&bytes[..bytes.len() - 3]).unwrap_err();
         assert!(err.to_string().contains("truncated"), "{err}");
+    }
+
+    /// M1: a header whose counts the file cannot hold is refused, naming the file and the
+    /// element, before anything is allocated for them (no abort, no overflow panic).
+    #[test]
+    fn impossible_element_counts_are_refused_naming_the_file_and_element() {
+        let mut bytes = Vec::new();
+        tetra().write_ply_to(&mut bytes).unwrap();
+        let text = String::from_utf8_lossy(&bytes).into_owned();
+        let header_end = text.find("end_header\n").unwrap() + "end_header\n".len();
+        let header = &text[..header_end];
+        let tmp = tempfile::tempdir().unwrap();
+        for (element, count) in
+            [("face", "1000000000000000"), ("vertex", "4611686018427387904"), ("vertex", "18446744073709551615")]
+        {
+            let line = header.lines().find(|l| l.starts_with(&format!("element {element} "))).unwrap();
+            let edited = header.replace(line, &format!("element {element} {count}"));
+            let mut file = edited.into_bytes();
+            file.extend_from_slice(&bytes[header_end..]);
+            let path = tmp.path().join("edited.ply");
+            std::fs::write(&path, &file).unwrap();
+            let err = format!("{:#}", Mesh::read_ply(&path).unwrap_err());
+            assert!(err.contains(&path.display().to_string()), "{err}");
+            assert!(err.contains(&format!("element {element} {count}")), "{err}");
+        }
     }
 
     #[test]

@@ -28,3 +28,87 @@ fn a_bad_flag_value_gets_no_environment_note() {
     assert!(stderr.contains("invalid value 'x' for '--workers"), "{stderr}");
     assert!(!stderr.contains("set but empty"), "{stderr}");
 }
+
+fn stderr(out: &std::process::Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn names_in(dir: &std::path::Path) -> Vec<String> {
+    let mut names: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    names
+}
+
+/// M5: `generic --out` is staged like every output folder: a non-empty folder is refused
+/// without --force, --force replaces only an earlier generic model, a failed run keeps
+/// the earlier one whole. (In a temporary folder: never the committed models/generic.)
+#[test]
+fn generic_writes_whole_folders_and_replaces_only_its_own() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |out: &std::path::Path, extra: &[&str]| {
+        Command::new(EXE)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .args(["generic", "--count", "2", "--seed", "3", "--out"])
+            .arg(out)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let theirs = tmp.path().join("theirs");
+    std::fs::create_dir(&theirs).unwrap();
+    std::fs::write(theirs.join("notes.txt"), "mine").unwrap();
+    let refused = run(&theirs, &[]);
+    assert_eq!(refused.status.code(), Some(1), "{}", stderr(&refused));
+    assert!(stderr(&refused).contains("is not empty") && stderr(&refused).contains("--force"), "{}", stderr(&refused));
+    let refused = run(&theirs, &["--force"]);
+    let e = stderr(&refused);
+    assert_eq!(refused.status.code(), Some(1), "{e}");
+    assert!(e.contains("theirs") && e.contains("generic.json") && e.contains("facesynth generic"), "{e}");
+    assert_eq!(names_in(&theirs), ["notes.txt"]);
+
+    let model = tmp.path().join("model");
+    let made = run(&model, &[]);
+    assert!(made.status.success(), "{}", stderr(&made));
+    assert_eq!(names_in(&model), ["generic.json", "generic.ply", "truth-map.json"]);
+    let before = std::fs::read(model.join("generic.ply")).unwrap();
+    let failed = Command::new(EXE)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["generic", "--count", "0", "--force", "--out"])
+        .arg(&model)
+        .output()
+        .unwrap();
+    assert_eq!(failed.status.code(), Some(1), "{}", stderr(&failed));
+    assert_eq!(std::fs::read(model.join("generic.ply")).unwrap(), before);
+    let again = run(&model, &["--force"]);
+    assert!(again.status.success(), "{}", stderr(&again));
+    assert_eq!(names_in(&model), ["generic.json", "generic.ply", "truth-map.json"]);
+    assert_eq!(names_in(tmp.path()), ["model", "theirs"], "a staging folder was left");
+}
+
+/// 8a: a folder given as the bundle is named as a folder.
+#[test]
+fn a_folder_is_not_a_bundle() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = Command::new(EXE).arg("inspect").arg(tmp.path()).output().unwrap();
+    let e = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{e}");
+    assert!(e.contains("is a folder, not a bundle file") && !e.contains("os error"), "{e}");
+}
+
+/// 8c: `build --population nope` names the missing folder before doing anything.
+#[test]
+fn build_names_a_missing_population_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("m.facesynth");
+    let run = Command::new(EXE)
+        .current_dir(tmp.path())
+        .args(["build", "--population", "nope", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let e = stderr(&run);
+    assert_eq!(run.status.code(), Some(1), "{e}");
+    assert!(e.contains("the population folder nope (--population) does not exist"), "{e}");
+    assert_eq!(names_in(tmp.path()), Vec::<String>::new(), "something was written");
+}

@@ -152,3 +152,239 @@ fn bad_scans_are_refused_naming_the_subject_and_the_fault() {
     let e = err("a scan without triangles");
     assert!(e.contains("S042") && e.contains("no triangles"), "{e}");
 }
+
+// ---------------------------------------------------------------------------------------
+// The `fit` and `build` commands on this population: what an operator sees on bad input.
+
+fn facesynth(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_facesynth")).current_dir(root()).args(args).output().unwrap()
+}
+
+/// Runs `facesynth fit --population POP --out OUT [extra]`.
+fn fit_cli(pop: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args: Vec<&std::ffi::OsStr> = vec!["fit".as_ref(), "--population".as_ref(), pop.as_os_str()];
+    args.extend(["--out".as_ref(), out.as_os_str()]);
+    args.extend(extra.iter().map(std::ffi::OsStr::new));
+    facesynth(&args)
+}
+
+fn stderr(out: &std::process::Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &to.join(e.file_name()));
+        } else {
+            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+        }
+    }
+}
+
+/// The fits of [`population`] made by `facesynth fit`, once for all tests of this file.
+fn fits() -> &'static Path {
+    static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    &DIR.get_or_init(|| {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("fit");
+        let out = fit_cli(population(), &dir, &[]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        (tmp, dir)
+    })
+    .1
+}
+
+/// The population copied to `to`, with the landmarks of `broken` subjects made unreadable.
+fn broken_population(to: &Path, broken: &[&str]) {
+    copy_dir(population(), to);
+    for id in broken {
+        std::fs::write(to.join(id).join("landmarks.json"), "{}").unwrap();
+    }
+}
+
+fn names_in(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    names
+}
+
+/// H1: `--force` never deletes an input, nor a folder that is not an earlier fit.
+#[test]
+fn fit_refuses_an_output_that_holds_or_is_inside_its_input() {
+    let tmp = tempfile::tempdir().unwrap();
+    let anc = tmp.path().join("anc");
+    let pop = anc.join("data/pop");
+    copy_dir(population(), &pop);
+    for (out, how) in [(anc.clone(), "contains"), (pop.join("fits"), "lies inside"), (pop.clone(), "is")] {
+        let run = fit_cli(&pop, &out, &["--force"]);
+        let e = stderr(&run);
+        assert_eq!(run.status.code(), Some(1), "{e}");
+        assert!(e.contains(how) && e.contains(&out.display().to_string()), "{e}");
+        assert!(e.contains(&pop.display().to_string()) && e.contains("--population"), "{e}");
+        assert!(pop.join("population.json").is_file() && pop.join("S001/scan.ply").is_file(), "the input was touched");
+    }
+    // A folder of someone else's is not replaced with --force, and kept as it was.
+    let theirs = tmp.path().join("theirs");
+    std::fs::create_dir(&theirs).unwrap();
+    std::fs::write(theirs.join("thesis.tex"), "mine").unwrap();
+    let run = fit_cli(&pop, &theirs, &["--force"]);
+    let e = stderr(&run);
+    assert_eq!(run.status.code(), Some(1), "{e}");
+    assert!(e.contains("theirs") && e.contains("report.json") && e.contains("facesynth fit"), "{e}");
+    assert_eq!(names_in(&theirs), ["thesis.tex"]);
+    assert_eq!(names_in(tmp.path()), ["anc", "theirs"], "a staging folder was left");
+}
+
+/// H3: when no subject can be fitted, it is an error and an earlier output stays whole.
+#[test]
+fn fit_with_every_subject_failing_keeps_the_earlier_output() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pop = tmp.path().join("pop");
+    broken_population(&pop, &["S001", "S002"]);
+    let out = tmp.path().join("fit");
+    copy_dir(fits(), &out);
+    let before = names_in(&out);
+    let run = fit_cli(&pop, &out, &["--force"]);
+    let e = stderr(&run);
+    assert_eq!(run.status.code(), Some(1), "{e}");
+    assert!(e.contains("no subject of") && e.contains("could be fitted"), "{e}");
+    assert!(e.contains("subject S001") && e.contains("subject S002"), "the reasons are not given: {e}");
+    assert_eq!(names_in(&out), before, "the earlier fits were replaced");
+    assert!(out.join("S001/level2.ply").is_file());
+    assert_eq!(names_in(tmp.path()), ["fit", "pop"], "a staging folder was left");
+}
+
+/// H3: a population with no subjects is an error naming its population.json; nothing is written.
+#[test]
+fn fit_of_an_empty_population_writes_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pop = tmp.path().join("pop");
+    copy_dir(population(), &pop);
+    let manifest = pop.join("population.json");
+    let mut m: serde_json::Value = serde_json::from_slice(&std::fs::read(&manifest).unwrap()).unwrap();
+    m["subjects"] = serde_json::json!([]);
+    std::fs::write(&manifest, serde_json::to_vec(&m).unwrap()).unwrap();
+    let out = tmp.path().join("fit");
+    let run = fit_cli(&pop, &out, &[]);
+    let e = stderr(&run);
+    assert_eq!(run.status.code(), Some(1), "{e}");
+    assert!(e.contains(&manifest.display().to_string()) && e.contains("no subjects"), "{e}");
+    assert!(!out.exists());
+    assert_eq!(names_in(tmp.path()), ["pop"]);
+}
+
+/// M3: some subjects failing is exit status 3, with the others written and a last line
+/// saying how many failed.
+#[test]
+fn fit_with_some_subjects_failing_writes_the_others_and_exits_3() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pop = tmp.path().join("pop");
+    broken_population(&pop, &["S001"]);
+    let out = tmp.path().join("fit");
+    let run = fit_cli(&pop, &out, &[]);
+    let e = stderr(&run);
+    assert_eq!(run.status.code(), Some(3), "{e}");
+    assert!(e.contains("subject S001 failed"), "{e}");
+    let last = e.lines().last().unwrap();
+    assert!(last.contains("1 of 2 subjects could not be fitted") && last.contains("reasons are above"), "{e}");
+    assert!(out.join("S002/level2.ply").is_file() && out.join("report.json").is_file());
+    assert!(!out.join("S001").exists());
+}
+
+#[test]
+fn fit_help_documents_the_exit_status() {
+    let help = facesynth(&["fit".as_ref(), "--help".as_ref()]);
+    let text = String::from_utf8_lossy(&help.stdout);
+    assert!(text.contains("Exit status") && text.contains("3 when some were not"), "{text}");
+}
+
+fn build_cli(extra: &[&std::ffi::OsStr]) -> std::process::Output {
+    let mut args: Vec<&std::ffi::OsStr> = vec!["build".as_ref()];
+    args.extend_from_slice(extra);
+    facesynth(&args)
+}
+
+/// M4: `build --out` overwrites only a bundle, never a file of an input.
+#[test]
+fn build_refuses_to_overwrite_an_input_or_a_file_that_is_not_a_bundle() {
+    let tmp = tempfile::tempdir().unwrap();
+    let pop = tmp.path().join("pop");
+    copy_dir(population(), &pop);
+    let landmarks = pop.join("S001/landmarks.json");
+    let before = std::fs::read(&landmarks).unwrap();
+    let args = |out: &Path| {
+        build_cli(&[
+            "--population".as_ref(),
+            pop.as_os_str(),
+            "--fits".as_ref(),
+            fits().as_os_str(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ])
+    };
+    let run = args(&landmarks);
+    let e = stderr(&run);
+    assert_eq!(run.status.code(), Some(1), "{e}");
+    assert!(e.contains("lies inside the input") && e.contains(&pop.display().to_string()), "{e}");
+    let notes = tmp.path().join("notes.txt");
+    std::fs::write(&notes, "mine").unwrap();
+    let run = args(&notes);
+    let e = stderr(&run);
+    assert_eq!(run.status.code(), Some(1), "{e}");
+    assert!(e.contains("notes.txt") && e.contains("is not a facesynth bundle"), "{e}");
+    assert_eq!(std::fs::read(&landmarks).unwrap(), before);
+    assert_eq!(std::fs::read(&notes).unwrap(), b"mine");
+}
+
+/// M4: without --fits, a `<out>.work/` folder that `build` did not make is neither used nor removed.
+#[test]
+fn build_refuses_a_work_folder_it_did_not_make() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("m.facesynth");
+    let work = tmp.path().join("m.facesynth.work");
+    std::fs::create_dir(&work).unwrap();
+    std::fs::write(work.join("mine.txt"), "mine").unwrap();
+    let run = build_cli(&["--population".as_ref(), population().as_os_str(), "--out".as_ref(), out.as_os_str()]);
+    let e = stderr(&run);
+    assert_eq!(run.status.code(), Some(1), "{e}");
+    assert!(e.contains(&work.display().to_string()) && e.contains("not made by `facesynth build`"), "{e}");
+    assert_eq!(names_in(&work), ["mine.txt"]);
+}
+
+/// 8c, 8d: a missing population folder is named as missing, and an unknown --exclude id is refused.
+#[test]
+fn build_and_validate_name_a_missing_population_and_an_unknown_exclusion() {
+    let nope = Path::new("/nonexistent/pop");
+    for command in ["build", "validate"] {
+        let run = facesynth(&[
+            command.as_ref(),
+            "--population".as_ref(),
+            nope.as_os_str(),
+            "--fits".as_ref(),
+            fits().as_os_str(),
+        ]);
+        let e = stderr(&run);
+        assert_eq!(run.status.code(), Some(1), "{e}");
+        assert!(e.contains("the population folder /nonexistent/pop (--population) does not exist"), "{command}: {e}");
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("m.facesynth");
+    let run = build_cli(&[
+        "--population".as_ref(),
+        population().as_os_str(),
+        "--fits".as_ref(),
+        fits().as_os_str(),
+        "--exclude".as_ref(),
+        "S002,S999".as_ref(),
+        "--out".as_ref(),
+        out.as_os_str(),
+    ]);
+    let e = stderr(&run);
+    assert_eq!(run.status.code(), Some(1), "{e}");
+    assert!(e.contains("--exclude S999") && e.contains("S001 to S002"), "{e}");
+    assert!(!out.exists());
+}

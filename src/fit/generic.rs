@@ -301,11 +301,13 @@ pub struct GenericOptions {
     pub count: usize,
     pub seed: u64,
     pub out: PathBuf,
+    /// Replace an earlier generic model at `out` (a folder holding `generic.json`).
+    pub force: bool,
 }
 
 impl Default for GenericOptions {
     fn default() -> Self {
-        GenericOptions { count: 186, seed: 1, out: PathBuf::from("models/generic") }
+        GenericOptions { count: 186, seed: 1, out: PathBuf::from("models/generic"), force: false }
     }
 }
 
@@ -379,12 +381,17 @@ pub fn quality(mesh: &Mesh) -> Quality {
 /// Builds the mean head of the population (the average of `canonical_surface` over the
 /// subjects sampled with `count`/`seed`, the same people as the default population),
 /// remeshes it, tags it, writes `generic.ply`, `generic.json` and `truth-map.json` into
-/// `opts.out` and returns the model.
+/// `opts.out` (all or nothing, like every output folder: see [`crate::output`]) and
+/// returns the model.
 pub fn build_generic(opts: &GenericOptions) -> Result<(GenericModel, TruthMap)> {
-    let (model, truth, stats) = make_generic(opts)?;
-    model.save_with(&opts.out, &opts.command(), stats)?;
-    truth.save(&opts.out)?;
-    Ok((model, truth))
+    let target =
+        crate::output::Target { out: &opts.out, force: opts.force, command: "generic", marker: TAGS_FILE, inputs: &[] };
+    crate::output::staged_dir(&target, |dir| {
+        let (model, truth, stats) = make_generic(opts)?;
+        model.save_with(dir, &opts.command(), stats)?;
+        truth.save(dir)?;
+        Ok((model, truth))
+    })
 }
 
 /// Everything `build_generic` does except writing files; also returns the statistics
@@ -1901,7 +1908,7 @@ mod tests {
     #[ignore]
     fn make_committed_model() {
         let started = Instant::now();
-        let (model, _) = build_generic(&GenericOptions::default()).unwrap();
+        let (model, _) = build_generic(&GenericOptions { force: true, ..GenericOptions::default() }).unwrap();
         eprintln!("built in {:.1} s", started.elapsed().as_secs_f64());
         std::fs::create_dir_all("docs").unwrap();
         render_sheet(&model, 480).save("docs/generic.png").unwrap();

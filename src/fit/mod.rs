@@ -559,14 +559,23 @@ pub struct SubjectOutcome {
 /// Fits every subject of a population folder into `opts.out` (per subject: `base.ply`,
 /// `level2.ply`, `texture.png`, `fit.json`; and `report.json`). A subject that fails is
 /// reported by name and does not stop the others. Like `population`, the output goes to
-/// a staging folder that is renamed into place when complete.
+/// a staging folder that is renamed into place when complete; when no subject could be
+/// fitted it is an error and the staging folder is thrown away, so an earlier output at
+/// `opts.out` is kept as it was.
 pub fn fit_population(opts: &FitOptions) -> Result<(Vec<SubjectOutcome>, report::PopulationReport)> {
     let generic = GenericModel::load(&opts.generic)?;
     let truth_map = generic::TruthMap::load(&opts.generic).ok();
     let ids = crate::population::subject_ids(&opts.population)?;
     let fitter = Fitter::new(generic, opts.params.clone())?;
     let names = fitter.generic.feature_names();
-    crate::output::staged_dir(&opts.out, opts.force, |dir| {
+    let target = crate::output::Target {
+        out: &opts.out,
+        force: opts.force,
+        command: "fit",
+        marker: "report.json",
+        inputs: &[("--population", &opts.population), ("--generic", &opts.generic)],
+    };
+    crate::output::staged_dir(&target, |dir| {
         let outcomes: Vec<SubjectOutcome> = ids
             .par_iter()
             .map(|id| {
@@ -579,6 +588,23 @@ pub fn fit_population(opts: &FitOptions) -> Result<(Vec<SubjectOutcome>, report:
                 SubjectOutcome { id: id.clone(), result }
             })
             .collect();
+        if outcomes.iter().all(|o| o.result.is_err()) {
+            let reasons: Vec<String> = outcomes
+                .iter()
+                .filter_map(|o| o.result.as_ref().err().map(|e| format!("  subject {}: {e:#}", o.id)))
+                .collect();
+            bail!(
+                "no subject of {} could be fitted ({} failed), so nothing was written{}:\n{}",
+                opts.population.display(),
+                outcomes.len(),
+                if opts.out.exists() {
+                    format!(" and {} is left as it was", opts.out.display())
+                } else {
+                    String::new()
+                },
+                reasons.join("\n")
+            );
+        }
         let report = report::population_report(&outcomes);
         std::fs::write(dir.join("report.json"), serde_json::to_vec_pretty(&report)?)?;
         Ok((outcomes, report))

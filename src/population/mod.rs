@@ -367,7 +367,14 @@ pub fn build_population(opts: &PopulationOptions) -> Result<Vec<ManifestEntry>> 
     if opts.count == 0 {
         bail!("--count must be at least 1");
     }
-    crate::output::staged_dir(&opts.out, opts.force, |dir| build_into(opts, dir))
+    let target = crate::output::Target {
+        out: &opts.out,
+        force: opts.force,
+        command: "population",
+        marker: "population.json",
+        inputs: &[],
+    };
+    crate::output::staged_dir(&target, |dir| build_into(opts, dir))
 }
 
 fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>> {
@@ -417,25 +424,50 @@ fn build_into(opts: &PopulationOptions, dir: &Path) -> Result<Vec<ManifestEntry>
 }
 
 /// The subject ids of a population folder, in the order its `population.json` lists
-/// them. Errors name the folder and what is missing.
+/// them. Errors name the file and what is wrong. The ids become folder names, so each
+/// must be a plain name ([`valid_subject_id`]) and no two may be the same; a population
+/// with no subject is refused too.
 pub fn subject_ids(dir: &Path) -> Result<Vec<String>> {
+    let file = dir.join("population.json");
     let manifest: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(dir.join("population.json"))
-            .with_context(|| format!("{} has no population.json", dir.display()))?,
+        &std::fs::read(&file).with_context(|| format!("{} has no population.json", dir.display()))?,
     )
-    .with_context(|| format!("{}/population.json is not valid JSON", dir.display()))?;
-    manifest["subjects"]
-        .as_array()
-        .with_context(|| format!("{}/population.json has no subjects", dir.display()))?
+    .with_context(|| format!("{} is not valid JSON", file.display()))?;
+    let subjects =
+        manifest["subjects"].as_array().with_context(|| format!("{} has no subjects list", file.display()))?;
+    if subjects.is_empty() {
+        bail!("{} lists no subjects (\"subjects\": [])", file.display());
+    }
+    let mut seen: HashMap<&str, usize> = HashMap::new();
+    subjects
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            s["id"]
-                .as_str()
-                .map(str::to_string)
-                .with_context(|| format!("{}/population.json: subject #{i} has no id", dir.display()))
+            let id = s["id"].as_str().with_context(|| format!("{}: subject #{i} has no id", file.display()))?;
+            if !valid_subject_id(id) {
+                bail!(
+                    "{}: subject #{i} has the id {id:?}, which is not a plain folder name \
+                     (letters, digits, '.', '_' and '-' only, and not \".\" or \"..\")",
+                    file.display()
+                );
+            }
+            if let Some(first) = seen.insert(id, i) {
+                bail!(
+                    "{}: subject #{i} has the id {id:?}, as subject #{first} does; ids must be unique",
+                    file.display()
+                );
+            }
+            Ok(id.to_string())
         })
         .collect()
+}
+
+/// Whether `id` can name a subject's folder: `[A-Za-z0-9._-]+`, not `.` or `..`.
+pub fn valid_subject_id(id: &str) -> bool {
+    !id.is_empty()
+        && id != "."
+        && id != ".."
+        && id.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'.' | b'_' | b'-'))
 }
 
 /// A contact sheet of the first `count` subjects of a population folder: each scan,
@@ -452,4 +484,30 @@ pub fn contact_sheet(dir: &Path, count: usize, tile_height: u32) -> Result<image
         })
         .collect::<Result<Vec<_>>>()?;
     Ok(crate::render::contact_sheet(&tiles, 4, 4, [255, 255, 255]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ids_of(subjects: serde_json::Value) -> Result<Vec<String>> {
+        let tmp = tempfile::tempdir().unwrap();
+        write_json(&tmp.path().join("population.json"), &json!({ "subjects": subjects })).unwrap();
+        subject_ids(tmp.path()).map_err(|e| anyhow::anyhow!("{e:#}"))
+    }
+
+    /// H4: ids become folder names, so anything that is not a plain name is refused,
+    /// naming the file, the entry's index and its value.
+    #[test]
+    fn subject_ids_must_be_plain_unique_names() {
+        assert_eq!(ids_of(json!([{"id": "S001"}, {"id": "a.b_c-9"}])).unwrap(), ["S001", "a.b_c-9"]);
+        for bad in ["../escape", "/abs/path", "", ".", "..", "a/b", "a\\b", "S 1", "é"] {
+            let e = ids_of(json!([{"id": "S001"}, {"id": bad}])).unwrap_err().to_string();
+            assert!(e.contains("population.json") && e.contains("#1") && e.contains(&format!("{bad:?}")), "{bad}: {e}");
+        }
+        let e = ids_of(json!([{"id": "S001"}, {"id": "S002"}, {"id": "S001"}])).unwrap_err().to_string();
+        assert!(e.contains("#2") && e.contains("#0") && e.contains("\"S001\"") && e.contains("unique"), "{e}");
+        let e = ids_of(json!([])).unwrap_err().to_string();
+        assert!(e.contains("population.json") && e.contains("no subjects"), "{e}");
+    }
 }

@@ -43,17 +43,40 @@ pub struct Example {
     pub attributes: Vec<f64>,
 }
 
-/// Reads every subject of `population` that `fits` holds a fit for, in id order.
+/// Refuses a `what` folder (`population`, `fit`) given as `path` that is not there.
+fn require_folder(path: &Path, what: &str, flag: &str) -> Result<()> {
+    if !path.exists() {
+        bail!("the {what} folder {} ({flag}) does not exist", path.display());
+    }
+    if !path.is_dir() {
+        bail!("the {what} folder {} ({flag}) is not a folder", path.display());
+    }
+    Ok(())
+}
+
+/// Reads every subject of `population` that `fits` holds a fit for, in id order, except
+/// `exclude`, each of which must be one of them.
 pub fn load_examples(population: &Path, fits: &Path, exclude: &[String]) -> Result<Vec<Example>> {
+    require_folder(population, "population", "--population")?;
+    require_folder(fits, "fit", "--fits")?;
     let mut ids: Vec<String> = std::fs::read_dir(fits)
         .with_context(|| format!("reading the fit folder {}", fits.display()))?
         .filter_map(|e| e.ok())
         .filter(|e| e.path().join("level2.ply").is_file())
         .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|id| !exclude.contains(id))
         .collect();
     ids.sort();
     ensure!(!ids.is_empty(), "{} holds no fitted subject (no */level2.ply); run `facesynth fit` first", fits.display());
+    if let Some(unknown) = exclude.iter().find(|x| !ids.contains(x)) {
+        bail!(
+            "--exclude {unknown}: there is no such example; the {} fitted examples in {} are {} to {}",
+            ids.len(),
+            fits.display(),
+            ids[0],
+            ids[ids.len() - 1]
+        );
+    }
+    ids.retain(|id| !exclude.contains(id));
     ids.par_iter()
         .map(|id| {
             let subject = population.join(id);
@@ -411,15 +434,46 @@ pub struct BuildOptions {
     pub exclude: Vec<String>,
 }
 
+/// The file `build` puts in the `<out>.work/` folder it makes: only a folder holding it is
+/// reused and removed.
+pub const WORK_MARKER: &str = ".facesynth-build-work";
+
 /// The whole build: population (if not given), fit (if not given), model, bundle.
 /// Intermediate folders go into `<out>.work/` next to the bundle and are removed after a
 /// successful build, so an interrupted build leaves no half-written bundle (the bundle
-/// itself is renamed into place).
+/// itself is renamed into place). Only a bundle is ever overwritten, never an input, and
+/// only a `<out>.work/` this command made (it holds [`WORK_MARKER`]) is used and removed.
 pub fn build(opts: &BuildOptions, progress: &mut dyn FnMut(&str)) -> Result<BuildReport> {
     if opts.out.is_dir() {
         bail!("{} is a folder; pass the bundle's file name, e.g. models/default.facesynth", opts.out.display());
     }
+    if let Some(p) = &opts.population {
+        require_folder(p, "population", "--population")?;
+    }
+    if let Some(f) = &opts.fits {
+        require_folder(f, "fit", "--fits")?;
+    }
+    let mut inputs: Vec<(&str, &Path)> = vec![("--generic", &opts.generic)];
+    inputs.extend(opts.population.as_deref().map(|p| ("--population", p)));
+    inputs.extend(opts.fits.as_deref().map(|f| ("--fits", f)));
+    crate::output::refuse_overlap(&opts.out, &inputs)?;
+    if opts.out.symlink_metadata().is_ok() {
+        match crate::bundle::looks_like_bundle(&opts.out) {
+            Ok(true) => {}
+            Ok(false) => bail!(
+                "{} exists and is not a facesynth bundle, so `build` will not overwrite it: \
+                 choose another --out, or move the file away yourself",
+                opts.out.display()
+            ),
+            Err(e) => bail!("{} exists and cannot be read ({e}), so `build` will not overwrite it", opts.out.display()),
+        }
+    }
     let work = PathBuf::from(format!("{}.work", opts.out.display()));
+    let uses_work = opts.population.is_none() || opts.fits.is_none();
+    if uses_work {
+        crate::output::refuse_overlap(&work, &inputs)?;
+        prepare_work(&work)?;
+    }
     let population = match &opts.population {
         Some(p) => p.clone(),
         None => {
@@ -466,10 +520,32 @@ pub fn build(opts: &BuildOptions, progress: &mut dyn FnMut(&str)) -> Result<Buil
         "excluded": opts.exclude,
     });
     let report = write_bundle(&generic, &examples, source, &opts.out, progress)?;
-    if opts.population.is_none() || opts.fits.is_none() {
+    if uses_work {
         std::fs::remove_dir_all(&work).with_context(|| format!("removing {}", work.display()))?;
     }
     Ok(report)
+}
+
+/// Makes `work` with its marker, or reuses the one an interrupted build left; refuses a
+/// folder (or file) there that `build` did not make, since it is removed at the end.
+fn prepare_work(work: &Path) -> Result<()> {
+    if work.symlink_metadata().is_ok() {
+        if !work.is_dir() || !work.join(WORK_MARKER).is_file() {
+            bail!(
+                "{} exists and was not made by `facesynth build` (it holds no {WORK_MARKER}); the build keeps its \
+                 scratch files there and removes the folder when done, so it will not use it: move it away, or \
+                 choose another --out",
+                work.display()
+            );
+        }
+        return Ok(());
+    }
+    std::fs::create_dir_all(work).with_context(|| format!("creating {}", work.display()))?;
+    std::fs::write(
+        work.join(WORK_MARKER),
+        "Scratch folder of `facesynth build`, removed when the build finishes; safe to delete.\n",
+    )
+    .with_context(|| format!("writing {}", work.join(WORK_MARKER).display()))
 }
 
 /// The `facesynth inspect` text: what a bundle holds, from its manifest alone.
