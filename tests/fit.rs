@@ -146,6 +146,27 @@ fn bad_scans_are_refused_naming_the_subject_and_the_fault() {
     let e = format!("{:#}", fitter().fit(&degenerate).err().expect("collinear landmarks accepted"));
     assert!(e.contains("S042") && (e.contains("collinear") || e.contains("coincide")), "{e}");
 
+    // Absurd but well-formed scans, which would otherwise fit and poison the statistics.
+    let fits = |what: &str, scan: &ScanInput| {
+        format!("{:#}", fitter().fit(scan).err().unwrap_or_else(|| panic!("{what} fitted")))
+    };
+    write_landmarks(all.clone());
+    let good = ScanInput::load(dir, "S042", &names).unwrap();
+    fitter().fit(&good).expect("the unchanged scan fits");
+    let metres = moved(&good, &Isometry3::identity(), 0.001);
+    let e = fits("a scan in metres", &metres);
+    assert!(e.contains("S042") && e.contains("not a head in millimetres"), "{e}");
+    let mut one_off = good.landmarks.clone();
+    one_off[5] += Vector3::new(0.0, 0.0, 5000.0);
+    let e = fits("a landmark 5 m off", &ScanInput { landmarks: one_off, ..moved(&good, &Isometry3::identity(), 1.0) });
+    assert!(e.contains("S042") && e.contains(&format!("({} ", names[5])) && e.contains("more than 40 mm"), "{e}");
+    let shifted: Vec<Point3<f64>> = good.landmarks.iter().map(|p| p + Vector3::new(0.0, 0.0, 30.0)).collect();
+    let e = fits(
+        "landmarks of another scan",
+        &ScanInput { landmarks: shifted, ..moved(&good, &Isometry3::identity(), 1.0) },
+    );
+    assert!(e.contains("S042") && e.contains("(the median)"), "{e}");
+
     write_landmarks(all);
     let mesh = Mesh::read_ply(&dir.join("scan.ply")).unwrap();
     Mesh { triangles: vec![], ..mesh }.write_ply(&dir.join("scan.ply")).unwrap();

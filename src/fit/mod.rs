@@ -162,6 +162,15 @@ pub struct FitParams {
     pub neck_edge: bool,
 }
 
+/// A scan's feature points may spread at most this many times more (or less) than the
+/// generic model's (see `Fitter::check_plausible`).
+const MAX_SCALE_RATIO: f64 = 2.0;
+
+/// The median feature point lies at most this far (mm) from the scan's surface, and each
+/// at most `MAX_LANDMARK_OFF_SURFACE_MM` (see `Fitter::check_plausible`).
+const MAX_MEDIAN_OFF_SURFACE_MM: f64 = 3.0;
+const MAX_LANDMARK_OFF_SURFACE_MM: f64 = 40.0;
+
 /// A neck-border vertex starts on the scan's lower edge if the first fit left it within
 /// this distance (mm) of it (it is typically 2–8 mm off); farther, it slides freely.
 const NECK_EDGE_REACH_MM: f64 = 20.0;
@@ -264,6 +273,7 @@ impl Fitter {
             *p = pose * *p;
         }
         let surface = ScanSurface::new(&posed).with_context(|| format!("subject {id}"))?;
+        self.check_plausible(id, &scan.landmarks, &generic_points, &pose, &surface)?;
         let (mut centres, mut targets) = self.warp_correspondences(&scan.landmarks, &pose, &surface);
         let mut warped = global_warp(self.params.kernel, &centres, &targets, &self.generic.mesh.positions)
             .with_context(|| format!("subject {id}"))?;
@@ -350,6 +360,69 @@ impl Fitter {
             attached_base,
             attached_fine,
         })
+    }
+
+    /// Refuses a scan that cannot be the head its feature points describe, before it is
+    /// fitted: the fit would otherwise "succeed" and its absurd shape would enter the
+    /// statistics (a scan in metres, or with one landmark typed 5 m off, once gave a
+    /// bundle whose average head was kilometres tall). Three checks, in this order so
+    /// that one stray point is named rather than blamed on the scale:
+    /// - on the scan: the median feature point lies within `MAX_MEDIAN_OFF_SURFACE_MM` of
+    ///   the scan's surface, as points tagged on it do;
+    /// - none far off: each lies within `MAX_LANDMARK_OFF_SURFACE_MM`. Not closer: a point
+    ///   over a hole is as far from the scan as the hole is wide (the menton, under the
+    ///   chin where the scanner does not see, lies 10–14 mm from the population's scans);
+    /// - scale: the feature points' RMS spread about their centroid is within a factor
+    ///   `MAX_SCALE_RATIO` of the generic model's (heads differ by far less; millimetres
+    ///   against metres differ by 1000).
+    fn check_plausible(
+        &self,
+        id: &str,
+        landmarks: &[Point3<f64>],
+        generic_points: &[Point3<f64>],
+        pose: &Isometry3<f64>,
+        surface: &ScanSurface,
+    ) -> Result<()> {
+        let names = self.generic.feature_names();
+        let mut off: Vec<(f64, &str)> = landmarks
+            .iter()
+            .zip(&names)
+            .map(|(p, &name)| {
+                let q = pose * p;
+                ((surface.closest(&q).position - q).norm(), name)
+            })
+            .collect();
+        off.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let median = off[off.len() / 2].0;
+        if median > MAX_MEDIAN_OFF_SURFACE_MM {
+            bail!(
+                "subject {id}: the feature points lie {median:.1} mm from the scan's surface (the median), more \
+                 than {MAX_MEDIAN_OFF_SURFACE_MM} mm: they must be tagged on this scan"
+            );
+        }
+        let far: Vec<String> = off
+            .iter()
+            .filter(|(d, _)| *d > MAX_LANDMARK_OFF_SURFACE_MM)
+            .map(|(d, name)| format!("{name} {d:.1} mm"))
+            .collect();
+        if !far.is_empty() {
+            bail!(
+                "subject {id}: {} of the feature points lie more than {MAX_LANDMARK_OFF_SURFACE_MM} mm from the \
+                 scan's surface ({}); feature points must be tagged on the scan",
+                far.len(),
+                far.join(", ")
+            );
+        }
+        let (_, spread) = centroid_and_spread(landmarks);
+        let (_, generic_spread) = centroid_and_spread(generic_points);
+        let ratio = spread / generic_spread;
+        if !(1.0 / MAX_SCALE_RATIO..=MAX_SCALE_RATIO).contains(&ratio) {
+            bail!(
+                "subject {id}: the feature points spread {spread:.4} (RMS distance from their centroid), the generic \
+                 model's {generic_spread:.1} mm: {ratio:.3} times as large, so the scan is not a head in millimetres"
+            );
+        }
+        Ok(())
     }
 
     /// §5.2: each vertex of the warped mesh to its closest scan point, where that point is
