@@ -14,7 +14,11 @@
 // preset import changes the nose; the download yields a valid .glb (tools/gltf-validator
 // when installed); restoring pasted provenance reproduces the face, and a non-state is
 // refused; a second, partial import of the same feature is accepted; the view turns
-// (profile key, orbit drag) and comes back (reset view).
+// (profile key, orbit drag) and comes back (reset view). At 360×740 the slider rows stack
+// and the view stays in sight; a reload restores the state from the address (same
+// request, same ETag), a bad link is refused; a failed GET v1/model is retried (and
+// Retry offered), an HTML 502 says "Service error (502)"; the import mode defaults to
+// measurements; F/P/R/T do nothing on a slider, and the arrow keys orbit the view.
 // Saves a screenshot (default docs/ui.png, relative to the repository root).
 // Exits 0 when all pass, 1 on a failed check, 2 on bad usage.
 
@@ -162,6 +166,10 @@ function diff(a, b) {
   return { mean: total / n, changed: changed / n, cx: changed ? cx / changed / a.width : NaN, cy: changed ? cy / changed / a.height : NaN };
 }
 
+/** JSON with sorted keys: equal requests, equal strings. */
+const canonical = (v) =>
+  Array.isArray(v) ? `[${v.map(canonical).join(',')}]` : v && typeof v === 'object' ? `{${Object.keys(v).sort().map((k) => `${JSON.stringify(k)}:${canonical(v[k])}`).join(',')}}` : JSON.stringify(v);
+
 const fmt = (d) => `mean |Δ| ${d.mean.toFixed(3)}, ${(d.changed * 100).toFixed(2)}% of pixels changed`;
 
 // ---------------------------------------------------------------- checks
@@ -291,6 +299,36 @@ try {
     assert(problems.sliders >= 4 * 2, `only ${problems.sliders} sliders`);
     assert(problems.live, 'no aria-live status');
     return `${problems.sliders} sliders`;
+  });
+
+  await check('at phone width (360×740) the rows stack and the view stays in sight while the controls scroll', async () => {
+    const phone = await context.newPage();
+    try {
+      await phone.setViewportSize({ width: 360, height: 740 });
+      await phone.goto(base, { waitUntil: 'load' });
+      await phone.waitForFunction(() => window.__facesynth?.ready === true || window.__facesynth?.failed, null, { timeout: args.timeout * 2 });
+      const track = await phone.locator('#m-nose-nose_width').boundingBox();
+      assert(track && track.width >= 200, `the nose-width slider's track is ${track?.width.toFixed(0)} px wide (at least 200 wanted)`);
+      const label = await phone.locator('label[for="m-nose-nose_width"]').boundingBox();
+      assert(label.y + label.height <= track.y + 1, 'the label is not on a line of its own above the slider');
+      const overflow = await phone.evaluate(() => document.documentElement.scrollWidth - window.innerWidth);
+      assert(overflow <= 0, `the page is ${overflow} px wider than the screen`);
+      // scroll the controls (the chin's sliders, far down), then a slider is used
+      const far = phone.locator('#c-chin');
+      await far.scrollIntoViewIfNeeded();
+      await far.focus();
+      const inView = await phone.evaluate(() => {
+        const r = document.getElementById('view').getBoundingClientRect();
+        const s = document.getElementById('c-chin').getBoundingClientRect();
+        return { top: r.top, bottom: r.bottom, height: r.height, scrollY: window.scrollY, slider: s.top >= r.bottom && s.bottom <= window.innerHeight, h: window.innerHeight };
+      });
+      assert(inView.scrollY > 500, `the page did not scroll (scrollY ${inView.scrollY})`);
+      assert(inView.top >= 0 && inView.bottom <= inView.h && inView.height >= 150, `the view is out of sight after scrolling: ${JSON.stringify(inView)}`);
+      assert(inView.slider, `the focused chin slider is hidden under the view: ${JSON.stringify(inView)}`);
+      return `track ${track.width.toFixed(0)} px; after scrolling ${inView.scrollY.toFixed(0)} px the view is at ${inView.top.toFixed(0)}–${inView.bottom.toFixed(0)} px`;
+    } finally {
+      await phone.close();
+    }
   });
 
   let moved;
@@ -488,6 +526,8 @@ try {
     await settle();
     const s = await state();
     assert(s.kind === 'transfer' && s.request.features.some((it) => it.feature === 'nose' && it.from.preset === 'nose-3'), `state after import: ${JSON.stringify(s)}`);
+    const mode = s.request.features.find((it) => it.feature === 'nose').mode;
+    assert(mode === 'measurements', `the import's mode is "${mode}", not the API's default "measurements"`);
     const prov = await page.evaluate(() => window.__facesynth.provenance());
     const r = prov?.resolved?.features;
     assert(prov?.kind === 'transfer', 'the face shown is not a transfer');
@@ -499,7 +539,7 @@ try {
     const d = diff(first, imported);
     assert(d.changed > 0.002, `the canvas did not change (${fmt(d)})`);
     assert(Math.abs(d.cx - 0.5) < 0.15, `the change is not centred on the face (centre at ${d.cx.toFixed(2)}, ${d.cy.toFixed(2)})`);
-    return `${thumbs.done}/${thumbs.total} thumbnails; nose shape ${r.nose.shape}; ${fmt(d)}, centred at (${d.cx.toFixed(2)}, ${d.cy.toFixed(2)})`;
+    return `${thumbs.done}/${thumbs.total} thumbnails; mode ${mode}, nose shape ${r.nose.shape}; ${fmt(d)}, centred at (${d.cx.toFixed(2)}, ${d.cy.toFixed(2)})`;
   });
 
   await check('the download yields a valid .glb', async () => {
@@ -573,6 +613,100 @@ try {
     return `nose shape ${prov.resolved.features.nose.shape}, texture ${prov.resolved.features.nose.texture}`;
   });
 
+  const started = () => page.waitForFunction(() => window.__facesynth?.ready === true || window.__facesynth?.failed, null, { timeout: args.timeout * 2 });
+
+  await check('a reload brings the state back from the address: the same request, the same face', async () => {
+    await page.locator('#reset-view').click();
+    await settle();
+    const s0 = await state();
+    assert(s0.kind === 'transfer', `expected the transfer state of the check above, got ${JSON.stringify(s0)}`);
+    const hash = await page.evaluate(() => location.hash);
+    assert(/^#state=[A-Za-z0-9_-]+$/.test(hash), `the address holds no state: "${hash}"`);
+    const finals = () => editorRequests().filter((r) => r.body?.output?.level === 2);
+    const sent = finals().at(-1);
+    const { output, ...request } = sent.body;
+    assert(canonical(request) === canonical(s0.request), 'the last request sent is not the state on the controls');
+    const etag0 = await page.evaluate(() => window.__facesynth.etag());
+    const shot0 = await canvasShot();
+    const n = editorRequests().length;
+    await page.reload({ waitUntil: 'load' });
+    await started();
+    await settle();
+    const again = editorRequests().slice(n);
+    assert(again.length >= 1, 'no request after the reload');
+    assert(canonical(again[0].body) === canonical(sent.body), `the first request after the reload differs:\n  before ${canonical(sent.body)}\n  after  ${canonical(again[0].body)}`);
+    assert(canonical(await state()) === canonical(s0), `the state after the reload differs: ${JSON.stringify(await state())}`);
+    const etag1 = await page.evaluate(() => window.__facesynth.etag());
+    assert(etag1 && etag1 === etag0, `ETag ${etag0} before the reload, ${etag1} after`);
+    const d = diff(shot0, await canvasShot());
+    assert(d.mean < 0.5, `the face after the reload differs (${fmt(d)})`);
+    const h = await history();
+    assert(h.index === 1 && h.length === 2, `after the reload the history is ${JSON.stringify(h)} (the link's state on top of the average head wanted)`);
+    return `${hash.length - 7} characters of state; ${again.length} request(s); ETag ${etag1.slice(0, 12)}…; ${fmt(d)}`;
+  });
+
+  await check('a link whose state is not one is refused with a message, and the page starts from the average head', async () => {
+    await page.goto('about:blank');
+    await page.goto(`${base}#state=${Buffer.from('not a state').toString('base64url')}`, { waitUntil: 'load' });
+    await started();
+    await settle();
+    const msg = (await page.locator('#error').textContent())?.trim();
+    assert(/link.*could not be restored/.test(msg ?? '') && (await page.locator('#error').isVisible()), `no visible message for the bad link (got "${msg}")`);
+    assert(isAverage(await state()), `the page did not start from the average head: ${JSON.stringify(await state())}`);
+    const hash = await page.evaluate(() => location.hash);
+    assert(hash === '', `the bad state is still in the address ("${hash}")`);
+    return `"${msg}"`;
+  });
+
+  await check('a failed GET v1/model at start is tried again: the page recovers by itself, and after 5 failures offers Retry', async () => {
+    // one failure: the page recovers by itself (after 0.5 s)
+    await page.route('**/v1/model', (route) => route.abort('failed'), { times: 1 });
+    const t0 = Date.now();
+    await page.reload({ waitUntil: 'load' });
+    await started();
+    const failedMsg = await page.evaluate(() => window.__facesynth.failed);
+    assert(!failedMsg, `the editor did not recover from one failed GET v1/model: ${failedMsg}`);
+    await settle();
+    const recovered = Date.now() - t0;
+    // five failures: the backoff (0.5 + 1 + 2 + 4 s) ends with the reason and a Retry button
+    await page.route('**/v1/model', (route) => route.abort('failed'), { times: 5 });
+    await page.reload({ waitUntil: 'load' });
+    const retry = page.locator('#retry');
+    await retry.waitFor({ state: 'visible', timeout: 20_000 });
+    const msg = (await page.locator('#error').textContent())?.trim();
+    assert(/Network error: the service did not answer/.test(msg ?? '') && !/Failed to fetch/.test(msg), `the reason shown is "${msg}"`);
+    await retry.click();
+    await started();
+    assert(!(await page.evaluate(() => window.__facesynth.failed)), 'Retry did not start the editor');
+    await settle();
+    assert(await retry.isHidden(), 'the Retry button is still shown');
+    assert((await page.locator('#error').textContent()) === '', 'the error is still shown');
+    return `recovered in ${recovered} ms; after 5 failures: "${msg}", Retry worked`;
+  });
+
+  await check('a 502 HTML answer to a synthesis shows "Service error (502)" and Retry sends it again', async () => {
+    await page.route(
+      '**/v1/synthesize',
+      (route) => route.fulfill({ status: 502, contentType: 'text/html', body: '<html><head><title>502 Bad Gateway</title></head><body><h1>502 Bad Gateway</h1></body></html>' }),
+      { times: 1 },
+    );
+    await enter('#n-m-nose-nose_width', 41.5);
+    const msg = (await page.locator('#error').textContent())?.trim();
+    assert(msg === 'Service error (502)', `the message is "${msg}"`);
+    const status = await page.locator('#status').textContent();
+    assert(!/HTTP 502|Refused/.test(status), `status "${status}"`);
+    assert(noseWidth(await state()) === 41.5, 'the edit was dropped after a 502 (it is not the request\'s fault)');
+    assert(await page.locator('#download').isDisabled(), 'Download is enabled without the face');
+    await page.locator('#retry').click();
+    await settle();
+    assert((await page.locator('#error').textContent()) === '', `still an error after Retry: ${await page.locator('#error').textContent()}`);
+    assert(!(await page.locator('#download').isDisabled()), 'the face did not arrive after Retry');
+    await page.locator('#undo').click();
+    await settle();
+    assert(isAverage(await state()), 'undo did not return to the average head');
+    return `"${msg}"; status "${status}"`;
+  });
+
   await check('profile, orbit, shaded and reset view', async () => {
     await page.locator('#view').focus();
     const front = await canvasShot();
@@ -600,17 +734,59 @@ try {
     return `profile ${fmt(profile)}; shaded ${fmt(shaded)}; orbit ${fmt(orbit)}`;
   });
 
+  await check('F, P, R and T do nothing with a slider focused; on the view they work, and the arrow keys orbit', async () => {
+    await page.locator('#profile').click();
+    await settle();
+    const profile = await canvasShot();
+    const slider = page.locator('#m-nose-nose_height');
+    await slider.focus();
+    const value = await slider.inputValue();
+    const s0 = await state();
+    for (const k of ['f', 'r', 't']) await page.keyboard.press(k);
+    await settle();
+    const onSlider = diff(profile, await canvasShot());
+    assert(onSlider.mean < 0.5, `keys pressed on a slider changed the view (${fmt(onSlider)})`);
+    assert(await page.locator('#textured').isChecked(), 'T on a slider switched the texture off');
+    assert((await slider.inputValue()) === value && canonical(await state()) === canonical(s0), 'the keys changed the slider or the state');
+    await page.locator('#view').focus();
+    await page.keyboard.press('f');
+    await settle();
+    const front = await canvasShot();
+    const toFront = diff(profile, front);
+    assert(toFront.changed > 0.05, `F on the view did not turn it to the front (${fmt(toFront)})`);
+    const y0 = await page.evaluate(() => window.scrollY);
+    for (let i = 0; i < 4; i++) await page.keyboard.press('ArrowLeft');
+    await settle();
+    const orbit = diff(front, await canvasShot());
+    assert(orbit.changed > 0.05, `the arrow keys on the view did not orbit (${fmt(orbit)})`);
+    assert((await page.evaluate(() => window.scrollY)) === y0, 'the arrow keys scrolled the page');
+    await page.keyboard.press('r');
+    await settle();
+    const back = diff(front, await canvasShot());
+    assert(back.mean < 0.5, `R on the view did not reset it (${fmt(back)})`);
+    return `on the slider ${fmt(onSlider)}; F on the view ${fmt(toFront)}; 4 × ArrowLeft ${fmt(orbit)}`;
+  });
+
   await check(`a screenshot is saved to ${args.screenshot}`, async () => {
     mkdirSync(dirname(screenshotPath), { recursive: true });
+    // An edited face in a three-quarter view says more about the editor than the average.
+    await page.locator('#preset-nose-3').click();
+    await settle();
+    await page.locator('#view').focus();
+    for (let i = 0; i < 6; i++) await page.keyboard.press('ArrowLeft');
+    await settle();
     await page.locator('#feature-nose').evaluate((e) => e.scrollIntoView({ block: 'start' }));
     await page.evaluate(() => document.activeElement?.blur());
+    const view = await page.locator('#view').boundingBox();
+    await page.mouse.move(view.x + view.width / 2, view.y + view.height / 2); // no button shown hovered
     await settle();
     await page.screenshot({ path: screenshotPath });
     return screenshotPath;
   });
 
   await check('no script errors in the page', async () => {
-    const real = pageErrors.filter((e) => !/status of 422/.test(e)); // the refused value above
+    // the refused value, the 502 and the failed GET v1/model above
+    const real = pageErrors.filter((e) => !/status of (422|502)|ERR_FAILED/.test(e));
     assert(real.length === 0, real.slice(0, 5).join('; '));
   });
 } catch (err) {

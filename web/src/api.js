@@ -4,12 +4,60 @@ import { canonical } from './state.js';
 
 const KEY_STORAGE = 'facesynth.apiKey';
 
+/** An answer that is not 2xx. `isProblem`: its body is a problem (RFC 9457: a JSON object
+ * with a title or detail), not, say, a proxy's HTML page. */
 export class ProblemError extends Error {
   constructor(status, problem) {
-    super(problem?.detail || problem?.title || `HTTP ${status}`);
+    const isProblem = !!problem && typeof problem === 'object' && !Array.isArray(problem) && (typeof problem.title === 'string' || typeof problem.detail === 'string');
+    super((isProblem && (problem.detail || problem.title)) || `HTTP ${status}`);
     this.status = status;
-    this.problem = problem ?? {};
-    this.pointer = problem?.pointer;
+    this.isProblem = isProblem;
+    this.problem = isProblem ? problem : {};
+    this.pointer = isProblem ? problem.pointer : undefined;
+  }
+}
+
+/** No answer at all: fetch failed (connection refused or reset, DNS, CORS, offline). */
+export class NetworkError extends Error {
+  constructor(cause) {
+    super('Network error: the service did not answer');
+    this.name = 'NetworkError';
+    this.cause = cause;
+  }
+}
+
+/** The message shown for a failed request. */
+export function errorText(err) {
+  if (err instanceof NetworkError) return `${err.message}.`;
+  if (err instanceof ProblemError) {
+    if (err.status === 401) return keyPrompt(!!err.keySent, err);
+    if (err.isProblem) return `${err.problem.title || 'Refused'} (${err.status}): ${err.message}`;
+    return err.status >= 500 ? `Service error (${err.status})` : `Refused (${err.status})`;
+  }
+  return `Failed: ${err?.message ?? err}`;
+}
+
+/** What to say on a 401: the key sent was refused, or the service needs one. */
+export function keyPrompt(keySent, err) {
+  const detail = err?.isProblem && err.problem.detail ? ` (${err.problem.detail})` : '';
+  return keySent
+    ? `The API key was refused (401)${detail}: enter another one above.`
+    : `This service needs an API key (401)${detail}: enter it above.`;
+}
+
+/** Worth sending again unchanged: no answer, a timeout, too many requests, or a 5xx. */
+export function retryable(err) {
+  if (err instanceof NetworkError) return true;
+  return err instanceof ProblemError && (err.status >= 500 || err.status === 408 || err.status === 429);
+}
+
+/** fetch, with a failure to get any answer as a NetworkError (an abort stays an AbortError). */
+async function request(path, init) {
+  try {
+    return await fetch(path, init);
+  } catch (err) {
+    if (err?.name === 'AbortError') throw err;
+    throw new NetworkError(err);
   }
 }
 
@@ -37,7 +85,7 @@ function headers(extra = {}) {
   return h;
 }
 
-async function problemOf(res) {
+async function problemOf(res, sentHeaders) {
   let body = null;
   try {
     body = await res.json();
@@ -46,26 +94,30 @@ async function problemOf(res) {
   }
   const err = new ProblemError(res.status, body);
   err.retryAfter = Number(res.headers.get('Retry-After')) || 0;
+  err.keySent = !!sentHeaders?.Authorization;
   return err;
 }
 
 export async function getJson(path) {
-  const res = await fetch(path, { headers: headers({ Accept: 'application/json' }) });
-  if (!res.ok) throw await problemOf(res);
+  const h = headers({ Accept: 'application/json' });
+  const res = await request(path, { headers: h });
+  if (!res.ok) throw await problemOf(res, h);
   return res.json();
 }
 
 /** POST a request; resolves to { bytes, etag, filename, ms }. */
 export async function postGlb(path, body, signal, extraHeaders = {}) {
   const t0 = performance.now();
-  const res = await fetch(path, {
-    method: 'POST',
-    headers: headers({ 'Content-Type': 'application/json', Accept: 'model/gltf-binary, application/problem+json', ...extraHeaders }),
-    body: JSON.stringify(body),
-    signal,
-  });
-  if (!res.ok) throw await problemOf(res);
-  const bytes = await res.arrayBuffer();
+  const h = headers({ 'Content-Type': 'application/json', Accept: 'model/gltf-binary, application/problem+json', ...extraHeaders });
+  const res = await request(path, { method: 'POST', headers: h, body: JSON.stringify(body), signal });
+  if (!res.ok) throw await problemOf(res, h);
+  let bytes;
+  try {
+    bytes = await res.arrayBuffer();
+  } catch (err) {
+    if (err?.name === 'AbortError') throw err;
+    throw new NetworkError(err); // the connection broke off in the body
+  }
   const ms = performance.now() - t0;
   const etag = (res.headers.get('ETag') || '').replace(/^W\//, '').replace(/"/g, '');
   return { bytes, etag, filename: filenameOf(res.headers.get('Content-Disposition'), etag), ms };

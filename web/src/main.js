@@ -3,10 +3,12 @@
 
 import './style.css';
 import * as S from './state.js';
-import { getJson, postGlb, ProblemError, ResponseCache, Scheduler, apiKey, setApiKey } from './api.js';
+import { getJson, postGlb, ProblemError, ResponseCache, Scheduler, apiKey, setApiKey, errorText, retryable } from './api.js';
 import { glbJsonText, provenanceOf } from './glb.js';
 import { Viewer, parseGlb, disposeMesh } from './viewer.js';
 import { ThumbRenderer, thumbRequest } from './thumbs.js';
+import { orbitStepOf, shortcutOf } from './keys.js';
+import { unitSymbol, withUnit } from './format.js';
 
 const $ = (id) => document.getElementById(id);
 const el = (tag, attrs = {}, ...children) => {
@@ -154,8 +156,10 @@ function redo() {
 
 function show(state, draft) {
   app.current = state;
+  if (!draft) writeHash();
   app.failedKey = null;
   clearErrors();
+  hideRetry();
   renderControls();
   updateDownload();
   scheduler.request({ state, draft });
@@ -171,10 +175,66 @@ function rollBack(state) {
   if (app.discarded?.key === key && app.index === app.history.length - 1) app.history.push(...app.discarded.states);
   app.discarded = null;
   app.current = committed();
+  writeHash();
   renderControls();
   updateDownload();
   const shown = app.shown;
   if (!shown || shown.draft || S.stateKey(shown.state) !== S.stateKey(app.current)) scheduler.request({ state: app.current, draft: false });
+}
+
+// ---------------------------------------------------------------- the state in the URL
+
+// The committed state is kept in location.hash (S.stateToHash), so that a reload brings it
+// back and the address is a link to the face. history.replaceState: no history entry per
+// edit, and no hashchange event. At most one write per HASH_MS (browsers refuse, or
+// throttle, many replaceState calls in a row; holding an arrow key on a slider commits
+// many states): the first at once, the last when the time is up.
+const HASH_MS = 300;
+const hashWriter = { timer: null, last: -Infinity };
+function writeHash() {
+  if (hashWriter.timer) return;
+  const wait = hashWriter.last + HASH_MS - performance.now();
+  if (wait <= 0) writeHashNow();
+  else hashWriter.timer = setTimeout(writeHashNow, wait);
+}
+function writeHashNow() {
+  hashWriter.timer = null;
+  hashWriter.last = performance.now();
+  const state = committed();
+  if (!state) return;
+  const h = S.stateToHash(state);
+  const url = `${location.pathname}${location.search}${h ? `#${h}` : ''}`;
+  if (url === `${location.pathname}${location.search}${location.hash}`) return;
+  try {
+    history.replaceState(history.state, '', url);
+  } catch {
+    /* refused (too many calls): the next commit writes it */
+  }
+}
+
+/** The state the address holds: a state, null (none), or { error } (a fragment that claims a
+ * state and is not one). */
+function stateFromLocation() {
+  try {
+    return S.stateFromHash(location.hash);
+  } catch (err) {
+    return { error: `The link's face could not be restored (${err.message}).` };
+  }
+}
+
+/** A fragment typed or pasted into the address bar (no reload): restored like pasted
+ * provenance. */
+function onHashChange() {
+  const st = stateFromLocation();
+  if (!st) return;
+  if (st.error) {
+    showError({ where: 'global' }, st.error);
+    writeHash(); // back to the state on the controls
+    return;
+  }
+  if (S.stateKey(st) === S.stateKey(committed())) return;
+  act(() => st);
+  if (!app.held.length) setStatus('Restored from the link.');
 }
 
 /** Download is for the final face of the state on the controls, nothing else. */
@@ -223,8 +283,9 @@ async function send(job, signal, isCurrent) {
   return { res, provenance, mesh, fromCache };
 }
 
+// `result` is never null here: send() answers null only for a stale job, and a stale job
+// stays stale (the scheduler's sequence numbers only grow), so it goes to onDrop.
 function onResult(job, result) {
-  if (!result) return;
   hook.responses++;
   const { res, provenance, mesh, fromCache } = result;
   endSlow();
@@ -257,11 +318,7 @@ function onError(job, err) {
   hook.errors++;
   endSlow();
   app.failedKey = S.stateKey(job.state);
-  if (err instanceof ProblemError && err.status === 401) {
-    $('api-key-group').hidden = false;
-    showError({ where: 'global' }, `${err.message} Enter an API key above.`);
-    return;
-  }
+  if (askForKey(err)) return;
   if (err instanceof ProblemError && err.status === 503 && !job.retried) {
     setStatus(`The service is busy; trying again…`);
     setTimeout(() => {
@@ -270,18 +327,51 @@ function onError(job, err) {
     return;
   }
   const where = err instanceof ProblemError ? S.locatePointer(job.state, err.pointer) : { where: 'global' };
-  const what = err instanceof ProblemError ? `${err.problem.title || 'Refused'} (${err.status}): ${err.message}` : `Failed: ${err.message}`;
+  const what = errorText(err);
   showError(where, what);
-  setStatus(`The face was not updated: ${err.message}`);
+  setStatus(`The face was not updated: ${what}`);
   if (!job.draft) dropHeld();
+  // the same request may work later (no answer, a 5xx): offered again
+  if (!job.draft && retryable(err)) offerRetry(() => show(app.current, false));
   // the request itself is wrong: it must not stay in the history
   if (!job.draft && err instanceof ProblemError && [400, 404, 422].includes(err.status)) rollBack(job.state);
   else updateDownload();
 }
 
+/** On a 401: shows the API key box and says why (the key sent was refused, or one is
+ * needed). True when it was a 401. */
+function askForKey(err) {
+  if (!(err instanceof ProblemError && err.status === 401)) return false;
+  $('api-key-group').hidden = false;
+  const text = errorText(err);
+  showError({ where: 'global' }, text);
+  setStatus(text);
+  $('api-key').focus({ preventScroll: true });
+  return true;
+}
+
+/** Shows the Retry button (next to the status); `action` runs on its click. Hidden again
+ * by the next request (show). Returns a promise of that click. */
+function offerRetry(action) {
+  const btn = $('retry');
+  btn.hidden = false;
+  return new Promise((resolve) => {
+    btn.onclick = () => {
+      btn.hidden = true;
+      btn.onclick = null;
+      resolve();
+      action?.();
+    };
+  });
+}
+function hideRetry() {
+  $('retry').hidden = true;
+  $('retry').onclick = null;
+}
+
 function describe(state) {
   const sp = S.synthPart(state);
-  const parts = [sp.base && sp.base !== 'average' ? `base ${sp.base}` : 'average base'];
+  const parts = [S.isExampleBase(sp.base) ? `base ${sp.base}` : 'average base'];
   const edited = Object.keys(sp.features ?? {});
   if (edited.length) parts.push(`edited ${edited.join(', ')}`);
   const rnd = S.randomFeatures(sp);
@@ -354,7 +444,6 @@ function localError(errId, message) {
 const pct = (v, lo, hi) => (hi > lo ? ((v - lo) / (hi - lo)) * 100 : 50);
 const decimals = (spec) => (spec.kind === 'attribute' ? 3 : spec.kind === 'caricature' ? 2 : 1);
 const stepOf = (spec) => (spec.kind === 'attribute' ? 0.005 : spec.kind === 'caricature' ? 0.05 : spec.unit === 'degrees' ? 0.5 : 0.1);
-const unitOf = (spec) => (spec.unit === 'degrees' ? '°' : spec.unit === 'mm' ? 'mm' : '');
 
 function sliderRow(id, label, spec, feature) {
   const range = el('input', { type: 'range', id, step: stepOf(spec), 'aria-describedby': `err-${id}` });
@@ -367,7 +456,7 @@ function sliderRow(id, label, spec, feature) {
     track,
     el('label', { for: `n-${id}`, class: 'sr-only', text: `${label}${spec.unit ? `, ${spec.unit}` : ''}, exact value` }),
     number,
-    el('span', { class: 'unit', text: unitOf(spec) }),
+    el('span', { class: 'unit', text: unitSymbol(spec.unit) }),
     el('p', { class: 'err', id: `err-${id}` }),
   );
   if (spec.mean !== undefined) {
@@ -430,9 +519,8 @@ function outOfRange(spec, v) {
   if (low && v <= acc.max) return null;
   const d = decimals(spec);
   const f = 10 ** d;
-  const unit = spec.unit === 'degrees' ? '°' : spec.unit ? ` ${spec.unit}` : '';
   const lo = acc.exclusiveMin ? `above ${acc.min}` : `from ${(Math.ceil(acc.min * f - 1e-9) / f).toFixed(d)}`;
-  const hi = `${acc.exclusiveMin ? 'at most' : 'to'} ${(Math.floor(acc.max * f + 1e-9) / f).toFixed(d)}${unit}`;
+  const hi = `${acc.exclusiveMin ? 'at most' : 'to'} ${withUnit((Math.floor(acc.max * f + 1e-9) / f).toFixed(d), spec.unit)}`;
   return `${spec.label ?? spec.id} (${spec.id}) must be ${lo} ${acc.exclusiveMin ? 'and ' : ''}${hi}: ${v} is outside the accepted range.`;
 }
 
@@ -471,8 +559,7 @@ function buildFeature(f) {
 
   const shape = el('fieldset', { class: 'group-shape' }, el('legend', { text: 'Shape' }));
   for (const m of f.measurements) {
-    const unitLabel = m.unit === 'degrees' ? '°' : m.unit;
-    shape.append(sliderRow(`m-${f.id}-${m.id}`, m.label, { ...m, kind: 'measurement', title: `${m.label} (${unitLabel}; landmarks ${m.landmarks?.join('–')})` }, f.id));
+    shape.append(sliderRow(`m-${f.id}-${m.id}`, m.label, { ...m, kind: 'measurement', title: `${m.label} (${unitSymbol(m.unit)}; landmarks ${m.landmarks?.join('–')})` }, f.id));
   }
   shape.append(sliderRow(`c-${f.id}`, 'Caricature', caricatureSpec(app.model, f), f.id));
   const texture = el('fieldset', { class: 'group-texture' }, el('legend', { text: 'Texture' }));
@@ -617,8 +704,7 @@ function setRange(c, value, completed) {
   t.setProperty('--p10', `${pct(spec.p10 ?? spec.mean, lo, hi)}`);
   t.setProperty('--p90', `${pct(spec.p90 ?? spec.mean, lo, hi)}`);
   c.row.classList.toggle('completed', completed);
-  const unit = spec.unit === 'degrees' ? ' degrees' : spec.unit ? ` ${spec.unit}` : '';
-  range.setAttribute('aria-valuetext', `${Number.isFinite(value) ? value.toFixed(decimals(spec)) : '?'}${unit}${completed ? ', completed by the model' : ''}`);
+  range.setAttribute('aria-valuetext', `${withUnit(Number.isFinite(value) ? value.toFixed(decimals(spec)) : '?', spec.unit, { spoken: true })}${completed ? ', completed by the model' : ''}`);
 }
 
 function renderControls() {
@@ -692,55 +778,80 @@ async function loadThumbnails(model) {
 
 // ---------------------------------------------------------------- keys
 
-function isTyping(target) {
-  if (target instanceof HTMLTextAreaElement || target instanceof HTMLSelectElement) return true;
-  if (target instanceof HTMLInputElement) return !['range', 'checkbox', 'radio', 'button', 'file'].includes(target.type);
-  return target?.isContentEditable === true;
-}
-
-function onKey(e) {
-  const typing = isTyping(e.target);
-  const k = e.key.toLowerCase();
-  if ((e.ctrlKey || e.metaKey) && !e.altKey) {
-    if (typing) return; // the field's own undo
-    if (k === 'z' && !e.shiftKey) {
-      e.preventDefault();
-      undo();
-    } else if ((k === 'z' && e.shiftKey) || (k === 'y' && !e.shiftKey)) {
-      e.preventDefault();
-      redo();
-    }
-    return;
-  }
-  if (typing || e.altKey || e.shiftKey) return;
-  if (k === 'f') viewer.front();
-  else if (k === 'p') viewer.profile();
-  else if (k === 'r') viewer.resetView();
-  else if (k === 't') {
+// Which element takes which key: keys.js (F, P, R, T only on the view or the body).
+const SHORTCUTS = {
+  undo: () => undo(),
+  redo: () => redo(),
+  front: () => viewer.front(),
+  profile: () => viewer.profile(),
+  'reset-view': () => viewer.resetView(),
+  textured: () => {
     $('textured').checked = !$('textured').checked;
     viewer.setTextured($('textured').checked);
-  } else return;
+  },
+};
+
+function onKey(e) {
+  const action = shortcutOf(e);
+  if (!action) return;
   e.preventDefault();
+  SHORTCUTS[action]();
+}
+
+/** Arrow keys on the view orbit the head (and do not scroll the page). OrbitControls'
+ * own listenToKeyEvents pans on the arrow keys and orbits only with a modifier. */
+function onViewKey(e) {
+  const step = orbitStepOf(e);
+  if (!step) return;
+  e.preventDefault();
+  viewer.orbit(...step);
 }
 
 // ---------------------------------------------------------------- start
 
-async function loadModel(attempt = 0) {
-  try {
-    return await getJson('v1/model');
-  } catch (err) {
-    if (err instanceof ProblemError && err.status === 503 && attempt < 120) {
-      setStatus('The service is opening its model bundle…');
-      await new Promise((r) => setTimeout(r, Math.min(Math.max(err.retryAfter, 0.5), 5) * 1000));
-      return loadModel(attempt + 1);
+// GET v1/model: while the service answers 503 (opening its bundle) it is asked again (up to
+// 120 times, after its Retry-After); after any other failure that may pass (no answer, a
+// 5xx, 408, 429), again after 0.5, 1, 2 and 4 s; then, or at once for a failure that will
+// not pass, the reason and a Retry button. On a 401 it waits for a key.
+const MODEL_BACKOFF_S = [0.5, 1, 2, 4];
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+
+async function loadModel() {
+  let opening = 0;
+  let failures = 0;
+  for (;;) {
+    try {
+      const model = await getJson('v1/model');
+      $('error').textContent = '';
+      return model;
+    } catch (err) {
+      if (err instanceof ProblemError && err.status === 503 && err.isProblem && /not-ready$/.test(err.problem.type ?? 'not-ready') && opening < 120) {
+        opening++;
+        setStatus('The service is opening its model bundle…');
+        await sleep(Math.min(Math.max(err.retryAfter, 0.5), 5) * 1000);
+        continue;
+      }
+      if (askForKey(err)) {
+        await new Promise((resolve) => $('api-key-use').addEventListener('click', resolve, { once: true }));
+        $('error').textContent = '';
+        continue;
+      }
+      const why = errorText(err);
+      if (retryable(err) && failures < MODEL_BACKOFF_S.length) {
+        const s = MODEL_BACKOFF_S[failures++];
+        setStatus(`Loading the model: ${why} Trying again in ${s} s…`);
+        await sleep(s * 1000);
+        continue;
+      }
+      hook.failed = why;
+      setStatus(`The editor could not start: ${why}`);
+      $('error').textContent = `The editor could not start: ${why}`;
+      await offerRetry();
+      hook.failed = undefined;
+      $('error').textContent = '';
+      setStatus('Loading the model…');
+      failures = 0;
     }
-    if (err instanceof ProblemError && err.status === 401) {
-      $('api-key-group').hidden = false;
-      setStatus('This service needs an API key: enter it above.');
-      await new Promise((resolve) => $('api-key-use').addEventListener('click', resolve, { once: true }));
-      return loadModel();
-    }
-    throw err;
   }
 }
 
@@ -771,6 +882,12 @@ async function start() {
   $('reset-view').addEventListener('click', () => viewer.resetView());
   $('textured').addEventListener('change', () => viewer.setTextured($('textured').checked));
   document.addEventListener('keydown', onKey);
+  $('view').addEventListener('keydown', onViewKey);
+  // the skip link moves the focus without replacing the state in the address (#controls)
+  document.querySelector('.skip').addEventListener('click', (e) => {
+    e.preventDefault();
+    $('controls').focus();
+  });
 
   scheduler = new Scheduler({
     send,
@@ -781,15 +898,29 @@ async function start() {
   });
   app.model = await loadModel();
   buildStatic(app.model);
-  setStatus('Synthesizing the average head…');
-  commit(S.initialState());
+  // a state in the address (a reload, or a link): restored, else the average head
+  const linked = stateFromLocation();
+  if (linked && !linked.error) {
+    // on top of the average head, not sent: undo, or a refusal of the link's state
+    // (rollBack), goes back to it
+    app.history = [S.initialState()];
+    app.index = 0;
+    setStatus('Restoring the face from the link…');
+    commit(linked);
+  } else {
+    setStatus('Synthesizing the average head…');
+    commit(S.initialState());
+    if (linked?.error) showError({ where: 'global' }, `${linked.error} Starting from the average head.`);
+  }
+  window.addEventListener('hashchange', onHashChange);
 
   hook.state = () => structuredClone(app.current);
   hook.history = () => ({ index: app.index, length: app.history.length });
   hook.provenance = () => structuredClone(app.shown?.provenance ?? null);
   hook.settled = () =>
     ((!!app.shown && !app.shown.draft && S.stateKey(app.shown.state) === S.stateKey(app.current)) || app.failedKey === S.stateKey(app.current)) &&
-    scheduler.inFlight.size === 0 && !scheduler.pending && !scheduler.timer && !viewer.pending && app.held.length === 0;
+    scheduler.inFlight.size === 0 && !scheduler.pending && !scheduler.timer && !viewer.pending && app.held.length === 0 && !hashWriter.timer;
+  hook.etag = () => app.shown?.res.etag ?? null;
 }
 
 start().catch((err) => {

@@ -37,6 +37,9 @@ export const FEATURES = ['eyes', 'nose', 'mouth', 'chin'];
 
 export const initialState = () => ({ kind: 'synthesize', request: {} });
 
+/** The base is an example (an id), not the average head ("average", or none given). */
+export const isExampleBase = (base) => !!base && base !== 'average';
+
 const clone = (x) => structuredClone(x);
 const isEmpty = (o) => o == null || (typeof o === 'object' && Object.keys(o).length === 0);
 
@@ -160,8 +163,8 @@ export function setCaricature(state, resolved, f, value) {
 export function setBase(state, base) {
   const s = clone(state);
   const sp = synthOf(s);
-  if (!base || base === 'average') delete sp.base;
-  else sp.base = base;
+  if (isExampleBase(base)) sp.base = base;
+  else delete sp.base;
   return tidy(s);
 }
 
@@ -181,14 +184,14 @@ export function resetFeature(state, resolved, f) {
 /** Everything back to the base (the base itself is kept). */
 export function resetAll(state) {
   const base = synthPart(state).base;
-  return { kind: 'synthesize', request: base && base !== 'average' ? { base } : {} };
+  return { kind: 'synthesize', request: isExampleBase(base) ? { base } : {} };
 }
 
 /** A whole random face on the current base. */
 export function randomFace(state, seed) {
   const base = synthPart(state).base;
   const request = { random: { seed } };
-  if (base && base !== 'average') request.base = base;
+  if (isExampleBase(base)) request.base = base;
   return { kind: 'synthesize', request };
 }
 
@@ -294,6 +297,51 @@ function checkShape(kind, r, at = '') {
 
 function isTransferRequest(r) {
   return 'source' in r || Array.isArray(r.features);
+}
+
+// ---------------------------------------------------------------- the state in the URL
+
+/** The fragment (without '#') that holds a state: `state=` and the base64url of the
+ * request's canonical JSON; '' for the average head (nothing to keep). */
+export const HASH_PREFIX = 'state=';
+
+export function stateToHash(state) {
+  if (state.kind === 'synthesize' && isEmpty(state.request)) return '';
+  return `${HASH_PREFIX}${toBase64url(canonical(state.request))}`;
+}
+
+/** The state a fragment holds (read like pasted provenance: stateFromProvenance), or null
+ * when it holds none (empty, or another fragment such as `#controls`). Throws Error when
+ * it claims a state that is not one. */
+export function stateFromHash(hash) {
+  const h = String(hash ?? '').replace(/^#/, '');
+  if (!h.startsWith(HASH_PREFIX)) return null;
+  let text;
+  try {
+    text = fromBase64url(h.slice(HASH_PREFIX.length));
+  } catch {
+    throw new Error('it is not base64url-encoded JSON');
+  }
+  let value;
+  try {
+    value = JSON.parse(text);
+  } catch {
+    throw new Error('it is not base64url-encoded JSON');
+  }
+  if (!isObject(value)) throw new Error('expected a JSON object');
+  return stateFromProvenance(text);
+}
+
+function toBase64url(text) {
+  let bin = '';
+  for (const b of new TextEncoder().encode(text)) bin += String.fromCharCode(b);
+  return btoa(bin).replace(/\+/g, '-').replace(/\//g, '_').replace(/=+$/, '');
+}
+
+function fromBase64url(b64) {
+  if (!/^[A-Za-z0-9_-]+$/.test(b64) || b64.length % 4 === 1) throw new Error('not base64url');
+  const bin = atob(b64.replace(/-/g, '+').replace(/_/g, '/') + '='.repeat((4 - (b64.length % 4)) % 4));
+  return new TextDecoder('utf-8', { fatal: true }).decode(Uint8Array.from(bin, (c) => c.charCodeAt(0)));
 }
 
 /** The body to POST. */

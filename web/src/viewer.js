@@ -9,6 +9,7 @@ import {
   MeshStandardMaterial,
   PerspectiveCamera,
   Scene,
+  Spherical,
   SRGBColorSpace,
   Vector3,
   WebGLRenderer,
@@ -132,6 +133,21 @@ export class Viewer {
     this.camera.position.copy(this.center).addScaledVector(dir.clone().normalize(), dist);
     this.camera.up.set(0, 1, 0);
     this.camera.lookAt(this.center);
+    this.controls.update();
+    this.requestRender();
+  }
+
+  /** Turns the camera about the target: `azimuth` about the vertical, `polar` up or down
+   * (radians; the same directions as a mouse drag), keeping the distance. */
+  orbit(azimuth, polar) {
+    const t = this.controls.target;
+    const offset = this.camera.position.clone().sub(t);
+    const s = new Spherical().setFromVector3(offset);
+    s.theta += azimuth;
+    s.phi = Math.min(Math.PI - 0.05, Math.max(0.05, s.phi + polar));
+    offset.setFromSpherical(s);
+    this.camera.position.copy(t).add(offset);
+    this.camera.lookAt(t);
     this.controls.update();
     this.requestRender();
   }

@@ -1,7 +1,7 @@
 // Unit tests of the request scheduler (node --test), with a fake clock and a fake send.
 import assert from 'node:assert/strict';
 import test from 'node:test';
-import { Scheduler, filenameOf } from '../src/api.js';
+import { NetworkError, ProblemError, Scheduler, errorText, filenameOf, getJson, keyPrompt, postGlb, retryable } from '../src/api.js';
 
 /** A fake clock: timers fire only when the test advances it. */
 class Clock {
@@ -116,4 +116,118 @@ test('file names come from Content-Disposition, or the ETag', () => {
   assert.equal(filenameOf('inline; filename="face-0123456789ab.glb"', 'x'), 'face-0123456789ab.glb');
   assert.equal(filenameOf(null, '0123456789abcdef'), 'face-0123456789ab.glb');
   assert.equal(filenameOf('', ''), 'face-unsaved.glb');
+});
+
+// ---------------------------------------------------------------- errors and their messages
+
+/** Runs fn with a fake global fetch (and sessionStorage holding `key`, when given). */
+async function withFetch(fake, fn, key) {
+  const saved = { fetch: globalThis.fetch, storage: globalThis.sessionStorage };
+  globalThis.fetch = fake;
+  if (key !== undefined) globalThis.sessionStorage = { getItem: () => key, setItem() {}, removeItem() {} };
+  try {
+    return await fn();
+  } finally {
+    globalThis.fetch = saved.fetch;
+    if (saved.storage === undefined) delete globalThis.sessionStorage;
+    else globalThis.sessionStorage = saved.storage;
+  }
+}
+const failure = (p) => p.then(() => assert.fail('expected a failure'), (err) => err);
+
+test('no answer at all: a NetworkError, "Network error: the service did not answer", worth retrying', async () => {
+  const err = await withFetch(
+    () => Promise.reject(new TypeError('Failed to fetch')),
+    () => failure(getJson('v1/model')),
+  );
+  assert.ok(err instanceof NetworkError, String(err));
+  assert.equal(errorText(err), 'Network error: the service did not answer.');
+  assert.ok(retryable(err));
+  // an abort is not a network error
+  const abort = await withFetch(
+    () => Promise.reject(new DOMException('aborted', 'AbortError')),
+    () => failure(postGlb('v1/synthesize', {}, undefined)),
+  );
+  assert.equal(abort.name, 'AbortError');
+});
+
+test('a 5xx whose body is not a problem (a proxy\'s HTML 502): "Service error (502)"', async () => {
+  const err = await withFetch(
+    async () => new Response('<html><body><h1>502 Bad Gateway</h1></body></html>', { status: 502, headers: { 'Content-Type': 'text/html' } }),
+    () => failure(postGlb('v1/synthesize', {}, undefined)),
+  );
+  assert.ok(err instanceof ProblemError && !err.isProblem);
+  assert.equal(errorText(err), 'Service error (502)');
+  assert.ok(retryable(err));
+  assert.equal(errorText(new ProblemError(404, null)), 'Refused (404)');
+  assert.equal(errorText(new ProblemError(500, { error: 'x' })), 'Service error (500)', 'JSON, but not a problem');
+});
+
+test('a problem keeps its title and detail (and its pointer); a 422 is not retried', async () => {
+  const problem = { type: 'https://facesynth.invalid/problems/invalid-field', title: 'Invalid field', status: 422, detail: 'nose_width 95 is outside', pointer: '/features/nose/measurements/nose_width' };
+  const err = await withFetch(
+    async () => new Response(JSON.stringify(problem), { status: 422, headers: { 'Content-Type': 'application/problem+json' } }),
+    () => failure(postGlb('v1/synthesize', {}, undefined)),
+  );
+  assert.ok(err.isProblem);
+  assert.equal(errorText(err), 'Invalid field (422): nose_width 95 is outside');
+  assert.equal(err.pointer, problem.pointer);
+  assert.ok(!retryable(err));
+  assert.equal(errorText(new ProblemError(503, { title: 'Busy', detail: 'try later' })), 'Busy (503): try later');
+});
+
+test('a 401: "needs an API key" when none was sent, "the API key was refused" when one was', async () => {
+  const answer = async () => new Response(JSON.stringify({ title: 'Unauthorized', status: 401, detail: 'a valid API key is required' }), { status: 401, headers: { 'Content-Type': 'application/problem+json' } });
+  const none = await withFetch(answer, () => failure(getJson('v1/model')), '');
+  assert.equal(none.keySent, false);
+  assert.match(errorText(none), /^This service needs an API key \(401\)/);
+  let sent;
+  const wrong = await withFetch(
+    async (path, init) => {
+      sent = init.headers.Authorization;
+      return answer();
+    },
+    () => failure(getJson('v1/model')),
+    'wrong-key',
+  );
+  assert.equal(sent, 'Bearer wrong-key');
+  assert.equal(wrong.keySent, true);
+  assert.match(errorText(wrong), /^The API key was refused \(401\)/);
+  assert.equal(keyPrompt(true), 'The API key was refused (401): enter another one above.');
+});
+
+test('a job that is stale when its answer arrives goes to onDrop, never to onResult (so onResult never gets the null send answers then)', async () => {
+  const clock = new Clock();
+  const results = [];
+  const dropped = [];
+  const resolvers = [];
+  const s = new Scheduler({
+    now: clock.now,
+    setTimer: clock.setTimer,
+    clearTimer: clock.clearTimer,
+    // like main.js send(): null once the job is no longer current
+    send: (job, signal, isCurrent) => new Promise((resolve) => resolvers.push(() => resolve(isCurrent() ? { job } : null))),
+    onResult: (job, result) => results.push(result),
+    onDrop: (result) => dropped.push(result),
+    onError: (job, err) => {
+      throw err;
+    },
+  });
+  s.request({ draft: true, n: 0 }); // draft 0 in flight
+  await clock.advance(100);
+  s.request({ draft: true, n: 1 }); // waits for draft 0
+  await clock.advance(200);
+  resolvers[0]();
+  await flush(); // draft 0 shown, draft 1 starts
+  await clock.advance(300);
+  s.request({ draft: true, n: 2 }); // waits for draft 1
+  resolvers[1]();
+  await flush(); // draft 1 shown, draft 2 starts
+  s.request({ draft: false, n: 3 }); // a final: draft 2 is stale now
+  resolvers[2](); // draft 2 answers after the final started: null
+  resolvers[3]();
+  await flush();
+  assert.ok(results.every((r) => r !== null), `onResult got ${JSON.stringify(results)}`);
+  assert.deepEqual(results.map((r) => r.job.n), [0, 1, 3]);
+  assert.deepEqual(dropped, [null]);
 });

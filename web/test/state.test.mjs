@@ -168,3 +168,37 @@ test('canonical keys ignore key order', () => {
   assert.equal(S.canonical({ b: 1, a: { d: [1, { y: 2, x: 1 }], c: 'x' } }), S.canonical({ a: { c: 'x', d: [1, { x: 1, y: 2 }] }, b: 1 }));
   assert.notEqual(S.canonical({ a: [1, 2] }), S.canonical({ a: [2, 1] }));
 });
+
+test('the state in the URL fragment: round trip, average head empty, other fragments ignored, bad ones refused', () => {
+  assert.equal(S.stateToHash(S.initialState()), '');
+  let s = S.setMeasurement(S.setBase(S.initialState(), 'S012'), resolved, 'nose', 'nose_width', 36.123456789);
+  s = S.importFeature(s, resolved, 'mouth', { preset: 'mouth-3' }, { shape: true, texture: false, mode: 'measurements' });
+  s = S.setSeed(s, Number.MAX_SAFE_INTEGER);
+  for (const state of [s, S.randomFace(S.initialState(), 7), S.setBase(S.initialState(), 'S001')]) {
+    const h = S.stateToHash(state);
+    assert.match(h, /^state=[A-Za-z0-9_-]+$/, 'URL-safe, no padding');
+    const back = S.stateFromHash(`#${h}`);
+    assert.deepEqual(back, state);
+    assert.equal(S.stateKey(back), S.stateKey(state));
+  }
+  // keys in any order: the same state, the same fragment
+  const a = S.stateToHash({ kind: 'synthesize', request: { random: { seed: 3 }, base: 'S002' } });
+  assert.equal(a, S.stateToHash({ kind: 'synthesize', request: { base: 'S002', random: { seed: 3 } } }));
+  assert.equal(S.stateFromHash(''), null);
+  assert.equal(S.stateFromHash('#'), null);
+  assert.equal(S.stateFromHash('#controls'), null);
+  const enc = (text) => `#state=${Buffer.from(text).toString('base64url')}`;
+  assert.throws(() => S.stateFromHash('#state=***'), /base64url/);
+  assert.throws(() => S.stateFromHash('#state='), /base64url/);
+  assert.throws(() => S.stateFromHash(enc('{not json')), /base64url-encoded JSON/);
+  assert.throws(() => S.stateFromHash(enc('[1,2]')), /JSON object/);
+  assert.throws(() => S.stateFromHash(enc('{"bogus":1}')), /bogus/);
+  assert.throws(() => S.stateFromHash(enc('{"random":{"seed":18446744073709551615}}')), /seed/);
+});
+
+test('isExampleBase: an example id, not the average head', () => {
+  assert.equal(S.isExampleBase('S012'), true);
+  for (const b of ['average', '', undefined, null]) assert.equal(S.isExampleBase(b), false, String(b));
+  assert.deepEqual(S.resetAll(S.setBase(S.initialState(), 'S012')).request, { base: 'S012' });
+  assert.deepEqual(S.randomFace({ kind: 'synthesize', request: { base: 'average' } }, 1).request, { random: { seed: 1 } });
+});
