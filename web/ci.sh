@@ -10,12 +10,13 @@
 # 3. It runs `npm ci` in web/ and tools/gltf-validator/, each only when node_modules is
 #    missing or older than the lock, and then `npm run build` in web/. The web/ part holds
 #    the same build lock as `facesynth serve`'s own build of the page (src/http/web.rs).
+#    Then the page's unit tests (`npm test`, node --test).
 # 4. It starts `target/release/facesynth serve --bundle BUNDLE --addr 127.0.0.1:0`, reads
 #    the port from the "listening on" line, waits for /readyz, runs web/e2e/e2e.mjs
 #    (screenshot: docs/ui.png), and stops the server with SIGTERM, which must exit 0.
-# It exits with the e2e test's status (1 when the server did not stop cleanly), and its
-# last line is the summary. The server is killed on any exit, and every wait has a
-# time limit.
+# It exits with the e2e test's status (1 when the unit tests failed or the server did not
+# stop cleanly), and its last line is the summary. The server is killed on any exit, and
+# every wait has a time limit.
 set -euo pipefail
 
 # The bundle argument is relative to the caller's directory.
@@ -212,6 +213,14 @@ say "npm run build in web"
 release_lock
 npm_ci_if_stale tools/gltf-validator
 
+# The page's unit tests (node --test: request building, the scheduler, formatting, keys).
+say "npm test in web"
+unit_status=0
+(cd web && npm test --silent) >"$tmp/unit.log" 2>&1 || unit_status=$?
+cat "$tmp/unit.log"
+unit_summary=$(awk '/^# pass / { p = $3 } /^# fail / { f = $3 } END { if (p != "") printf "unit: %d passed, %d failed", p, f }' "$tmp/unit.log")
+unit_summary=${unit_summary:-"unit: no summary (exit status $unit_status)"}
+
 # The service under test: only this script's settings (no API keys, CORS or another
 # web dir from the caller's environment), text logs at info (for the "listening on" line).
 say "starting $exe serve --bundle $bundle --addr 127.0.0.1:0"
@@ -273,6 +282,6 @@ fi
 if ((e2e_status != 0 || server_status != 0)); then server_log_tail; fi
 
 status=$e2e_status
-if ((status == 0 && server_status != 0)); then status=1; fi
-say "$summary; $server_note; exit $status"
+if ((status == 0 && (server_status != 0 || unit_status != 0))); then status=1; fi
+say "$unit_summary; $summary; $server_note; exit $status"
 exit "$status"
