@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 use facesynth::population::{self, realism, PopulationOptions};
@@ -50,12 +50,14 @@ enum Command {
     /// Render a mesh (PLY) front and profile to a PNG, shaded or textured.
     Render {
         mesh: PathBuf,
+        /// The texture image; the mesh must have texture coordinates.
         #[arg(long)]
         texture: Option<PathBuf>,
+        /// The PNG file to write.
         #[arg(long)]
         out: PathBuf,
         /// Height of each view in pixels.
-        #[arg(long, default_value_t = 512)]
+        #[arg(long, default_value_t = 512, value_parser = clap::value_parser!(u32).range(16..=8192))]
         size: u32,
     },
     /// Make the generic head model (a remesh of the population's mean head) into a folder.
@@ -233,8 +235,14 @@ fn run(command: Command) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Render { mesh, texture, out, size } => {
-            let mesh = Mesh::read_ply(&mesh)?;
+        Command::Render { mesh: mesh_path, texture, out, size } => {
+            if out.is_dir() || !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+                bail!("--out {}: give the path of a .png file to write", out.display());
+            }
+            let mesh = Mesh::read_ply(&mesh_path)?;
+            if texture.is_some() && mesh.uvs.is_none() {
+                bail!("{} has no texture coordinates, so --texture cannot be applied to it", mesh_path.display());
+            }
             let texture = texture
                 .map(|t| {
                     image::open(&t).map(|i| i.to_rgb8()).with_context(|| format!("reading texture {}", t.display()))

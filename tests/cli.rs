@@ -112,3 +112,39 @@ fn build_names_a_missing_population_folder() {
     assert!(e.contains("the population folder nope (--population) does not exist"), "{e}");
     assert_eq!(names_in(tmp.path()), Vec::<String>::new(), "something was written");
 }
+
+/// `render`'s bad arguments are refused before any work, naming what is wrong: a size
+/// out of range, an output that is not a PNG file, a texture for a mesh without
+/// texture coordinates (the committed generic mesh has none).
+#[test]
+fn render_refuses_bad_arguments() {
+    let generic = concat!(env!("CARGO_MANIFEST_DIR"), "/models/generic/generic.ply");
+    let tmp = tempfile::tempdir().unwrap();
+    let png = tmp.path().join("out.png");
+    let run = |args: &[&str]| {
+        let out = Command::new(EXE).arg("render").arg(generic).args(args).output().unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let png_arg = png.to_str().unwrap();
+    let (code, e) = run(&["--out", png_arg, "--size", "0"]);
+    assert!(code == Some(2) && e.contains("--size") && e.contains("16..=8192"), "{e}");
+    let (code, e) = run(&["--out", tmp.path().to_str().unwrap()]);
+    assert!(code == Some(1) && e.contains(".png file"), "{e}");
+    let texture = concat!(env!("CARGO_MANIFEST_DIR"), "/docs/mean-texture.png");
+    let (code, e) = run(&["--out", png_arg, "--texture", texture]);
+    assert!(code == Some(1) && e.contains("no texture coordinates"), "{e}");
+    assert!(!png.exists(), "a refused render wrote its output");
+    let (code, e) = run(&["--out", png_arg, "--size", "32"]);
+    assert_eq!(code, Some(0), "{e}");
+    assert_eq!(image::image_dimensions(&png).unwrap().1, 32);
+}
+
+/// A zero worker count names both the flag and its variable.
+#[test]
+fn a_zero_setting_names_the_flag_and_the_variable() {
+    let out =
+        Command::new(EXE).args(["serve", "--workers", "0", "--bundle", "/nonexistent"]).env_clear().output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("--workers (FACESYNTH_WORKERS) must be at least 1"), "{stderr}");
+}

@@ -134,24 +134,28 @@ impl Config {
             None => Ok(default),
         };
         if args.request_timeout_ms == 0 {
-            anyhow::bail!("FACESYNTH_REQUEST_TIMEOUT_MS must be at least 1");
+            anyhow::bail!("--request-timeout-ms (FACESYNTH_REQUEST_TIMEOUT_MS) must be at least 1");
         }
         // A connection that has not sent its first request head yet is closed only by the
         // header timeout, and shutdown waits at most the request timeout + 5 s (`serve`).
         let header_limit = args.request_timeout_ms.saturating_add(SHUTDOWN_MARGIN_MS);
         let header_read_timeout_ms = match args.header_read_timeout_ms {
             None => DEFAULT_HEADER_READ_TIMEOUT_MS.min(header_limit),
-            Some(0) => anyhow::bail!("FACESYNTH_HEADER_READ_TIMEOUT_MS must be at least 1"),
+            Some(0) => anyhow::bail!("--header-read-timeout-ms (FACESYNTH_HEADER_READ_TIMEOUT_MS) must be at least 1"),
             Some(ms) if ms > header_limit => anyhow::bail!(
-                "FACESYNTH_HEADER_READ_TIMEOUT_MS ({ms} ms) must be at most FACESYNTH_REQUEST_TIMEOUT_MS + \
+                "--header-read-timeout-ms (FACESYNTH_HEADER_READ_TIMEOUT_MS, {ms} ms) must be at most the request timeout + \
                  {SHUTDOWN_MARGIN_MS} ({header_limit} ms): a shutdown waits that long at most, and a \
                  connection still sending its request head would hold it to the end"
             ),
             Some(ms) => ms,
         };
         Ok(Config {
-            max_concurrency: positive(args.max_concurrency, defaults.max_concurrency, "FACESYNTH_MAX_CONCURRENCY")?,
-            workers: positive(args.workers, defaults.workers, "FACESYNTH_WORKERS")?,
+            max_concurrency: positive(
+                args.max_concurrency,
+                defaults.max_concurrency,
+                "--max-concurrency (FACESYNTH_MAX_CONCURRENCY)",
+            )?,
+            workers: positive(args.workers, defaults.workers, "--workers (FACESYNTH_WORKERS)")?,
             request_timeout: Duration::from_millis(args.request_timeout_ms),
             header_read_timeout: Duration::from_millis(header_read_timeout_ms),
             api_keys: args.api_keys_file.as_deref().map(ApiKeys::load).transpose()?,
