@@ -206,7 +206,10 @@ mod tests {
         assert_eq!(Config::from_args(&cli.serve).unwrap().header_read_timeout, Duration::from_secs(15));
         let cli = Cli::try_parse_from(["x", "--header-read-timeout-ms", "15001"]).unwrap();
         let e = Config::from_args(&cli.serve).unwrap_err().to_string();
-        assert!(e.contains("at most FACESYNTH_REQUEST_TIMEOUT_MS + 5000 (15000 ms)"), "{e}");
+        assert!(
+            e.contains("--header-read-timeout-ms") && e.contains("at most the request timeout + 5000 (15000 ms)"),
+            "{e}"
+        );
         // Unset, it follows a short request timeout down.
         let cli = Cli::try_parse_from(["x", "--request-timeout-ms", "400"]).unwrap();
         assert_eq!(Config::from_args(&cli.serve).unwrap().header_read_timeout, Duration::from_millis(5400));
