@@ -377,7 +377,10 @@ fn parse_hex8(s: &[u8]) -> Option<u32> {
 
 /// Whether the file at `path` starts as every facesynth bundle does (the test the reader
 /// makes first, to tell "not ours" from "ours but damaged"): what `facesynth build` may
-/// replace. A file too short to tell is not a bundle.
+/// replace, as the reader's errors advise for a damaged bundle. A bundle cut short
+/// inside that fixed start counts too, and so does an empty file (the reader calls it
+/// empty and advises a rebuild; nothing is lost). A file of 1–7 bytes cannot be told
+/// from any other and is not one.
 pub fn looks_like_bundle(path: &Path) -> std::io::Result<bool> {
     use std::io::Read;
     let mut start = vec![0u8; 8 + HEADER_PREFIX.len()];
@@ -385,11 +388,11 @@ pub fn looks_like_bundle(path: &Path) -> std::io::Result<bool> {
     let mut read = 0;
     while read < start.len() {
         match file.read(&mut start[read..])? {
-            0 => return Ok(false),
+            0 => break,
             n => read += n,
         }
     }
-    Ok(start[8..] == *HEADER_PREFIX.as_bytes())
+    Ok(read == 0 || (read >= 8 && HEADER_PREFIX.as_bytes().starts_with(&start[8..read])))
 }
 
 /// Reads the fixed start of a file's first 8+N bytes (`header`) without parsing the JSON, so that a damaged
@@ -1172,9 +1175,13 @@ mod tests {
         let bytes = fs::read(&path).unwrap();
         fs::write(&path, &bytes[..200]).unwrap();
         assert!(looks_like_bundle(&path).unwrap(), "a damaged bundle is still one");
-        for other in [&b""[..], b"{\"landmarks\": []}", &bytes[..20]] {
+        for cut in [0, 8, 12, 8 + HEADER_PREFIX.len()] {
+            fs::write(&path, &bytes[..cut]).unwrap();
+            assert!(looks_like_bundle(&path).unwrap(), "a bundle cut to {cut} bytes, which the reader says to rebuild");
+        }
+        for other in [&b"{\"landmarks\": []}"[..], &bytes[..5], b"12345678not a bundle"] {
             fs::write(&path, other).unwrap();
-            assert!(!looks_like_bundle(&path).unwrap());
+            assert!(!looks_like_bundle(&path).unwrap(), "{:?}", String::from_utf8_lossy(other));
         }
     }
 

@@ -180,10 +180,16 @@ fn main() -> ExitCode {
 /// refused rather than read as unset: an empty `FACESYNTH_API_KEYS_FILE` silently taken
 /// as "no keys" would open the API.
 fn exit_with_env_hint(error: clap::Error) -> ! {
+    // A flag's variable is FACESYNTH_ and the flag in capitals (`--api-keys-file`:
+    // FACESYNTH_API_KEYS_FILE); only the variables of flags the error names count.
+    let message = error.to_string();
     let empty: Vec<String> = std::env::vars_os()
         .filter(|(_, value)| value.is_empty())
         .filter_map(|(name, _)| name.into_string().ok())
-        .filter(|name| name.starts_with("FACESYNTH_"))
+        .filter(|name| {
+            name.strip_prefix("FACESYNTH_")
+                .is_some_and(|flag| message.contains(&format!("'--{}", flag.to_lowercase().replace('_', "-"))))
+        })
         .collect();
     if !error.use_stderr() || empty.is_empty() {
         error.exit();

@@ -71,8 +71,8 @@ pub fn refuse_overlap(out: &Path, inputs: &[(&str, &Path)]) -> Result<()> {
             continue;
         };
         bail!(
-            "the output {} {how} the input {} ({flag}): writing there would destroy what is read; \
-             choose an output outside it",
+            "the output {} {how} the input {} ({flag}): an output may not overlap what the command reads \
+             (a later --force would delete it); choose an output outside it",
             out.display(),
             input.display()
         );
@@ -86,35 +86,13 @@ pub fn refuse_overlap(out: &Path, inputs: &[(&str, &Path)]) -> Result<()> {
 pub fn staged_dir<T>(target: &Target, build: impl FnOnce(&Path) -> Result<T>) -> Result<T> {
     let out = target.out;
     refuse_overlap(out, target.inputs)?;
-    if out.exists() {
-        if !out.is_dir() {
-            bail!("{} exists and is not a folder", out.display());
-        }
-        let non_empty =
-            std::fs::read_dir(out).with_context(|| format!("cannot read {}", out.display()))?.next().is_some();
-        if non_empty && !target.force {
-            bail!("{} is not empty: choose another folder or pass --force to replace it", out.display());
-        }
-        if non_empty && !out.join(target.marker).is_file() {
-            bail!(
-                "{} is not an earlier output of `facesynth {}` (it has no {} at its top level), so --force \
-                 will not replace it: choose another folder, or empty or remove it yourself",
-                out.display(),
-                target.command,
-                target.marker
-            );
-        }
-    }
+    check_replaceable(target)?;
     let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
     let name = out.file_name().context("the output folder has no name")?.to_string_lossy().into_owned();
     remove_stale_staging(parent, &name);
-    let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
-    if staging.exists() {
-        std::fs::remove_dir_all(&staging)?;
-    }
-    std::fs::create_dir(&staging)
-        .with_context(|| format!("cannot write to {}: check permissions", parent.display()))?;
+    warn_of_interrupted_replacements(parent, &name);
+    let staging = fresh_staging(parent, &name)?;
     let value = match build(&staging) {
         Ok(value) => value,
         Err(e) => {
@@ -122,11 +100,82 @@ pub fn staged_dir<T>(target: &Target, build: impl FnOnce(&Path) -> Result<T>) ->
             return Err(e);
         }
     };
-    let moved = if out.exists() { replace(&staging, out, parent, &name) } else { move_in(&staging, out) };
-    if moved.is_err() {
-        let _ = std::fs::remove_dir_all(&staging);
+    // Checked again: the folder may have appeared, or changed, while the command ran.
+    // Without --force, a rename onto a folder that is not empty fails by itself.
+    let moved = if target.force && out.symlink_metadata().is_ok() {
+        check_replaceable(target).and_then(|()| replace(&staging, out, parent, &name))
+    } else {
+        move_in(&staging, out)
+    };
+    match moved {
+        Ok(()) => Ok(value),
+        Err(e) if staging.exists() => {
+            Err(e.context(format!("the finished output is kept at {}; move it yourself", staging.display())))
+        }
+        Err(e) => Err(e),
     }
-    moved.map(|()| value)
+}
+
+/// What may be at `target.out`: nothing, an empty folder, or with `force` an earlier
+/// output of the same command (its marker at the top). Never a link: replacing it would
+/// put a folder in the link's place and leave what it points to as it was.
+fn check_replaceable(target: &Target) -> Result<()> {
+    let out = target.out;
+    let Ok(meta) = out.symlink_metadata() else { return Ok(()) };
+    if meta.file_type().is_symlink() {
+        bail!("{} is a symbolic link: give the folder it points to, or another folder", out.display());
+    }
+    if !meta.is_dir() {
+        bail!("{} exists and is not a folder", out.display());
+    }
+    let non_empty = std::fs::read_dir(out).with_context(|| format!("cannot read {}", out.display()))?.next().is_some();
+    if non_empty && !target.force {
+        bail!("{} is not empty: choose another folder or pass --force to replace it", out.display());
+    }
+    if non_empty && !out.join(target.marker).is_file() {
+        bail!(
+            "{} is not an earlier output of `facesynth {}` (it has no {} at its top level), so --force \
+             will not replace it: choose another folder, or empty or remove it yourself",
+            out.display(),
+            target.command,
+            target.marker
+        );
+    }
+    Ok(())
+}
+
+/// A new staging folder `.NAME.partial-PID-NANOS`, unique even when a PID is reused (a
+/// container's PID 1 after a crash), so no earlier run's staging folder is ever reused.
+fn fresh_staging(parent: &Path, name: &str) -> Result<PathBuf> {
+    let pid = std::process::id();
+    let mut nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos());
+    loop {
+        let staging = parent.join(format!(".{name}.partial-{pid}-{nanos}"));
+        match std::fs::create_dir(&staging) {
+            Ok(()) => return Ok(staging),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => nanos += 1,
+            Err(e) => {
+                return Err(e).with_context(|| format!("cannot write to {}: check permissions", parent.display()))
+            }
+        }
+    }
+}
+
+/// Names the folders a replacement left when it was interrupted between its two renames
+/// (`.NAME.replaced-PID`: the previous output), which nothing else would report.
+fn warn_of_interrupted_replacements(parent: &Path, name: &str) {
+    let prefix = format!(".{name}.replaced-");
+    let Ok(entries) = std::fs::read_dir(parent) else { return };
+    for entry in entries.flatten() {
+        if entry.file_name().to_str().is_some_and(|n| n.starts_with(&prefix)) {
+            eprintln!(
+                "warning: {} holds an earlier output of {} left by an interrupted replacement; \
+                 move it back or remove it",
+                entry.path().display(),
+                name
+            );
+        }
+    }
 }
 
 fn move_in(staging: &Path, out: &Path) -> Result<()> {
@@ -167,20 +216,31 @@ fn may_be_running(pid: u32) -> bool {
     Path::new("/proc").join(pid.to_string()).exists()
 }
 
-/// Removes `.NAME.partial-PID` staging folders beside the output left by runs that died
-/// (PID no longer running), unless that run was in the middle of a replacement (a
-/// `.NAME.replaced-PID` beside it), where the staging folder may be the newest output.
+/// A staging folder untouched for this long belongs to no running command: fits and
+/// builds write into theirs every few seconds.
+const STALE_AFTER: std::time::Duration = std::time::Duration::from_secs(3600);
+
+/// Removes `.NAME.partial-PID-…` staging folders beside the output left by runs that
+/// died: the PID is not running here *and* the folder has not changed for an hour (a
+/// PID says nothing about a run in another PID namespace on a shared volume). Kept, too,
+/// when that run was in the middle of a replacement (a `.NAME.replaced-PID` beside it),
+/// where the staging folder may be the newest output.
 fn remove_stale_staging(parent: &Path, name: &str) {
     let prefix = format!(".{name}.partial-");
     let Ok(entries) = std::fs::read_dir(parent) else { return };
     for entry in entries.flatten() {
         let file_name = entry.file_name();
-        let Some(pid) = file_name.to_str().and_then(|n| n.strip_prefix(&prefix)).and_then(|p| p.parse::<u32>().ok())
+        let Some(pid) = file_name
+            .to_str()
+            .and_then(|n| n.strip_prefix(&prefix))
+            .and_then(|rest| rest.split('-').next())
+            .and_then(|p| p.parse::<u32>().ok())
         else {
             continue;
         };
-        let is_dir = entry.file_type().is_ok_and(|t| t.is_dir());
-        if pid == std::process::id() || !is_dir || may_be_running(pid) {
+        let Ok(meta) = entry.metadata() else { continue };
+        let untouched = meta.modified().ok().and_then(|m| m.elapsed().ok()).is_some_and(|age| age >= STALE_AFTER);
+        if pid == std::process::id() || !meta.is_dir() || !untouched || may_be_running(pid) {
             continue;
         }
         if parent.join(format!(".{name}.replaced-{pid}")).symlink_metadata().is_ok() {
@@ -271,16 +331,67 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         let out = tmp.path().join("result");
         // A PID above the kernel's maximum (4194304) is never running.
-        let dead = tmp.path().join(".result.partial-999999999");
-        let swapping = tmp.path().join(".result.partial-999999998");
+        let dead = tmp.path().join(".result.partial-999999999-1");
+        let dead_recent = tmp.path().join(".result.partial-999999997-1");
+        let swapping = tmp.path().join(".result.partial-999999998-1");
         let aside = tmp.path().join(".result.replaced-999999998");
-        let live = tmp.path().join(format!(".result.partial-{}", 1));
-        let other = tmp.path().join(".other.partial-999999999");
-        for d in [&dead, &swapping, &aside, &live, &other] {
+        let live = tmp.path().join(".result.partial-1-1");
+        let other = tmp.path().join(".other.partial-999999999-1");
+        let two_hours_ago = std::time::SystemTime::now() - std::time::Duration::from_secs(7200);
+        for d in [&dead, &dead_recent, &swapping, &aside, &live, &other] {
             std::fs::create_dir(d).unwrap();
+            if d != &dead_recent {
+                std::fs::File::open(d).unwrap().set_modified(two_hours_ago).unwrap();
+            }
         }
         staged_dir(&target(&out, false, &[]), |d| finished(d, "x")).unwrap();
         assert_eq!(!dead.exists(), cfg!(target_os = "linux") && Path::new("/proc/self").exists());
+        assert!(dead_recent.exists(), "a staging folder changed within the hour may belong to a live run elsewhere");
         assert!(swapping.exists() && aside.exists() && live.exists() && other.exists());
+    }
+
+    #[test]
+    fn an_output_that_appears_while_the_command_runs_is_not_replaced() {
+        let tmp = tempfile::tempdir().unwrap();
+        let out = tmp.path().join("result");
+        let err = staged_dir(&target(&out, false, &[]), |d| {
+            std::fs::create_dir(&out)?;
+            std::fs::write(out.join("thesis.tex"), "precious")?;
+            finished(d, "x")
+        })
+        .unwrap_err();
+        let e = format!("{err:#}");
+        assert_eq!(std::fs::read(out.join("thesis.tex")).unwrap(), b"precious");
+        assert!(e.contains("the finished output is kept at"), "{e}");
+        let kept: Vec<_> = std::fs::read_dir(tmp.path())
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(".result.partial-"))
+            .collect();
+        assert_eq!(kept.len(), 1, "{e}");
+        assert!(kept[0].path().join("x").exists() && e.contains(&kept[0].path().display().to_string()), "{e}");
+        // With --force, a folder that appeared without the marker is not replaced either.
+        let out2 = tmp.path().join("result2");
+        let err = staged_dir(&target(&out2, true, &[]), |d| {
+            std::fs::create_dir(&out2)?;
+            std::fs::write(out2.join("notes"), "mine")?;
+            finished(d, "y")
+        })
+        .unwrap_err();
+        assert!(format!("{err:#}").contains("is not an earlier output"), "{err:#}");
+        assert_eq!(std::fs::read(out2.join("notes")).unwrap(), b"mine");
+    }
+
+    #[test]
+    fn a_symbolic_link_is_not_replaced_by_a_folder() {
+        let tmp = tempfile::tempdir().unwrap();
+        let real = tmp.path().join("real");
+        std::fs::create_dir(&real).unwrap();
+        finished(&real, "old").unwrap();
+        let link = tmp.path().join("link");
+        std::os::unix::fs::symlink(&real, &link).unwrap();
+        let e = staged_dir(&target(&link, true, &[]), |d| finished(d, "new")).unwrap_err().to_string();
+        assert!(e.contains("is a symbolic link"), "{e}");
+        assert!(link.symlink_metadata().unwrap().file_type().is_symlink() && real.join("old").exists());
     }
 }

@@ -148,3 +148,18 @@ fn a_zero_setting_names_the_flag_and_the_variable() {
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("--workers (FACESYNTH_WORKERS) must be at least 1"), "{stderr}");
 }
+
+/// The note names only an empty variable of a flag the error is about: an unrelated empty
+/// one is left out.
+#[test]
+fn an_unrelated_empty_variable_is_not_blamed() {
+    let out = Command::new(EXE)
+        .args(["serve", "--workers", "x"])
+        .env_clear()
+        .env("FACESYNTH_CORS_ORIGINS", "")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(!stderr.contains("set but empty"), "{stderr}");
+}

@@ -1,5 +1,6 @@
 //! Fitting real simulated scans with the committed generic model.
 
+use std::os::unix::fs::FileTypeExt;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
@@ -359,6 +360,20 @@ fn build_refuses_to_overwrite_an_input_or_a_file_that_is_not_a_bundle() {
     assert!(e.contains("notes.txt") && e.contains("is not a facesynth bundle"), "{e}");
     assert_eq!(std::fs::read(&landmarks).unwrap(), before);
     assert_eq!(std::fs::read(&notes).unwrap(), b"mine");
+    // What is not a regular file is never renamed over (a device such as /dev/null would
+    // become a regular file): here a named pipe, and a link to it.
+    let fifo = tmp.path().join("pipe.facesynth");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let link = tmp.path().join("link.facesynth");
+    std::os::unix::fs::symlink(&fifo, &link).unwrap();
+    for out in [&fifo, &link] {
+        let run = args(out);
+        let e = stderr(&run);
+        assert_eq!(run.status.code(), Some(1), "{e}");
+        assert!(e.contains("is not a regular file"), "{e}");
+    }
+    assert!(fifo.symlink_metadata().unwrap().file_type().is_fifo());
+    assert!(link.symlink_metadata().unwrap().file_type().is_symlink());
 }
 
 /// M4: without --fits, a `<out>.work/` folder that `build` did not make is neither used nor removed.

@@ -218,7 +218,8 @@ say "npm test in web"
 unit_status=0
 (cd web && npm test --silent) >"$tmp/unit.log" 2>&1 || unit_status=$?
 cat "$tmp/unit.log"
-unit_summary=$(awk '/^# pass / { p = $3 } /^# fail / { f = $3 } END { if (p != "") printf "unit: %d passed, %d failed", p, f }' "$tmp/unit.log")
+# The totals: `# pass N` from the TAP reporter (Node < 23), `ℹ pass N` from spec (23+).
+unit_summary=$(awk '/^(# |ℹ )pass / { p = $3 } /^(# |ℹ )fail / { f = $3 } END { if (p != "") printf "unit: %d passed, %d failed", p, f }' "$tmp/unit.log")
 unit_summary=${unit_summary:-"unit: no summary (exit status $unit_status)"}
 
 # The service under test: only this script's settings (no API keys, CORS or another

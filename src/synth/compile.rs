@@ -458,6 +458,14 @@ pub fn build(opts: &BuildOptions, progress: &mut dyn FnMut(&str)) -> Result<Buil
     inputs.extend(opts.fits.as_deref().map(|f| ("--fits", f)));
     crate::output::refuse_overlap(&opts.out, &inputs)?;
     if opts.out.symlink_metadata().is_ok() {
+        // Only a regular file is replaced: the bundle is written beside it and renamed
+        // over it, which would turn a device such as /dev/null into a regular file.
+        if !opts.out.metadata().is_ok_and(|m| m.is_file()) {
+            bail!(
+                "{} exists and is not a regular file, so `build` will not replace it: choose another --out",
+                opts.out.display()
+            );
+        }
         match crate::bundle::looks_like_bundle(&opts.out) {
             Ok(true) => {}
             Ok(false) => bail!(
