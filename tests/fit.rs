@@ -14,22 +14,29 @@ fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// Cargo's per-target scratch folder for this file's shared fixtures, replaced on every
+/// run (`--force`): a `tempfile` folder held in a static is never dropped, so each run
+/// would leave one in /tmp.
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("fit-tests");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
 /// A two-subject population, built once for all tests of this file.
 fn population() -> &'static Path {
-    static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
-    &DIR.get_or_init(|| {
-        let tmp = tempfile::tempdir().unwrap();
-        let dir = tmp.path().join("pop");
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = scratch("pop");
         let out = Command::new(env!("CARGO_BIN_EXE_facesynth"))
             .current_dir(root())
-            .args(["population", "--count", "2", "--seed", "3", "--out"])
+            .args(["population", "--count", "2", "--seed", "3", "--force", "--out"])
             .arg(&dir)
             .output()
             .unwrap();
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-        (tmp, dir)
+        dir
     })
-    .1
 }
 
 fn fitter() -> &'static Fitter {
@@ -208,15 +215,13 @@ fn copy_dir(from: &Path, to: &Path) {
 
 /// The fits of [`population`] made by `facesynth fit`, once for all tests of this file.
 fn fits() -> &'static Path {
-    static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
-    &DIR.get_or_init(|| {
-        let tmp = tempfile::tempdir().unwrap();
-        let dir = tmp.path().join("fit");
-        let out = fit_cli(population(), &dir, &[]);
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = scratch("fit");
+        let out = fit_cli(population(), &dir, &["--force"]);
         assert!(out.status.success(), "{}", stderr(&out));
-        (tmp, dir)
+        dir
     })
-    .1
 }
 
 /// The population copied to `to`, with the landmarks of `broken` subjects made unreadable.

@@ -13,7 +13,6 @@ use facesynth::synth::{
 use serde_json::json;
 
 struct Fixture {
-    _dir: tempfile::TempDir,
     bundle: PathBuf,
 }
 
@@ -25,11 +24,15 @@ fn run(args: &[&str]) {
 
 fn fixture() -> &'static Fixture {
     static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    // Under cargo's per-target scratch folder, rebuilt (replaced) on every run: a
+    // `tempfile` folder held in a static is never dropped, so it would be left in /tmp by
+    // every run (42 MB each).
     FIXTURE.get_or_init(|| {
-        let dir = tempfile::tempdir().unwrap();
-        let bundle = dir.path().join("small.facesynth");
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("synth-tests");
+        std::fs::create_dir_all(&dir).unwrap();
+        let bundle = dir.join("small.facesynth");
         run(&["build", "--count", "24", "--seed", "5", "--out", bundle.to_str().unwrap()]);
-        Fixture { _dir: dir, bundle }
+        Fixture { bundle }
     })
 }
 
