@@ -607,7 +607,31 @@ paths:
                 status: ready
                 bundle: bc1c6313fde674e867039a47f269d476b6390ea6dbedb1c8d57d18f9e140b234
         '503':
-          $ref: '#/components/responses/NotReady'
+          description: |
+            `not-ready`: the bundle is still being opened (with `Retry-After`);
+            `shutting-down`: the replica is in its shutdown delay
+            (`FACESYNTH_SHUTDOWN_DELAY_MS`) and should get no new traffic, though it still
+            answers every other route.
+          headers:
+            Retry-After:
+              $ref: '#/components/headers/RetryAfter'
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+              examples:
+                not_ready:
+                  value:
+                    type: https://facesynth.invalid/problems/not-ready
+                    title: Service not ready
+                    status: 503
+                    detail: the model bundle is still being opened; retry after the delay in Retry-After
+                shutting_down:
+                  value:
+                    type: https://facesynth.invalid/problems/shutting-down
+                    title: Service shutting down
+                    status: 503
+                    detail: this replica is stopping and takes no new traffic; send requests to another
   /metrics:
     get:
       tags: [operations]
@@ -928,6 +952,7 @@ components:
             - https://facesynth.invalid/problems/out-of-range
             - https://facesynth.invalid/problems/overloaded
             - https://facesynth.invalid/problems/not-ready
+            - https://facesynth.invalid/problems/shutting-down
             - https://facesynth.invalid/problems/timeout
             - https://facesynth.invalid/problems/body-timeout
             - https://facesynth.invalid/problems/internal

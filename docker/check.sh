@@ -60,7 +60,7 @@ fi
 
 YAMLLINT_CONFIG='{extends: default, rules: {line-length: {max: 120}, document-start: disable,
   truthy: {check-keys: false}, comments: {min-spaces-from-content: 1}}}'
-SCRIPTS=(docker/loadtest.sh docker/check.sh docker/healthcheck.sh)
+SCRIPTS=(docker/loadtest.sh docker/check.sh docker/healthcheck.sh docker/rollout.sh)
 
 # --- shell ------------------------------------------------------------------------------
 for s in "${SCRIPTS[@]}"; do
@@ -110,6 +110,12 @@ assert '/readyz' in s['healthcheck']['test'], 'healthcheck on /readyz'
 assert s['environment']['FACESYNTH_ADDR'] == '0.0.0.0:8080', 'listen address'
 assert s['environment']['FACESYNTH_BUNDLE'] == '/models/default.facesynth', 'bundle from the image'
 assert s['deploy']['resources']['limits']['memory'], 'memory limit'
+def seconds(d):
+    d = str(d)
+    return float(d[:-1]) if d.endswith('s') else float(d) / 1e9
+env = s['environment']
+need = (int(env['FACESYNTH_SHUTDOWN_DELAY_MS']) + int(env['FACESYNTH_REQUEST_TIMEOUT_MS']) + 5000) / 1000
+assert seconds(s['stop_grace_period']) >= need, f"stop_grace_period covers the shutdown delay + one request + 5 s ({need} s)"
 assert lb['depends_on']['facesynth']['condition'] == 'service_healthy', 'LB waits for healthy replicas'
 assert any(p['target'] == 8080 and str(p['published']) == '8080' for p in lb['ports']), 'LB publishes 8080'
 assert any(m['target'].endswith('haproxy.cfg') and m.get('read_only') for m in lb['volumes']), 'LB config read-only'

@@ -24,6 +24,9 @@ x-facesynth-env: &facesynth-env
   - FACESYNTH_BUNDLE=/models/default.facesynth
   - FACESYNTH_LOG=json
   - FACESYNTH_REQUEST_TIMEOUT_MS=${FACESYNTH_REQUEST_TIMEOUT_MS:-10000}
+  # after SIGTERM a replica serves on for 5 s with /readyz at 503, so HAProxy's checks
+  # (every 2 s, down after 2 failures) take it out before its listener closes
+  - FACESYNTH_SHUTDOWN_DELAY_MS=${FACESYNTH_SHUTDOWN_DELAY_MS:-5000}
   # passed through only when set in the calling shell (or docker/.env); set but empty, the
   # service refuses to start and names the variable
   - FACESYNTH_WORKERS
@@ -67,8 +70,9 @@ services:
       retries: 3
       start_period: 30s
     stop_signal: SIGTERM
-    # in-flight requests finish within FACESYNTH_REQUEST_TIMEOUT_MS (10 s)
-    stop_grace_period: 20s
+    # the shutdown delay (5 s), then in-flight requests finish within
+    # FACESYNTH_REQUEST_TIMEOUT_MS (10 s) + 5 s
+    stop_grace_period: 25s
     restart: unless-stopped
     logging:
       driver: json-file

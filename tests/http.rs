@@ -53,13 +53,14 @@ fn model() -> &'static Model {
     MODEL.get_or_init(|| Model::open(bundle()).unwrap())
 }
 
-const SERVICE_VARS: [&str; 10] = [
+const SERVICE_VARS: [&str; 11] = [
     "FACESYNTH_BUNDLE",
     "FACESYNTH_ADDR",
     "FACESYNTH_MAX_CONCURRENCY",
     "FACESYNTH_WORKERS",
     "FACESYNTH_REQUEST_TIMEOUT_MS",
     "FACESYNTH_HEADER_READ_TIMEOUT_MS",
+    "FACESYNTH_SHUTDOWN_DELAY_MS",
     "FACESYNTH_API_KEYS_FILE",
     "FACESYNTH_CORS_ORIGINS",
     "FACESYNTH_LOG",
@@ -1136,6 +1137,79 @@ fn sigterm_lets_the_request_in_flight_finish_then_exits_0() {
     assert!(logs.contains("SIGTERM") && logs.contains("stopped"), "{logs}");
 }
 
+/// With a shutdown delay, SIGTERM turns `/readyz` to 503 while the service goes on
+/// answering (each answer closing its connection, so that a proxy reconnects elsewhere);
+/// a second SIGTERM stops it long before the 60 s delay is over.
+#[test]
+fn a_shutdown_delay_keeps_serving_not_ready_until_a_second_signal() {
+    let mut server = Server::start(&[("FACESYNTH_SHUTDOWN_DELAY_MS", "60000")]);
+    let client = client();
+    let before = client.get(server.url("/readyz")).send().unwrap();
+    assert_eq!(before.status(), 200);
+    assert_eq!(header(&before, "connection"), None);
+    server.signal("TERM");
+    let started = Instant::now();
+    let (status, body) = loop {
+        let (status, body) = problem_or_ok(client.get(server.url("/readyz")).send().unwrap());
+        if status == 503 {
+            break (status, body);
+        }
+        assert!(started.elapsed() < Duration::from_secs(10), "/readyz still {status} 10 s after SIGTERM");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert_eq!((status, problem_type(&body)), (503, "shutting-down"));
+    // Still serving, on new connections too, and every answer closes its connection.
+    let r = client
+        .post(server.url("/v1/synthesize"))
+        .header("content-type", "application/json")
+        .body(r#"{"features": {"nose": {"caricature": 1.2}}}"#)
+        .send()
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(header(&r, "connection").as_deref(), Some("close"));
+    Glb::parse(&r.bytes().unwrap());
+    assert_eq!(client.get(server.url("/healthz")).send().unwrap().status(), 200);
+    assert!(server.wait_exit(Duration::ZERO).is_none(), "the server exited during its shutdown delay");
+    server.signal("TERM");
+    let exit = server.wait_exit(Duration::from_secs(20)).expect("a second SIGTERM did not end the 60 s delay");
+    assert_eq!(exit.code(), Some(0), "{}", server.logs().join("\n"));
+    std::thread::sleep(Duration::from_millis(100));
+    let logs = server.logs().join("\n");
+    assert!(logs.contains("not ready: serving on for the shutdown delay") && logs.contains("second signal"), "{logs}");
+}
+
+/// The delay ends by itself: once it is over the listener is closed and `serve` returns.
+#[test]
+fn a_shutdown_delay_ends_by_itself_and_then_the_listener_closes() {
+    use facesynth::http::{serve, Config, ModelSlot, Phase};
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let listener = runtime.block_on(tokio::net::TcpListener::bind("127.0.0.1:0")).unwrap();
+    let addr = listener.local_addr().unwrap();
+    let slot = ModelSlot::default();
+    let _ = slot.set(Arc::new(Model::open(bundle()).unwrap()));
+    let config = Config { shutdown_delay: Duration::from_millis(300), ..Config::default() };
+    let (phase, phases) = tokio::sync::watch::channel(Phase::Serving);
+    let server = runtime.spawn(serve(listener, config, slot, phases));
+    let client = client();
+    assert_eq!(client.get(format!("http://{addr}/readyz")).send().unwrap().status(), 200);
+    phase.send(Phase::Draining).unwrap();
+    let (status, body) = problem(client.get(format!("http://{addr}/readyz")).send().unwrap());
+    assert_eq!((status, problem_type(&body)), (503, "shutting-down"));
+    runtime.block_on(server).unwrap().unwrap();
+    let refused = std::net::TcpStream::connect(addr).unwrap_err();
+    assert_eq!(refused.kind(), std::io::ErrorKind::ConnectionRefused, "{refused}");
+    drop(phase);
+}
+
+/// `(status, JSON body)` of a `/readyz` answer, a problem or not.
+fn problem_or_ok(r: Response) -> (u16, Value) {
+    if r.status() == StatusCode::OK {
+        (200, r.json().unwrap())
+    } else {
+        problem(r)
+    }
+}
+
 #[test]
 fn a_body_that_stops_arriving_gets_408_after_the_timeout_and_the_connection_closes() {
     let server = Server::start(&[("FACESYNTH_REQUEST_TIMEOUT_MS", "400")]);
@@ -1236,15 +1310,13 @@ fn request_ids_metrics_and_json_logs() {
 
 #[test]
 fn readiness_waits_for_the_model_while_health_answers_at_once() {
-    use facesynth::http::{serve, Config, ModelSlot};
+    use facesynth::http::{serve, Config, ModelSlot, Phase};
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let listener = runtime.block_on(tokio::net::TcpListener::bind("127.0.0.1:0")).unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());
     let slot = ModelSlot::default();
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let server = runtime.spawn(serve(listener, Config::default(), slot.clone(), async move {
-        let _ = stopped.await;
-    }));
+    let (phase, phases) = tokio::sync::watch::channel(Phase::Serving);
+    let server = runtime.spawn(serve(listener, Config::default(), slot.clone(), phases));
     let client = client();
     assert_eq!(client.get(format!("{base}/healthz")).send().unwrap().status(), 200);
     let r = client.get(format!("{base}/readyz")).send().unwrap();
@@ -1267,7 +1339,7 @@ fn readiness_waits_for_the_model_while_health_answers_at_once() {
     let _ = slot.set(Arc::new(Model::open(bundle()).unwrap()));
     assert_eq!(client.get(format!("{base}/readyz")).send().unwrap().status(), 200);
     assert_eq!(post("{}").status(), 200);
-    stop.send(()).unwrap();
+    phase.send(Phase::Stopping).unwrap();
     runtime.block_on(server).unwrap().unwrap();
 }
 

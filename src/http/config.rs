@@ -13,6 +13,8 @@ use crate::http::web::Site;
 pub const SHUTDOWN_MARGIN_MS: u64 = 5_000;
 /// The header read timeout unless set (slow-header clients are cut off after it).
 const DEFAULT_HEADER_READ_TIMEOUT_MS: u64 = 10_000;
+/// The longest drain a shutdown may be told to hold before it stops accepting.
+pub const MAX_SHUTDOWN_DELAY_MS: u64 = 60_000;
 
 /// Log line format.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -47,6 +49,12 @@ pub struct ServeArgs {
     /// timeout + 5 s [default: 10 s, or the request timeout + 5 s when that is shorter].
     #[arg(long, env = "FACESYNTH_HEADER_READ_TIMEOUT_MS")]
     pub header_read_timeout_ms: Option<u64>,
+    /// After SIGTERM or Ctrl-C, how long to go on serving with `/readyz` answering 503
+    /// (`shutting-down`) and every answer closing its connection, so that a load balancer
+    /// that health-checks takes the replica out before its listener closes; a second
+    /// signal ends the delay. At most 60000 [default: 0, stop accepting at once].
+    #[arg(long, env = "FACESYNTH_SHUTDOWN_DELAY_MS", default_value_t = 0)]
+    pub shutdown_delay_ms: u64,
     /// File of API keys (one per line, `#` comments); when given, `/v1/*` needs one.
     #[arg(long, env = "FACESYNTH_API_KEYS_FILE")]
     pub api_keys_file: Option<PathBuf>,
@@ -79,6 +87,8 @@ pub struct Config {
     pub request_timeout: Duration,
     /// A connection whose request head is not complete after this is closed.
     pub header_read_timeout: Duration,
+    /// How long a shutdown keeps serving, not ready, before it stops accepting.
+    pub shutdown_delay: Duration,
     pub api_keys: Option<ApiKeys>,
     pub cors: Cors,
     /// What `/` and `/assets/*` serve (the placeholder page by default).
@@ -96,6 +106,7 @@ impl Default for Config {
             workers: cores(),
             request_timeout: Duration::from_millis(10_000),
             header_read_timeout: Duration::from_millis(DEFAULT_HEADER_READ_TIMEOUT_MS),
+            shutdown_delay: Duration::ZERO,
             api_keys: None,
             cors: Cors::Off,
             web: Site::placeholder(),
@@ -149,6 +160,13 @@ impl Config {
             ),
             Some(ms) => ms,
         };
+        if args.shutdown_delay_ms > MAX_SHUTDOWN_DELAY_MS {
+            anyhow::bail!(
+                "--shutdown-delay-ms (FACESYNTH_SHUTDOWN_DELAY_MS, {} ms) must be at most {MAX_SHUTDOWN_DELAY_MS} ms: a \
+                 load balancer that checks every few seconds has taken the replica out long before",
+                args.shutdown_delay_ms
+            );
+        }
         Ok(Config {
             max_concurrency: positive(
                 args.max_concurrency,
@@ -158,6 +176,7 @@ impl Config {
             workers: positive(args.workers, defaults.workers, "--workers (FACESYNTH_WORKERS)")?,
             request_timeout: Duration::from_millis(args.request_timeout_ms),
             header_read_timeout: Duration::from_millis(header_read_timeout_ms),
+            shutdown_delay: Duration::from_millis(args.shutdown_delay_ms),
             api_keys: args.api_keys_file.as_deref().map(ApiKeys::load).transpose()?,
             cors: Cors::parse(&args.cors_origins)?,
             web: Site::from_arg(args.web_dir.as_deref())?,
@@ -213,5 +232,16 @@ mod tests {
         // Unset, it follows a short request timeout down.
         let cli = Cli::try_parse_from(["x", "--request-timeout-ms", "400"]).unwrap();
         assert_eq!(Config::from_args(&cli.serve).unwrap().header_read_timeout, Duration::from_millis(5400));
+    }
+
+    #[test]
+    fn the_shutdown_delay_is_off_by_default_and_bounded() {
+        let cli = Cli::try_parse_from(["x"]).unwrap();
+        assert_eq!(Config::from_args(&cli.serve).unwrap().shutdown_delay, Duration::ZERO);
+        let cli = Cli::try_parse_from(["x", "--shutdown-delay-ms", "60000"]).unwrap();
+        assert_eq!(Config::from_args(&cli.serve).unwrap().shutdown_delay, Duration::from_secs(60));
+        let cli = Cli::try_parse_from(["x", "--shutdown-delay-ms", "60001"]).unwrap();
+        let e = Config::from_args(&cli.serve).unwrap_err().to_string();
+        assert!(e.contains("FACESYNTH_SHUTDOWN_DELAY_MS") && e.contains("at most 60000 ms"), "{e}");
     }
 }

@@ -215,6 +215,9 @@ pub async fn healthz() -> Response {
 }
 
 pub async fn readyz(State(state): State<AppState>) -> Response {
+    if state.draining() {
+        return Problem::shutting_down().into_response();
+    }
     match state.model() {
         Some(model) => {
             json_response(StatusCode::OK, &serde_json::json!({ "status": "ready", "bundle": model.bundle_id() }))

@@ -22,7 +22,6 @@ pub mod problem;
 mod render;
 pub mod web;
 
-use std::future::Future;
 use std::path::PathBuf;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -33,7 +32,9 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use axum::body::{Body, Bytes, HttpBody};
 use axum::extract::{DefaultBodyLimit, Request, State};
-use axum::http::header::{AUTHORIZATION, CONTENT_DISPOSITION, CONTENT_TYPE, ETAG, IF_NONE_MATCH, RETRY_AFTER};
+use axum::http::header::{
+    AUTHORIZATION, CONNECTION, CONTENT_DISPOSITION, CONTENT_TYPE, ETAG, IF_NONE_MATCH, RETRY_AFTER,
+};
 use axum::http::{HeaderName, HeaderValue, Method};
 use axum::middleware::{from_fn_with_state, Next};
 use axum::response::{IntoResponse, Response};
@@ -69,12 +70,35 @@ struct Inner {
     model_json: OnceLock<(Bytes, HeaderValue)>,
     metrics: Metrics,
     pool: Pool,
+    /// What [`serve`] was last told: from [`Phase::Draining`] on, `/readyz` answers 503
+    /// and every answer closes its connection. Read here rather than copied by `serve`, so
+    /// that it holds from the moment the phase is sent.
+    phase: tokio::sync::watch::Receiver<Phase>,
 }
 
 impl AppState {
     pub fn new(config: Config, model: ModelSlot) -> std::io::Result<AppState> {
+        // No one will send: the service stays in `Phase::Serving`.
+        AppState::with_phases(config, model, tokio::sync::watch::channel(Phase::Serving).1)
+    }
+    fn with_phases(
+        config: Config,
+        model: ModelSlot,
+        phase: tokio::sync::watch::Receiver<Phase>,
+    ) -> std::io::Result<AppState> {
         let pool = Pool::new(config.workers, config.max_concurrency)?;
-        Ok(AppState(Arc::new(Inner { config, model, model_json: OnceLock::new(), metrics: Metrics::new(), pool })))
+        Ok(AppState(Arc::new(Inner {
+            config,
+            model,
+            model_json: OnceLock::new(),
+            metrics: Metrics::new(),
+            pool,
+            phase,
+        })))
+    }
+    /// Whether a shutdown has begun (its delay is running).
+    pub fn draining(&self) -> bool {
+        *self.0.phase.borrow() != Phase::Serving
     }
     pub fn config(&self) -> &Config {
         &self.0.config
@@ -250,32 +274,47 @@ async fn observe(State(state): State<AppState>, mut request: Request, next: Next
     let seconds = started.elapsed().as_secs_f64();
     let status = response.status().as_u16();
     response.headers_mut().insert(REQUEST_ID, id);
+    if state.draining() {
+        // hyper closes the connection after this answer, so a client or proxy holding it
+        // open reconnects, and the load balancer sends it elsewhere.
+        response.headers_mut().insert(CONNECTION, HeaderValue::from_static("close"));
+    }
     metrics.requests.get_or_create(&RequestLabels { route, method, status }).inc();
     metrics.duration.get_or_create(&RouteLabels { route }).observe(seconds);
     span.in_scope(|| info!(status, ms = (seconds * 1e4).round() / 10.0, "served"));
     response
 }
 
-/// Serves `model` (once it is in the slot) on `listener` until `shutdown` resolves, then
-/// lets in-flight requests finish (for at most the request timeout plus 5 s).
+/// Where a running [`serve`] is in its life, sent to it on a `tokio::sync::watch` channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    Serving,
+    /// Go on serving for `config.shutdown_delay` with `/readyz` answering 503 and every
+    /// answer closing its connection, then stop (at once when the delay is 0).
+    Draining,
+    /// Stop accepting now and let the requests in flight finish.
+    Stopping,
+}
+
+/// Serves `model` (once it is in the slot) on `listener` until `phases` says to stop (or
+/// its sender is dropped), then lets in-flight requests finish (for at most the request
+/// timeout plus 5 s).
 ///
 /// Each connection is HTTP/1.1 (what `axum::serve` offered with axum's default features)
 /// with a header read timeout: a client that has not sent a whole request head within
 /// `config.header_read_timeout` of the server starting to read one (a new connection, or
 /// an idle keep-alive connection after its last answer) is disconnected, without an
 /// answer, however it drips its bytes.
-pub async fn serve<F>(
+pub async fn serve(
     listener: tokio::net::TcpListener,
     config: Config,
     model: ModelSlot,
-    shutdown: F,
-) -> std::io::Result<()>
-where
-    F: Future<Output = ()> + Send + 'static,
-{
+    mut phases: tokio::sync::watch::Receiver<Phase>,
+) -> std::io::Result<()> {
     let grace = config.request_timeout + Duration::from_millis(config::SHUTDOWN_MARGIN_MS);
     let header_read_timeout = config.header_read_timeout;
-    let app = app(config, model)?;
+    let delay = config.shutdown_delay;
+    let app = router(AppState::with_phases(config, model, phases.clone())?);
     let mut listener = listener.tap_io(|tcp| {
         // Responses go out in more than one write: without this, Nagle's algorithm and
         // delayed ACKs would add tens of milliseconds to each.
@@ -285,11 +324,32 @@ where
     // closed, so `open.closed()` resolves when the last one is.
     let (stop, stopping) = tokio::sync::watch::channel(false);
     let (open, connection) = tokio::sync::watch::channel(());
-    let mut shutdown = std::pin::pin!(shutdown);
+    let mut drain_ends: Option<tokio::time::Instant> = None;
     loop {
+        match *phases.borrow_and_update() {
+            Phase::Serving => {}
+            Phase::Draining if delay.is_zero() => break,
+            Phase::Draining => {
+                if drain_ends.is_none() {
+                    info!(delay_ms = delay.as_millis() as u64, "not ready: serving on for the shutdown delay");
+                    drain_ends = Some(tokio::time::Instant::now() + delay);
+                }
+            }
+            Phase::Stopping => break,
+        }
+        let drain_over = async {
+            match drain_ends {
+                Some(at) => tokio::time::sleep_until(at).await,
+                None => std::future::pending().await,
+            }
+        };
         let (tcp, _remote) = tokio::select! {
             accepted = axum::serve::Listener::accept(&mut listener) => accepted,
-            () = &mut shutdown => break,
+            changed = phases.changed() => match changed {
+                Ok(()) => continue,
+                Err(_) => break,
+            },
+            () = drain_over => break,
         };
         let service = hyper_util::service::TowerToHyperService::new(app.clone());
         let mut stopping = stopping.clone();
@@ -327,27 +387,40 @@ where
     }
 }
 
-/// SIGTERM or Ctrl-C.
-async fn termination() {
-    let ctrl_c = async {
-        if tokio::signal::ctrl_c().await.is_err() {
-            std::future::pending::<()>().await;
-        }
-    };
+/// SIGTERM and Ctrl-C, as one stream of shutdown signals (the first starts the shutdown
+/// delay, a second ends it).
+struct Signals {
     #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
+    term: Option<tokio::signal::unix::Signal>,
+}
+
+impl Signals {
+    fn new() -> Signals {
+        Signals {
+            #[cfg(unix)]
+            term: tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok(),
         }
-    };
-    #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    tokio::select! {
-        () = ctrl_c => info!("Ctrl-C: shutting down"),
-        () = term => info!("SIGTERM: shutting down"),
+    }
+
+    async fn next(&mut self) {
+        let ctrl_c = async {
+            if tokio::signal::ctrl_c().await.is_err() {
+                std::future::pending::<()>().await;
+            }
+        };
+        #[cfg(unix)]
+        let term = async {
+            match self.term.as_mut() {
+                Some(s) => drop(s.recv().await),
+                None => std::future::pending::<()>().await,
+            }
+        };
+        #[cfg(not(unix))]
+        let term = std::future::pending::<()>();
+        tokio::select! {
+            () = ctrl_c => info!("Ctrl-C: shutting down"),
+            () = term => info!("SIGTERM: shutting down"),
+        }
     }
 }
 
@@ -434,18 +507,35 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
             .context("starting the loader thread")?;
         let failure = Arc::new(Mutex::new(None::<anyhow::Error>));
         let failed = failure.clone();
-        let shutdown = async move {
+        let (phase, phases) = tokio::sync::watch::channel(Phase::Serving);
+        let mut signals = Signals::new();
+        tokio::spawn(async move {
+            // Resolves only with a loading error (a loaded model drops the sender).
+            let mut failed_rx = std::pin::pin!(async move {
+                match failed_rx.await {
+                    Ok(e) => e,
+                    Err(_) => std::future::pending().await,
+                }
+            });
+            let record = |e: anyhow::Error| {
+                error!("the model could not be loaded; stopping");
+                if let Ok(mut slot) = failed.lock() {
+                    *slot = Some(e);
+                }
+            };
             tokio::select! {
-                () = termination() => {}
-                Ok(e) = failed_rx => {
-                    error!("the model could not be loaded; stopping");
-                    if let Ok(mut slot) = failed.lock() {
-                        *slot = Some(e);
+                () = signals.next() => {
+                    phase.send_replace(Phase::Draining);
+                    tokio::select! {
+                        () = signals.next() => info!("a second signal: stopping without the rest of the delay"),
+                        e = &mut failed_rx => record(e),
                     }
                 }
+                e = &mut failed_rx => record(e),
             }
-        };
-        let served = serve(listener, config, slot, shutdown).await.context("serving");
+            phase.send_replace(Phase::Stopping);
+        });
+        let served = serve(listener, config, slot, phases).await.context("serving");
         web.stop_build();
         served?;
         if let Some(e) = failure.lock().ok().and_then(|mut f| f.take()) {

@@ -132,6 +132,17 @@ impl Problem {
         .with_header(RETRY_AFTER, "1")
     }
 
+    /// `/readyz` during a shutdown's delay: the replica still serves, but should get no
+    /// new traffic.
+    pub fn shutting_down() -> Problem {
+        Problem::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "shutting-down",
+            "Service shutting down",
+            "this replica is stopping and takes no new traffic; send requests to another",
+        )
+    }
+
     pub fn timeout(ms: u128) -> Problem {
         Problem::new(
             StatusCode::GATEWAY_TIMEOUT,
