@@ -1,7 +1,10 @@
 //! Radial-basis-function interpolation, the paper's workhorse: the global warp of the
 //! generic head onto a scan (§5.1, eq. 1–2, 3-D with an affine part) and the maps from
-//! measurements and attributes to eigen-coefficients (§6.3, eq. 5–8, m-D, no affine
-//! part). Both solve one dense linear system by LU.
+//! measurements and attributes to eigen-coefficients (§6.3, eq. 5–8, m-D). Both solve one
+//! dense linear system by LU. The control maps may also be smoothed (a ridge λ on the
+//! kernel's diagonal, [`Rbf::fit_smoothed`]): the examples' coefficients carry noise that
+//! exact interpolation would reproduce, and [`Rbf::loo_sum_of_squares`] scores a λ by
+//! leave-one-out error without refitting.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -22,6 +25,18 @@ pub enum Kernel {
 }
 
 impl Kernel {
+    /// The sign of the ridge that smooths this kernel. A ridge must push the kernel
+    /// matrix's eigenvalues away from 0 on the side where, on the weights the affine
+    /// constraints allow, they all lie: the Gaussian is positive definite and r² ln r
+    /// conditionally positive definite, but the multiquadric and r are conditionally
+    /// *negative* definite (order 1), so for them the ridge is subtracted.
+    fn ridge_sign(self) -> f64 {
+        match self {
+            Kernel::Gaussian | Kernel::ThinPlate => 1.0,
+            Kernel::Multiquadric | Kernel::Biharmonic => -1.0,
+        }
+    }
+
     pub fn phi(self, r: f64, rho: f64) -> f64 {
         match self {
             Kernel::Multiquadric => (r * r + rho * rho).sqrt(),
@@ -72,31 +87,26 @@ impl Rbf {
         values: &DMatrix<f64>,
         affine: bool,
     ) -> std::result::Result<Rbf, RbfError> {
-        let (n, d) = centres.shape();
+        Rbf::fit_smoothed(kernel, centres, values, affine, 0.0)
+    }
+
+    /// As [`Rbf::fit`], with a ridge `smoothing` λ ≥ 0 on the kernel block's diagonal
+    /// (K ± λI, the sign of [`Kernel::ridge_sign`]): the map then passes near the examples
+    /// rather than through them, trading their noise for a smoother f. λ = 0 is exact
+    /// interpolation.
+    pub fn fit_smoothed(
+        kernel: Kernel,
+        centres: DMatrix<f64>,
+        values: &DMatrix<f64>,
+        affine: bool,
+        smoothing: f64,
+    ) -> std::result::Result<Rbf, RbfError> {
+        let n = centres.nrows();
         let k = values.ncols();
         assert_eq!(values.nrows(), n, "one value row per centre");
-        let rho = nearest_distances(&centres)?;
-        if affine && !spans_affinely(&centres) {
-            return Err(RbfError::Degenerate);
-        }
-        let extra = if affine { d + 1 } else { 0 };
-        let size = n + extra;
-        let mut system = DMatrix::<f64>::zeros(size, size);
-        for i in 0..n {
-            for j in 0..n {
-                let r = (centres.row(i) - centres.row(j)).norm();
-                system[(i, j)] = kernel.phi(r, rho[j]);
-            }
-            if affine {
-                for a in 0..d {
-                    system[(i, n + a)] = centres[(i, a)];
-                    system[(n + a, i)] = centres[(i, a)];
-                }
-                system[(i, n + d)] = 1.0;
-                system[(n + d, i)] = 1.0;
-            }
-        }
-        let mut rhs = DMatrix::<f64>::zeros(size, k);
+        let (system, rho) = system(kernel, &centres, affine, smoothing)?;
+        let extra = system.nrows() - n;
+        let mut rhs = DMatrix::<f64>::zeros(n + extra, k);
         rhs.rows_mut(0, n).copy_from(values);
         let solution = system.lu().solve(&rhs).ok_or(RbfError::Singular)?;
         if solution.iter().any(|v| !v.is_finite()) {
@@ -105,6 +115,33 @@ impl Rbf {
         let weights = solution.rows(0, n).into_owned();
         let affine = affine.then(|| solution.rows(n, extra).into_owned());
         Ok(Rbf { kernel, centres, rho, weights, affine })
+    }
+
+    /// The leave-one-out error of [`Rbf::fit_smoothed`] with these arguments: Σ over the
+    /// examples i of ‖values_i − f₋ᵢ(centre_i)‖², f₋ᵢ fitted without example i. Rippa's
+    /// identity (Rippa 1999, *Adv. Comput. Math.* 11) gives every residual from one inverse
+    /// of the system matrix A: e_i = (A⁻¹ y)_i / (A⁻¹)_ii. It holds with the affine part and
+    /// with λ > 0, since leaving an example out removes its row and column of K ± λI and
+    /// the prediction at a left-out centre uses only off-diagonal entries. ρ is kept as
+    /// computed from all the centres.
+    pub fn loo_sum_of_squares(
+        kernel: Kernel,
+        centres: &DMatrix<f64>,
+        values: &DMatrix<f64>,
+        affine: bool,
+        smoothing: f64,
+    ) -> std::result::Result<f64, RbfError> {
+        let n = centres.nrows();
+        assert_eq!(values.nrows(), n, "one value row per centre");
+        let (system, _) = system(kernel, centres, affine, smoothing)?;
+        let inverse = system.lu().try_inverse().ok_or(RbfError::Singular)?;
+        let c = inverse.columns(0, n) * values;
+        let total: f64 = (0..n).map(|i| c.row(i).norm_squared() / (inverse[(i, i)] * inverse[(i, i)])).sum();
+        if total.is_finite() {
+            Ok(total)
+        } else {
+            Err(RbfError::Singular)
+        }
     }
 
     /// Reassembles an interpolant from its stored parts (a bundle), checking the shapes
@@ -181,8 +218,41 @@ impl Rbf {
     }
 }
 
+/// The interpolation system [K ± λI, P; Pᵀ, 0] (P only with `affine`) and the ρ_j it uses.
+fn system(
+    kernel: Kernel,
+    centres: &DMatrix<f64>,
+    affine: bool,
+    smoothing: f64,
+) -> std::result::Result<(DMatrix<f64>, Vec<f64>), RbfError> {
+    let (n, d) = centres.shape();
+    let rho = nearest_distances(centres)?;
+    if affine && !spans_affinely(centres) {
+        return Err(RbfError::Degenerate);
+    }
+    let extra = if affine { d + 1 } else { 0 };
+    let size = n + extra;
+    let mut system = DMatrix::<f64>::zeros(size, size);
+    for i in 0..n {
+        for j in 0..n {
+            let r = (centres.row(i) - centres.row(j)).norm();
+            system[(i, j)] = kernel.phi(r, rho[j]);
+        }
+        system[(i, i)] += kernel.ridge_sign() * smoothing;
+        if affine {
+            for a in 0..d {
+                system[(i, n + a)] = centres[(i, a)];
+                system[(n + a, i)] = centres[(i, a)];
+            }
+            system[(i, n + d)] = 1.0;
+            system[(n + d, i)] = 1.0;
+        }
+    }
+    Ok((system, rho))
+}
+
 /// ρ_j: the Euclidean distance from centre j to the nearest other centre.
-fn nearest_distances(centres: &DMatrix<f64>) -> std::result::Result<Vec<f64>, RbfError> {
+pub fn nearest_distances(centres: &DMatrix<f64>) -> std::result::Result<Vec<f64>, RbfError> {
     let n = centres.nrows();
     (0..n)
         .map(|i| {
@@ -254,6 +324,53 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Rippa's identity against the definition: for each example, delete its row and
+    /// column from the system (the same K + λI, the same ρ), solve, and predict it.
+    #[test]
+    fn the_leave_one_out_error_matches_refitting_without_each_example() {
+        let centres = random_points(25, 4, 7);
+        let values = random_points(25, 3, 8);
+        for (affine, smoothing) in [(false, 0.0), (true, 0.0), (true, 2.5), (false, 40.0)] {
+            let fast = Rbf::loo_sum_of_squares(Kernel::Multiquadric, &centres, &values, affine, smoothing).unwrap();
+            let (full, _) = system(Kernel::Multiquadric, &centres, affine, smoothing).unwrap();
+            let size = full.nrows();
+            let mut slow = 0.0;
+            for i in 0..25 {
+                let keep: Vec<usize> = (0..size).filter(|&r| r != i).collect();
+                let reduced = DMatrix::from_fn(keep.len(), keep.len(), |r, c| full[(keep[r], keep[c])]);
+                let mut rhs = DMatrix::zeros(keep.len(), 3);
+                for (r, &row) in keep.iter().enumerate().filter(|(_, &row)| row < 25) {
+                    rhs.set_row(r, &values.row(row));
+                }
+                let solution = reduced.lu().solve(&rhs).unwrap();
+                // Row i of the system without its diagonal: the kernel (and affine) values at centre i.
+                let predicted = (0..keep.len())
+                    .map(|r| solution.row(r) * full[(i, keep[r])])
+                    .fold(nalgebra::RowDVector::zeros(3), |acc, x| acc + x);
+                slow += (values.row(i) - predicted).norm_squared();
+            }
+            assert!((fast - slow).abs() <= 1e-8 * slow, "affine {affine}, λ {smoothing}: {fast} vs {slow}");
+        }
+    }
+
+    #[test]
+    fn smoothing_trades_the_fit_at_the_examples_for_a_smaller_leave_one_out_error_on_noisy_data() {
+        // A smooth function of 3 variables plus noise: exact interpolation reproduces the
+        // noise; some λ > 0 predicts left-out examples better.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let centres = DMatrix::from_fn(80, 3, |_, _| rng.gen_range(0.0f64..1.0));
+        let values = DMatrix::from_fn(80, 1, |i, _| {
+            let x = centres.row(i);
+            (2.0 * x[0]).sin() + x[1] * x[2] + rng.gen_range(-0.2..0.2)
+        });
+        let exact = Rbf::loo_sum_of_squares(Kernel::Multiquadric, &centres, &values, true, 0.0).unwrap();
+        let smoothed = Rbf::loo_sum_of_squares(Kernel::Multiquadric, &centres, &values, true, 0.1).unwrap();
+        assert!(smoothed < 0.8 * exact, "LOO exact {exact}, smoothed {smoothed}");
+        let rbf = Rbf::fit_smoothed(Kernel::Multiquadric, centres.clone(), &values, true, 0.1).unwrap();
+        let at = |i: usize| rbf.eval(&centres.row(i).iter().copied().collect::<Vec<_>>())[0];
+        assert!((0..80).any(|i| (at(i) - values[(i, 0)]).abs() > 1e-3), "smoothing still interpolates");
     }
 
     #[test]

@@ -28,6 +28,12 @@ impl Pca {
     /// variances, which is what "98 % of the variance" means and is invariant to how
     /// the data are scaled per mode.
     pub fn fit(samples: &DMatrix<f64>, fraction: f64) -> Result<Pca> {
+        Pca::fit_keeping(samples, fraction, 1)
+    }
+
+    /// As [`Pca::fit`], keeping at least `min_modes` modes (as far as the examples have
+    /// variance in that many directions).
+    pub fn fit_keeping(samples: &DMatrix<f64>, fraction: f64, min_modes: usize) -> Result<Pca> {
         let (d, m) = samples.shape();
         if m < 2 {
             bail!("PCA needs at least two examples, got {m}");
@@ -52,7 +58,7 @@ impl Pca {
         let total: f64 = variances.iter().sum();
         let mut kept = 0;
         let mut acc = 0.0;
-        while kept < variances.len() && (total <= 0.0 || acc < fraction * total) {
+        while kept < variances.len() && (total <= 0.0 || acc < fraction * total || kept < min_modes) {
             if variances[kept] <= total * 1e-14 {
                 break;
             }
@@ -204,12 +210,73 @@ pub fn normalize_by_maximum(samples: &DMatrix<f64>) -> Result<(DMatrix<f64>, Vec
     Ok((DMatrix::from_fn(samples.nrows(), samples.ncols(), |i, j| samples[(i, j)] / maxima[j]), maxima))
 }
 
+/// How a control map is fitted to the examples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControlFit {
+    /// The paper's eq. 5–8: exact interpolation, no affine part.
+    Paper,
+    /// The multiquadric with an affine part and a ridge, the ridge (or the paper's exact
+    /// map) chosen by leave-one-out error over the examples.
+    Smoothed,
+}
+
+/// Ridges tried by [`ControlFit::Smoothed`], as multiples of the mean ρ (the kernel's own
+/// diagonal): 10⁻⁵ to 10⁴ in quarter decades.
+const RIDGES: std::ops::RangeInclusive<i32> = -20..=16;
+
+/// A fitted control map and how it was chosen.
+pub struct ControlMap {
+    pub map: Rbf,
+    pub choice: ControlChoice,
+}
+
+/// How a control map was chosen (recorded in the bundle's manifest).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlChoice {
+    pub affine: bool,
+    /// The ridge λ (0: exact interpolation).
+    pub smoothing: f64,
+    /// Root-mean-square leave-one-out error per example (‖Δ coefficients‖, so mm over the
+    /// region's vertices for shape, RGB levels over its pixels for texture), of the map
+    /// chosen and of the paper's.
+    pub loo_rms: f64,
+    pub paper_loo_rms: f64,
+}
+
 /// The control map of one feature (eq. 5–8): normalized control values (measurements
-/// or texture attributes) to eigen-coefficients, a multiquadric RBF through the examples
-/// with ρ_i the distance to the nearest other example, solved by LU.
-pub fn control_map(controls: &DMatrix<f64>, coefficients: &DMatrix<f64>) -> Result<Rbf> {
-    Rbf::fit(Kernel::Multiquadric, controls.clone(), coefficients, false)
-        .map_err(|e| anyhow::anyhow!("control map: {e}"))
+/// or texture attributes) to eigen-coefficients, a multiquadric RBF with ρ_i the distance
+/// to the nearest other example, solved by LU.
+///
+/// The paper interpolates the examples exactly. Their coefficients are not a smooth
+/// function of the controls, though: two faces with the same measurements differ in
+/// everything the 52 numbers do not say, and exact interpolation turns that scatter into
+/// overshoot between examples (weights many times the coefficients themselves). So by
+/// default ([`ControlFit::Smoothed`]) the map gets an affine part, which carries the
+/// linear trend, and a ridge, chosen among [`RIDGES`] and the paper's exact map by
+/// leave-one-out error (Rippa's identity, [`Rbf::loo_sum_of_squares`]).
+pub fn control_map(controls: &DMatrix<f64>, coefficients: &DMatrix<f64>, fit: ControlFit) -> Result<ControlMap> {
+    let n = controls.nrows() as f64;
+    let loo = |affine: bool, smoothing: f64| {
+        Rbf::loo_sum_of_squares(Kernel::Multiquadric, controls, coefficients, affine, smoothing)
+            .map(|sum| (sum / n).sqrt())
+    };
+    let paper_loo_rms = loo(false, 0.0).map_err(|e| anyhow::anyhow!("control map: {e}"))?;
+    let (mut affine, mut smoothing, mut loo_rms) = (false, 0.0, paper_loo_rms);
+    if fit == ControlFit::Smoothed && crate::rbf::spans_affinely(controls) {
+        let rho = crate::rbf::nearest_distances(controls).map_err(|e| anyhow::anyhow!("control map: {e}"))?;
+        let rho = rho.iter().sum::<f64>() / n;
+        for (lambda, rms) in std::iter::once(0.0)
+            .chain(RIDGES.map(|e| rho * 10f64.powf(e as f64 / 4.0)))
+            .filter_map(|lambda| loo(true, lambda).ok().map(|rms| (lambda, rms)))
+        {
+            if rms < loo_rms {
+                (affine, smoothing, loo_rms) = (true, lambda, rms);
+            }
+        }
+    }
+    let map = Rbf::fit_smoothed(Kernel::Multiquadric, controls.clone(), coefficients, affine, smoothing)
+        .map_err(|e| anyhow::anyhow!("control map: {e}"))?;
+    Ok(ControlMap { map, choice: ControlChoice { affine, smoothing, loo_rms, paper_loo_rms } })
 }
 
 #[cfg(test)]
@@ -312,11 +379,63 @@ mod tests {
     }
 
     #[test]
+    fn the_smoothed_control_map_predicts_left_out_examples_better_than_exact_interpolation() {
+        // Coefficients = a smooth function of the controls + per-example scatter that the
+        // controls do not explain, as with real faces.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let controls = DMatrix::from_fn(120, 5, |_, _| rng.gen_range(0.5..1.0));
+        let coefficients = DMatrix::from_fn(120, 3, |i, j| {
+            let x = controls.row(i);
+            10.0 * x[j] - 5.0 * x[j + 1] * x[j + 2] + rng.gen_range(-1.5..1.5)
+        });
+        let paper = control_map(&controls, &coefficients, ControlFit::Paper).unwrap();
+        let smoothed = control_map(&controls, &coefficients, ControlFit::Smoothed).unwrap();
+        assert_eq!((paper.choice.affine, paper.choice.smoothing), (false, 0.0));
+        assert_eq!(paper.choice.loo_rms, paper.choice.paper_loo_rms);
+        assert!(smoothed.choice.affine && smoothed.choice.smoothing > 0.0, "{:?}", smoothed.choice);
+        assert!(
+            smoothed.choice.loo_rms < 0.8 * smoothed.choice.paper_loo_rms,
+            "leave-one-out RMS {} against the paper's {}",
+            smoothed.choice.loo_rms,
+            smoothed.choice.paper_loo_rms
+        );
+        // Its leave-one-out figure is the real one: refit without an example, predict it.
+        let rows: Vec<usize> = (1..120).collect();
+        let rest = |m: &DMatrix<f64>| DMatrix::from_fn(119, m.ncols(), |r, c| m[(rows[r], c)]);
+        let without = Rbf::fit_smoothed(
+            Kernel::Multiquadric,
+            rest(&controls),
+            &rest(&coefficients),
+            true,
+            smoothed.choice.smoothing,
+        )
+        .unwrap();
+        let predicted = without.eval(&controls.row(0).iter().copied().collect::<Vec<_>>());
+        let error = (predicted.transpose() - coefficients.row(0)).norm();
+        assert!(error < 4.0 * smoothed.choice.loo_rms, "left-out error {error}");
+    }
+
+    #[test]
+    fn pca_keeps_at_least_the_modes_asked_for() {
+        // One dominant direction: 98 % keeps one mode, the floor keeps three.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        let x = DMatrix::from_fn(
+            6,
+            40,
+            |r, _| if r == 0 { rng.gen_range(-100.0..100.0) } else { rng.gen_range(-1.0..1.0) },
+        );
+        assert_eq!(Pca::fit(&x, 0.98).unwrap().modes(), 1);
+        let kept = Pca::fit_keeping(&x, 0.98, 3).unwrap();
+        assert_eq!(kept.modes(), 3);
+        assert!(kept.explained > Pca::fit(&x, 0.98).unwrap().explained);
+    }
+
+    #[test]
     fn the_control_map_interpolates_the_examples_coefficients() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
         let controls = DMatrix::from_fn(50, 6, |_, _| rng.gen_range(0.5..1.0));
         let coefficients = DMatrix::from_fn(50, 4, |_, _| rng.gen_range(-30.0..30.0));
-        let map = control_map(&controls, &coefficients).unwrap();
+        let map = control_map(&controls, &coefficients, ControlFit::Paper).unwrap().map;
         for i in 0..50 {
             let x: Vec<f64> = controls.row(i).iter().copied().collect();
             let got = map.eval(&x);

@@ -10,7 +10,7 @@ use crate::anthropometry::{self, MEASUREMENTS};
 use crate::fit::generic::{GenericModel, Region};
 use crate::mesh::{Hierarchy, Mesh};
 use crate::rbf::Rbf;
-use crate::stats::{control_map, normalize_by_maximum, Gaussian, Pca};
+use crate::stats::{control_map, normalize_by_maximum, ControlChoice, ControlFit, Gaussian, Pca};
 
 /// Fraction of the shape variance each feature's PCA keeps (§6.1: 98 %).
 pub const SHAPE_VARIANCE: f64 = 0.98;
@@ -29,6 +29,8 @@ pub struct FeatureShape {
     pub gaussian: Gaussian,
     /// Normalized measurements → eigen-coefficients (eq. 5–8).
     pub map: Rbf,
+    /// How `map` was fitted ([`control_map`]).
+    pub control: ControlChoice,
     /// Each example's normalized measurements (one row per example).
     pub controls: DMatrix<f64>,
     /// How the edit of this feature carries into the surrounding head (appendix B).
@@ -60,6 +62,7 @@ pub fn build_shape_model(
     generic: &GenericModel,
     hierarchy: &Hierarchy,
     examples: &[Vec<Point3<f64>>],
+    fit: ControlFit,
 ) -> Result<ShapeModel> {
     let m = examples.len();
     if m < 3 {
@@ -98,8 +101,8 @@ pub fn build_shape_model(
                 normalize_by_maximum(&raw).with_context(|| format!("{} measurements", region.name()))?;
             let coefficients =
                 DMatrix::from_fn(m, pca.modes(), |i, k| pca.basis.column(k).dot(&(samples.column(i) - &pca.mean)));
-            let map =
-                control_map(&controls, &coefficients).with_context(|| format!("{} control map", region.name()))?;
+            let control =
+                control_map(&controls, &coefficients, fit).with_context(|| format!("{} control map", region.name()))?;
             let mode_sd: Vec<f64> = pca.singular_values.iter().map(|s| s / ((m - 1) as f64).sqrt()).collect();
             let mut feature = FeatureShape {
                 region,
@@ -108,7 +111,8 @@ pub fn build_shape_model(
                 measurements: indices,
                 maxima,
                 gaussian: Gaussian::fit(&raw)?,
-                map,
+                map: control.map,
+                control: control.choice,
                 controls,
                 jacobian: DMatrix::zeros(0, 0),
                 mode_sd,
@@ -121,14 +125,15 @@ pub fn build_shape_model(
     Ok(ShapeModel { mean, features, measurements })
 }
 
-/// The weight of the PCA prior against the measurement residuals (per mm² or degree²)
-/// in the request-time correction step (`Model::correct`, on [`FeatureShape::jacobian`]).
-/// It is not in the bundle, so changing it changes responses for the same bundle: the
-/// crate version, which the response cache key and ETag hash, must change with it. At 0.5 the
-/// eye-fissure inclination (a range of 12°, so 5 % is 0.6°) missed by 6.5 % at P90 on
-/// the session-5 fits; 0.25 brings every measurement within 4.3 %, at the cost of a
-/// larger cross-validation error with the correction step (docs/validation.md).
-pub const PRIOR_WEIGHT: f64 = 0.25;
+/// The weight of the PCA prior against the measurement residuals (each in population
+/// SDs) in the request-time correction step (`Model::correct`, on
+/// [`FeatureShape::jacobian`]). It is not in the bundle, so changing it changes responses
+/// for the same bundle: the crate version, which the response cache key and ETag hash,
+/// must change with it. On the 186 fits with the smoothed control maps, 0.25 left the
+/// eye-fissure inclination (a range of 12°) 8.8 % off at P10 and 0.1 left it 5.8 % off;
+/// 0.07 brings every measurement within 4.5 % of its range, and 0.05 costs more
+/// cross-validation error for no measurement that 0.07 misses (docs/validation.md).
+pub const PRIOR_WEIGHT: f64 = 0.07;
 
 impl FeatureShape {
     /// This feature's measurements of a head with the feature set to `coefficients`.
@@ -177,7 +182,10 @@ impl FeatureShape {
     }
 }
 
-/// Fraction of the texture variance each feature's PCA keeps.
+/// Fraction of the texture variance each feature's PCA keeps; never fewer modes than the
+/// feature has attributes, so that each attribute can move the texture in a direction of
+/// its own. (On raw RGB the nose's first mode, its brightness, explains 98.8 % alone: with
+/// that one mode its redness, shine and yellowness could only brighten or darken it.)
 pub const TEXTURE_VARIANCE: f64 = 0.98;
 
 /// One feature's texture space (§7) and its control by texture attributes.
@@ -192,6 +200,8 @@ pub struct FeatureTexture {
     pub gaussian: Gaussian,
     /// Attribute values (already in (0, 1], so eq. 4 is the identity) → coefficients.
     pub map: Rbf,
+    /// How `map` was fitted ([`control_map`]).
+    pub control: ControlChoice,
     /// How the change spreads into the surrounding skin (appendix C).
     pub blend: crate::blend::TextureBlend,
 }
@@ -219,6 +229,7 @@ pub fn build_texture_model(
     pixel_regions: &[Option<Region>],
     textures: &[image::RgbImage],
     attributes: &DMatrix<f64>,
+    fit: ControlFit,
 ) -> Result<TextureModel> {
     use crate::population::paint::ATTRIBUTES;
     let m = textures.len();
@@ -245,14 +256,15 @@ pub fn build_texture_model(
                 let p = pixels[r / 3] as usize;
                 textures[c].as_raw()[3 * p + r % 3] as f64
             });
-            let pca = Pca::fit(&samples, TEXTURE_VARIANCE).with_context(|| format!("{} texture PCA", region.name()))?;
             let indices: Vec<usize> =
                 (0..ATTRIBUTES.len()).filter(|&j| same_feature(region, ATTRIBUTES[j].feature)).collect();
+            let pca = Pca::fit_keeping(&samples, TEXTURE_VARIANCE, indices.len())
+                .with_context(|| format!("{} texture PCA", region.name()))?;
             let controls = DMatrix::from_fn(m, indices.len(), |i, j| attributes[(i, indices[j])]);
             let coefficients =
                 DMatrix::from_fn(m, pca.modes(), |i, k| pca.basis.column(k).dot(&(samples.column(i) - &pca.mean)));
-            let map =
-                control_map(&controls, &coefficients).with_context(|| format!("{} texture map", region.name()))?;
+            let control =
+                control_map(&controls, &coefficients, fit).with_context(|| format!("{} texture map", region.name()))?;
             let blend = crate::blend::TextureBlend::new(
                 region,
                 pixel_regions,
@@ -267,7 +279,8 @@ pub fn build_texture_model(
                 pca,
                 attributes: indices,
                 gaussian: Gaussian::fit(&controls)?,
-                map,
+                map: control.map,
+                control: control.choice,
                 blend,
             })
         })

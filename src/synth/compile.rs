@@ -19,6 +19,7 @@ use crate::bundle::BundleWriter;
 use crate::fit::generic::{GenericModel, Region};
 use crate::mesh::{Hierarchy, Mesh};
 use crate::population::paint::ATTRIBUTES;
+use crate::stats::{ControlChoice, ControlFit};
 use crate::synth::build::{build_shape_model, build_texture_model, measure, FeatureShape, FeatureTexture};
 use crate::synth::presets::{find_presets, Preset};
 use crate::texture::{CylindricalMap, HEIGHT, WIDTH};
@@ -228,6 +229,17 @@ fn texture_arrays(w: &mut BundleWriter, feature: &FeatureTexture, samples_coeffi
     w.add_f32(&format!("{p}/blend_factors"), &[b.factors.len()], &b.factors);
 }
 
+/// How a control map was fitted, for the manifest (`facesynth inspect` shows it).
+fn control_manifest(c: &ControlChoice) -> Value {
+    json!({
+        "fit": if c.smoothing > 0.0 || c.affine { "smoothed" } else { "exact" },
+        "affine": c.affine,
+        "ridge": c.smoothing,
+        "loo_rms": c.loo_rms,
+        "paper_loo_rms": c.paper_loo_rms,
+    })
+}
+
 fn region_index(r: Region) -> u32 {
     Region::ALL.iter().position(|&x| x == r).expect("a region") as u32
 }
@@ -238,6 +250,7 @@ pub fn write_bundle(
     generic: &GenericModel,
     examples: &[Example],
     source: Value,
+    fit: ControlFit,
     out: &Path,
     progress: &mut dyn FnMut(&str),
 ) -> Result<BuildReport> {
@@ -248,14 +261,14 @@ pub fn write_bundle(
     let n = hierarchy.vertex_counts[LEVELS];
     let shapes: Vec<Vec<Point3<f64>>> = examples.iter().map(|e| e.positions.clone()).collect();
     progress("shape statistics (PCA, measurements, control maps, blends)");
-    let shape = build_shape_model(generic, &hierarchy, &shapes)?;
+    let shape = build_shape_model(generic, &hierarchy, &shapes, fit)?;
     progress("texture statistics (PCA, attribute maps, blends)");
     let map = CylindricalMap::new(&generic.mesh, &hierarchy, LEVELS);
     let regions2 = crate::blend::regions_at_level(&generic.regions, &hierarchy, LEVELS);
     let pixel_regions = crate::blend::pixel_regions(&map, &hierarchy.triangles[LEVELS], &regions2);
     let textures: Vec<image::RgbImage> = examples.iter().map(|e| e.texture.clone()).collect();
     let attributes = DMatrix::from_fn(m, ATTRIBUTES.len(), |i, j| examples[i].attributes[j]);
-    let texture = build_texture_model(&pixel_regions, &textures, &attributes)?;
+    let texture = build_texture_model(&pixel_regions, &textures, &attributes, fit)?;
     drop(textures);
     let mean_measured = measure(generic, &hierarchy, &shape.mean)?;
 
@@ -344,6 +357,8 @@ pub fn write_bundle(
             "shape_explained": fs.pca.explained,
             "texture_modes": ft.pca.modes(),
             "texture_explained": ft.pca.explained,
+            "shape_control": control_manifest(&fs.control),
+            "texture_control": control_manifest(&ft.control),
             "region_vertices": fs.vertices.len(),
             "region_pixels": ft.pixels.len(),
             "blend_vertices": fs.blend.entries.len(),
@@ -527,7 +542,7 @@ pub fn build(opts: &BuildOptions, progress: &mut dyn FnMut(&str)) -> Result<Buil
         "fit": if opts.fits.is_some() { json!("given") } else { json!("facesynth fit (default parameters)") },
         "excluded": opts.exclude,
     });
-    let report = write_bundle(&generic, &examples, source, &opts.out, progress)?;
+    let report = write_bundle(&generic, &examples, source, ControlFit::Smoothed, &opts.out, progress)?;
     if uses_work {
         std::fs::remove_dir_all(&work).with_context(|| format!("removing {}", work.display()))?;
     }
@@ -590,6 +605,19 @@ pub fn summary(bundle: &crate::bundle::Bundle, open_seconds: f64) -> String {
             f["region_vertices"],
             f["region_pixels"],
         );
+        for kind in ["shape", "texture"] {
+            let c = &f[format!("{kind}_control")];
+            if c.is_object() {
+                let _ = writeln!(
+                    out,
+                    "         {kind:<7} control map: {}, ridge {:.3e}, leave-one-out RMS {:.2} (the paper's exact map: {:.2})",
+                    if c["affine"] == true { "affine + multiquadric" } else { "multiquadric" },
+                    c["ridge"].as_f64().unwrap_or(0.0),
+                    c["loo_rms"].as_f64().unwrap_or(f64::NAN),
+                    c["paper_loo_rms"].as_f64().unwrap_or(f64::NAN),
+                );
+            }
+        }
         for p in f["presets"].as_array().into_iter().flatten() {
             let _ = writeln!(
                 out,

@@ -801,12 +801,13 @@ impl Model {
         f.map.eval(&q)
     }
 
-    /// The correction step. The RBF only interpolates the examples, so a requested
-    /// measurement is otherwise met only roughly (docs/validation.md has both). A few
-    /// Gauss–Newton rounds on the coefficients pull the *specified* measurements onto
-    /// their targets, re-measuring the placed feature each round (with the shared
-    /// topology and located landmarks that is about a millisecond) and stepping with the
-    /// Jacobian precomputed at the average head. The PCA prior w Σ ((a − a₀)_k / sd_k)²
+    /// The correction step. The control map follows the examples, not the measurements
+    /// asked, so a requested measurement is otherwise met only roughly (docs/validation.md
+    /// has both). A few Gauss–Newton rounds on the coefficients pull the *specified*
+    /// measurements onto their targets (residuals in population SDs), re-measuring the
+    /// placed feature each round (with the shared topology and located landmarks that is
+    /// about a millisecond) and stepping with the Jacobian precomputed at the average
+    /// head. The PCA prior w Σ ((a − a₀)_k / sd_k)²
     /// anchors the result at the RBF's a₀, so many specified measurements that the
     /// feature cannot all meet exactly do not drag it away; a step that does not lower
     /// the objective is halved, so a measurement that is not smooth in the coefficients
@@ -824,7 +825,10 @@ impl Model {
         }
         let k = f.modes;
         let indices: Vec<usize> = specified.iter().map(|s| f.measurements[s.0]).collect();
-        let js = DMatrix::from_fn(specified.len(), k, |r, c| f.jacobian[(specified[r].0, c)]);
+        // Residuals in population SDs: millimetres and degrees do not compare, and a
+        // measurement with a narrow range must count as much as one with a wide one.
+        let scale: Vec<f64> = specified.iter().map(|s| 1.0 / f.gaussian.sd(s.0).max(1e-9)).collect();
+        let js = DMatrix::from_fn(specified.len(), k, |r, c| f.jacobian[(specified[r].0, c)] * scale[r]);
         let prior = DMatrix::from_diagonal(&DVector::from_iterator(
             k,
             f.mode_sd.iter().map(|s| PRIOR_WEIGHT / (s * s).max(1e-12)),
@@ -835,9 +839,13 @@ impl Model {
             scratch.positions.copy_from_slice(head);
             self.place(fi, head, &mut scratch.positions, &self.reconstruct_shape(fi, a));
             let now = self.measurer.measure(&scratch, &indices).ok()?;
-            Some(DVector::from_iterator(specified.len(), specified.iter().zip(now).map(|(s, v)| s.1 - v)))
+            Some(DVector::from_iterator(
+                specified.len(),
+                specified.iter().zip(now).zip(&scale).map(|((s, v), w)| (s.1 - v) * w),
+            ))
         };
-        // The objective: ‖r(a)‖² + w Σ ((a − a₀)_k / sd_k)², anchored at the RBF's a₀.
+        // The objective: Σ_j (r_j(a) / sd_j)² + w Σ_k ((a − a₀)_k / sd_k)², anchored at the
+        // RBF's a₀.
         let a0 = a.clone();
         let objective = |r: &DVector<f64>, a: &DVector<f64>| r.norm_squared() + (a - &a0).dot(&(&prior * (a - &a0)));
         let Some(mut residual) = residual_at(&a) else { return a };

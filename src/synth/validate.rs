@@ -22,6 +22,7 @@ use crate::anthropometry::MEASUREMENTS;
 use crate::fit::generic::{GenericModel, Region};
 use crate::mesh::Hierarchy;
 use crate::population::paint::ATTRIBUTES;
+use crate::stats::ControlFit;
 use crate::synth::compile::{load_examples, write_bundle, Example, LEVELS};
 use crate::synth::{Face, Model, SynthesizeRequest, TransferRequest};
 use crate::texture::{HEIGHT, WIDTH};
@@ -102,11 +103,30 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         all.iter().enumerate().filter(|(i, _)| !left_out.contains(i)).map(|(_, e)| e.clone()).collect();
     progress(&format!("building the model without {} examples", test.len()));
     let cv_path = opts.work.join("cross-validation.facesynth");
-    write_bundle(&generic, &train, json!({"cross_validation": "training set"}), &cv_path, progress)?;
+    write_bundle(
+        &generic,
+        &train,
+        json!({"cross_validation": "training set"}),
+        ControlFit::Smoothed,
+        &cv_path,
+        progress,
+    )?;
+    progress("building it again with the paper's exact control maps");
+    let paper_path = opts.work.join("cross-validation-paper.facesynth");
+    write_bundle(
+        &generic,
+        &train,
+        json!({"cross_validation": "training set"}),
+        ControlFit::Paper,
+        &paper_path,
+        progress,
+    )?;
     drop(train);
     let mut cv = Model::open(&cv_path)?;
-    // The paper's method is the RBF alone; the corrected shape is reported beside it.
+    let mut paper = Model::open(&paper_path)?;
+    // Both without the correction step, which is reported beside them.
     cv.set_correction(false);
+    paper.set_correction(false);
 
     progress("synthesizing the left-out examples");
     // The baseline: the average head itself, before any control is applied.
@@ -116,6 +136,8 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
     let mut shape_rows = vec![Vec::new(); 4];
     let mut texture_rows = vec![Vec::new(); 4];
     let mut corrected_rows = vec![Vec::new(); 4];
+    let mut paper_shape_rows = vec![Vec::new(); 4];
+    let mut paper_texture_rows = vec![Vec::new(); 4];
     let mut diagonals = Vec::new();
     for e in &test {
         let measured = crate::synth::measure(&generic, &hierarchy, &e.positions)?;
@@ -124,6 +146,7 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         cv.set_correction(true);
         let corrected = cv.synthesize(&ask).map_err(|err| anyhow::anyhow!("{err}"))?;
         cv.set_correction(false);
+        let exact = paper.synthesize(&ask).map_err(|err| anyhow::anyhow!("{err}"))?;
         // Vertex to corresponding vertex over a feature region.
         let shape_errors = |face: &Face, region: Region| -> Vec<f64> {
             cv.region_vertices(2, region.name())
@@ -151,6 +174,8 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
             corrected_rows[fi].push(summary(&shape_errors(&corrected, *region)));
             shape_rows[fi].push(summary(&shape_errors(&face, *region)));
             texture_rows[fi].push(summary(&texture_errors(&face, *region)));
+            paper_shape_rows[fi].push(summary(&shape_errors(&exact, *region)));
+            paper_texture_rows[fi].push(summary(&texture_errors(&exact, *region)));
             baseline_shape_rows[fi].push(summary(&shape_errors(&average_head, *region)));
             baseline_texture_rows[fi].push(summary(&texture_errors(&average_head, *region)));
         }
@@ -158,10 +183,11 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
     let average = |rows: &[[f64; 3]], k: usize| rows.iter().map(|r| r[k]).sum::<f64>() / rows.len() as f64;
     let diag = diagonals.iter().sum::<f64>() / diagonals.len() as f64;
     drop(cv);
+    drop(paper);
 
     progress("building the full model for the control accuracy");
     let full_path = opts.work.join("full.facesynth");
-    write_bundle(&generic, &all, json!({"validation": "all examples"}), &full_path, progress)?;
+    write_bundle(&generic, &all, json!({"validation": "all examples"}), ControlFit::Smoothed, &full_path, progress)?;
     let mut full = Model::open(&full_path)?;
     progress("control accuracy (52 measurements × P10, P90, with and without correction)");
     let mut accuracy = Vec::new();
@@ -211,9 +237,10 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         "Left out: {} ({} examples); model rebuilt from the other {}. Each left-out example's 52 measurements and \
          30 attributes were fed to the average head; errors are over each feature region at level 2 (vertex to \
          corresponding vertex) and over its texture pixels (Euclidean RGB, 0–255), averaged over the left-out \
-         examples. Percentages are of the output head's bounding-box diagonal ({diag:.0} mm). The comparison \
-         with the paper is the paper's method, the RBF alone; the correction step, which pulls the specified \
-         measurements onto their targets, is shown beside it.\n",
+         examples. Percentages are of the output head's bounding-box diagonal ({diag:.0} mm). facesynth's control \
+         maps are smoothed (an affine part and a ridge chosen by leave-one-out error, `stats::control_map`); the \
+         paper's exact interpolation is shown beside them on the same training set, as is the correction step, \
+         which pulls the specified measurements onto their targets.\n",
         ids.join(", "),
         ids.len(),
         m - ids.len()
@@ -228,7 +255,10 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
             .collect();
         let paper: Vec<String> = (0..4).map(|fi| format!("{:.2}", PAPER_SHAPE[fi][k])).collect();
         let corrected: Vec<String> = (0..4).map(|fi| format!("{:.2}", average(&corrected_rows[fi], k))).collect();
-        let _ = writeln!(md, "| shape, average {name} (mm) | facesynth (RBF, as the paper) | {} |", ours.join(" | "));
+        let exact: Vec<String> = (0..4).map(|fi| format!("{:.2}", average(&paper_shape_rows[fi], k))).collect();
+        let _ =
+            writeln!(md, "| shape, average {name} (mm) | facesynth (smoothed control maps) | {} |", ours.join(" | "));
+        let _ = writeln!(md, "| | facesynth with the paper's exact RBF | {} |", exact.join(" | "));
         let baseline: Vec<String> = (0..4).map(|fi| format!("{:.2}", average(&baseline_shape_rows[fi], k))).collect();
         let _ = writeln!(md, "| | facesynth with the correction step | {} |", corrected.join(" | "));
         let _ = writeln!(md, "| | the average head alone (baseline) | {} |", baseline.join(" | "));
@@ -238,7 +268,9 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         let ours: Vec<String> = (0..4).map(|fi| format!("{:.1}", average(&texture_rows[fi], k))).collect();
         let paper: Vec<String> = (0..4).map(|fi| format!("{:.1}", PAPER_TEXTURE[fi][k])).collect();
         let baseline: Vec<String> = (0..4).map(|fi| format!("{:.1}", average(&baseline_texture_rows[fi], k))).collect();
-        let _ = writeln!(md, "| texture, average {name} | facesynth | {} |", ours.join(" | "));
+        let exact: Vec<String> = (0..4).map(|fi| format!("{:.1}", average(&paper_texture_rows[fi], k))).collect();
+        let _ = writeln!(md, "| texture, average {name} | facesynth (smoothed control maps) | {} |", ours.join(" | "));
+        let _ = writeln!(md, "| | facesynth with the paper's exact RBF | {} |", exact.join(" | "));
         let _ = writeln!(md, "| | the average head alone (baseline) | {} |", baseline.join(" | "));
         let _ = writeln!(md, "| | paper | {} |", paper.join(" | "));
     }
@@ -260,7 +292,7 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         "\nMean errors above the paper's: {}.\n",
         if misses.is_empty() { "none".to_string() } else { misses.join(", ") }
     );
-    let _ = writeln!(md, "## Eigenmodes kept (98 % of the variance) beside the paper's Table 3\n");
+    let _ = writeln!(md, "## Eigenmodes kept (98 % of the variance; for texture at least one per attribute) beside the paper's Table 3\n");
     let _ = writeln!(
         md,
         "| | shape (facesynth) | shape (paper) | texture (facesynth) | texture (paper) |\n|---|---|---|---|---|"
@@ -274,7 +306,7 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         md,
         "Each measurement asked alone at its 10th and 90th population percentile on the average head, the rest \
          completed by their conditional mean; the synthesized head re-measured. Error = |measured − asked| as a \
-         percentage of the population range (max − min). Within {:.0} % at both ends: **{} of {}** with the RBF alone, \
+         percentage of the population range (max − min). Within {:.0} % at both ends: **{} of {}** with the control maps alone, \
          **{} of {}** with the correction step.\n",
         TOLERANCE * 100.0,
         within(0),
@@ -282,7 +314,7 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         within(1),
         accuracy.len()
     );
-    let _ = writeln!(md, "| measurement | feature | range | P10 → error RBF / corrected | P90 → error RBF / corrected |\n|---|---|---|---|---|");
+    let _ = writeln!(md, "| measurement | feature | range | P10 → error maps alone / corrected | P90 → error maps alone / corrected |\n|---|---|---|---|---|");
     for (def, range, p10, p90, e) in &accuracy {
         let unit = def.unit.symbol();
         let mark = |a: f64, b: f64| if a.max(b) <= TOLERANCE { "" } else { " ✗" };
