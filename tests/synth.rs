@@ -141,6 +141,36 @@ fn a_requested_nose_width_is_met_within_five_percent_of_the_range() {
     assert!(worst < 1e-3, "normalized and real units differ by {worst} mm");
 }
 
+/// The labiomental angle (mouth) ends on the chin's pogonion: asked together with the
+/// chin's height, the mouth is corrected before the chin is placed, and must be corrected
+/// again afterwards to keep its angle.
+#[test]
+fn a_measurement_reaching_into_a_later_feature_is_still_met_when_both_are_asked() {
+    let model = model();
+    let index = |id: &str| MEASUREMENTS.iter().position(|m| m.id == id).unwrap();
+    let asked = [("mouth", "labiomental_angle", -1.0), ("chin", "chin_height", 1.0)];
+    let target = |(feature, id, sign): (&str, &str, f64)| {
+        stat(&model, feature, id, "mean") + sign * stat(&model, feature, id, "sd")
+    };
+    let face = model
+        .synthesize(&request(json!({"features": {
+            "mouth": {"measurements": {"labiomental_angle": target(asked[0])}},
+            "chin": {"measurements": {"chin_height": target(asked[1])}},
+        }})))
+        .unwrap();
+    let measured = model.measure_positions(&face.positions).unwrap();
+    for a in asked {
+        let (feature, id, _) = a;
+        let range = stat(&model, feature, id, "max") - stat(&model, feature, id, "min");
+        let got = measured[index(id)];
+        assert!(
+            (got - target(a)).abs() <= 0.05 * range,
+            "{id}: asked {:.2}, got {got:.2} (range {range:.2})",
+            target(a)
+        );
+    }
+}
+
 #[test]
 fn random_faces_are_seeded_plausible_and_differ_by_seed() {
     let model = model();

@@ -207,6 +207,9 @@ thread_local! {
 
 /// Gauss–Newton rounds of the correction step.
 pub const CORRECTION_ROUNDS: usize = 3;
+/// Extra passes of the correction step over the finished head, for the measurements that
+/// reach into a neighbouring feature (`Model::execute`).
+pub const RECORRECTION_SWEEPS: usize = 1;
 
 /// A requested value in a message: as given when its magnitude is ordinary (so a value
 /// just past a bound does not print as the bound), else short (`1e308`, not 309 digits).
@@ -812,11 +815,15 @@ impl Model {
     /// feature cannot all meet exactly do not drag it away; a step that does not lower
     /// the objective is halved, so a measurement that is not smooth in the coefficients
     /// cannot throw the shape away.
+    ///
+    /// `head` is the head with the feature as it stands (the base's, or an earlier
+    /// correction's), `a` where the search starts and `anchor` the map's answer a₀.
     fn correct(
         &self,
         fi: usize,
         head: &[Point3<f64>],
         mut a: DVector<f64>,
+        anchor: &DVector<f64>,
         specified: &[(usize, f64)],
     ) -> DVector<f64> {
         let f = &self.shape[fi];
@@ -846,7 +853,7 @@ impl Model {
         };
         // The objective: Σ_j (r_j(a) / sd_j)² + w Σ_k ((a − a₀)_k / sd_k)², anchored at the
         // RBF's a₀.
-        let a0 = a.clone();
+        let a0 = anchor.clone();
         let objective = |r: &DVector<f64>, a: &DVector<f64>| r.norm_squared() + (a - &a0).dot(&(&prior * (a - &a0)));
         let Some(mut residual) = residual_at(&a) else { return a };
         let mut scale = 1.0;
@@ -1177,13 +1184,19 @@ impl Model {
         let rest = self.base_positions(base);
         let mut head = rest.clone();
         let n = rest.len();
+        // The corrected coefficients (before η) of each feature placed by coefficients, and
+        // whether another feature has moved since (its correction is then stale).
+        let mut corrected: Vec<Option<DVector<f64>>> = vec![None; plans.len()];
+        let mut stale = vec![false; plans.len()];
         for (fi, plan) in plans.iter().enumerate() {
             let f = &self.shape[fi];
             let region: Vec<Point3<f64>> = match &plan.shape {
                 ShapePlan::Base => continue,
                 ShapePlan::Coefficients { a, specified, eta } => {
-                    let a = self.correct(fi, &head, a.clone(), specified) * *eta;
-                    self.reconstruct_shape(fi, &a)
+                    let c = self.correct(fi, &head, a.clone(), a, specified);
+                    let region = self.reconstruct_shape(fi, &(&c * *eta));
+                    corrected[fi] = Some(c);
+                    region
                 }
                 ShapePlan::Caricature(eta) => {
                     let mean = self.f32_array(&format!("shape/{}/mean", f.region.name()));
@@ -1209,6 +1222,35 @@ impl Model {
             };
             let before = head.clone();
             self.place(fi, &before, &mut head, &region);
+            for other in (0..fi).filter(|&o| corrected[o].is_some()) {
+                stale[other] = true;
+            }
+        }
+        // Some measurements reach into a neighbouring feature (the nasolabial angle ends on
+        // the mouth's labrale superius, the mouth's heights start at the nose and the
+        // chin), so a feature corrected before its neighbour was placed may have been
+        // pulled onto its targets against a neighbour that then moved. Correct such
+        // features again on the finished head, starting where they stand and anchored at
+        // the map's answer as before; one that moves makes the others stale in turn.
+        for _ in 0..RECORRECTION_SWEEPS {
+            for (fi, plan) in plans.iter().enumerate() {
+                let ShapePlan::Coefficients { a, specified, eta } = &plan.shape else { continue };
+                if specified.is_empty() || !stale[fi] {
+                    continue;
+                }
+                let Some(start) = corrected[fi].take() else { continue };
+                let c = self.correct(fi, &head, start.clone(), a, specified);
+                stale[fi] = false;
+                if c != start {
+                    let region = self.reconstruct_shape(fi, &(&c * *eta));
+                    let before = head.clone();
+                    self.place(fi, &before, &mut head, &region);
+                    for other in (0..plans.len()).filter(|&o| o != fi && corrected[o].is_some()) {
+                        stale[other] = true;
+                    }
+                }
+                corrected[fi] = Some(c);
+            }
         }
         let t1 = Instant::now();
 

@@ -32,6 +32,15 @@ const PAPER_SHAPE: [[f64; 3]; 4] = [[3.85, 1.37, 1.93], [3.55, 1.62, 2.23], [6.5
 const PAPER_TEXTURE: [[f64; 3]; 4] = [[18.3, 7.8, 10.6], [15.9, 7.2, 10.1], [23.5, 11.7, 15.8], [25.7, 9.4, 13.1]];
 /// Table 3 of the paper: shape and texture eigenmodes.
 const PAPER_MODES: [(usize, usize); 4] = [(23, 32), (26, 21), (20, 26), (18, 17)];
+/// Measurements of two features asked together where one reaches into the other's
+/// region: the nasolabial angle ends on the mouth's labrale superius and the upper lip's
+/// inclination starts at the nose's subnasale; the lower lip's measurements end on the
+/// chin's sublabiale and pogonion.
+const ACROSS_FEATURES: [(&str, &str); 3] = [
+    ("nasolabial_angle", "upper_lip_inclination"),
+    ("cutaneous_lower_lip_height", "chin_height"),
+    ("labiomental_angle", "chin_height"),
+];
 /// The issue's control-accuracy tolerance, as a fraction of the population range.
 const TOLERANCE: f64 = 0.05;
 
@@ -217,6 +226,39 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         accuracy.push((def, range, num("p10"), num("p90"), errors));
     }
 
+    progress("control accuracy across features (pairs asked together, with correction)");
+    full.set_correction(true);
+    let mut pairs = Vec::new();
+    for (a, b) in ACROSS_FEATURES {
+        let find = |id: &str| {
+            accuracy
+                .iter()
+                .position(|x| x.0.id == id)
+                .with_context(|| format!("no measurement {id}"))
+                .map(|j| (j, &accuracy[j]))
+        };
+        let ((ja, ma), (jb, mb)) = (find(a)?, find(b)?);
+        for end in 0..2 {
+            let target = |m: &(&crate::anthropometry::MeasurementDef, f64, f64, f64, [[f64; 2]; 2])| {
+                if end == 0 {
+                    m.2
+                } else {
+                    m.3
+                }
+            };
+            let (ta, tb) = (target(ma), target(mb));
+            let mut features = serde_json::Map::new();
+            for (def, t) in [(ma.0, ta), (mb.0, tb)] {
+                let entry = features.entry(def.feature.name()).or_insert_with(|| json!({"measurements": {}}));
+                entry["measurements"][def.id] = json!(t);
+            }
+            let r: SynthesizeRequest = serde_json::from_value(json!({ "features": features }))?;
+            let face = full.synthesize(&r).map_err(|err| anyhow::anyhow!("{err}"))?;
+            let got = full.measure_positions(&face.positions)?;
+            pairs.push((a, b, end, (got[ja] - ta).abs() / ma.1, (got[jb] - tb).abs() / mb.1));
+        }
+    }
+
     if let Some(sheet) = &opts.sheet {
         progress("rendering the contact sheet");
         contact_sheet(&full)?.save(sheet).with_context(|| format!("writing {}", sheet.display()))?;
@@ -329,6 +371,22 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
             100.0 * e[0][1],
             100.0 * e[1][1],
             mark(e[1][1], 0.0),
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n### Measurements of two features asked together\n\nPairs where one measurement reaches into the other \
+         feature's region, both asked at their 10th (or both at their 90th) percentile, with the correction step \
+         (features are placed in the order eyes, nose, mouth, chin, and those corrected before a neighbour moved are \
+         corrected again on the finished head).\n\n| measurements | percentile | error of the first | error of the second |\n|---|---|---|---|"
+    );
+    for (a, b, end, ea, eb) in &pairs {
+        let _ = writeln!(
+            md,
+            "| `{a}` + `{b}` | {} | {:.1} % | {:.1} % |",
+            if *end == 0 { "P10" } else { "P90" },
+            100.0 * ea,
+            100.0 * eb
         );
     }
     if opts.sheet.is_some() {
