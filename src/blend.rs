@@ -15,10 +15,12 @@
 //!   channel); [`apply_texture_blends`] averages the contributions where two features'
 //!   rings overlap (the green zones of Fig. 15).
 //!
-//! Locality contract (stricter than the paper, whose exponential reaches into the
-//! neighbouring features): editing one feature moves no vertex and changes no pixel of
-//! another feature's region, and the blend falls to exactly zero smoothly, so no seam
-//! appears at the edge of the blend zone nor at the other feature's boundary.
+//! Locality contract for shape (stricter than the paper, whose exponential reaches into
+//! the neighbouring features): editing one feature moves no vertex of another feature's
+//! region, and the blend falls to exactly zero smoothly, so no seam appears at the edge
+//! of the blend zone nor at the other feature's boundary. Texture is the other way round:
+//! a colour change stopped dead at a neighbouring feature's edge would show as a line, so
+//! the rings run on into an *unedited* neighbour (an edited one keeps its own colours).
 //!
 //! * Shape: the weight of feature F at a non-feature vertex is
 //!   `w = exp(−d_F/α) · h(d_F / c)`, where `d_F` is the cylindrical distance to the nearest
@@ -30,8 +32,9 @@
 //!   features get no entry at all (weight exactly 0).
 //! * Texture: a pixel belongs to F's region when all three vertices of its level-2
 //!   triangle are labelled F (strict rule, so the pixel region is exactly the union of the
-//!   generic mesh's all-F triangles, the surface the feature's shape PCA owns). Rings only
-//!   grow over covered `Rest` pixels, so no pixel of another feature is ever touched; in
+//!   generic mesh's all-F triangles, the surface the feature's shape PCA owns). Rings
+//!   grow over every covered pixel outside F, other features' included; where two
+//!   features are edited, [`apply_texture_blends`] restores each one's own region, and in
 //!   overlaps the contributions are combined by a compactly supported inverse-ring-distance
 //!   average that tends to the nearer feature's own change next to its region.
 
