@@ -590,9 +590,12 @@ fn value<'m>(
             need(2)?;
             (p[1].y - p[0].y).abs()
         }
+        // Signed: every depth and protrusion is "the second landmark ahead of the first"
+        // (+z is forward), and a receding chin (pogonion behind the sulcus, a third of the
+        // population) must not read as a prominent one.
         Kind::AxialZ => {
             need(2)?;
-            (p[1].z - p[0].z).abs()
+            p[1].z - p[0].z
         }
         Kind::Tangential => {
             ensure!(p.len() >= 2, "{}: a tangential distance needs at least 2 landmarks", def.id);
@@ -1235,7 +1238,9 @@ mod tests {
         assert!((v(Kind::Shortest, &["a", "b"]) - 13.0).abs() < 1e-12);
         assert!((v(Kind::AxialX, &["a", "b"]) - 3.0).abs() < 1e-12);
         assert!((v(Kind::AxialY, &["b", "a"]) - 4.0).abs() < 1e-12);
-        assert!((v(Kind::AxialZ, &["a", "b"]) - 12.0).abs() < 1e-12);
+        // Signed along z: b lies 12 behind a, c 5 ahead of it.
+        assert!((v(Kind::AxialZ, &["a", "b"]) + 12.0).abs() < 1e-12);
+        assert!((v(Kind::AxialZ, &["a", "c"]) - 5.0).abs() < 1e-12);
         let pts =
             [("a", Point3::new(5.0, 1.0, 1.0)), ("b", Point3::new(1.0, 1.0, 1.0)), ("c", Point3::new(1.0, 1.0, 7.0))];
         let lm = lookup(&pts);
@@ -1450,7 +1455,7 @@ mod tests {
             Kind::Shortest => "straight-line distance".to_string(),
             Kind::AxialX => "\\|Δx\\|".to_string(),
             Kind::AxialY => "\\|Δy\\|".to_string(),
-            Kind::AxialZ => "\\|Δz\\|".to_string(),
+            Kind::AxialZ => format!("z({}) − z({}), signed", d.landmarks[1], d.landmarks[0]),
             Kind::Tangential => "along the skin (plane section)".to_string(),
             Kind::Inclination => format!(
                 "{}→{} {}",
@@ -1483,7 +1488,7 @@ mod tests {
         );
         let _ = writeln!(s, "Kinds:\n");
         let _ = writeln!(s, "* **shortest** – Euclidean distance;");
-        let _ = writeln!(s, "* **axial-x/y/z** – absolute difference of one coordinate;");
+        let _ = writeln!(s, "* **axial-x/y** – absolute difference of one coordinate; **axial-z** – signed, how far the second landmark lies ahead of the first (+z, forward), so that a receding chin does not read as a prominent one;");
         let _ = writeln!(
             s,
             "* **tangential** – length of the polyline where the surface meets the plane through both \
