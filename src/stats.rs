@@ -205,7 +205,7 @@ impl Gaussian {
 pub fn normalize_by_maximum(samples: &DMatrix<f64>) -> Result<(DMatrix<f64>, Vec<f64>)> {
     let maxima: Vec<f64> = samples.column_iter().map(|c| c.max()).collect();
     if let Some(j) = maxima.iter().position(|&m| !(m > 0.0 && m.is_finite())) {
-        bail!("measurement {j} is not positive for every example, so eq. 4 cannot normalize it");
+        bail!("measurement {j} has no positive example value, so eq. 4 cannot normalize it by its maximum");
     }
     Ok((DMatrix::from_fn(samples.nrows(), samples.ncols(), |i, j| samples[(i, j)] / maxima[j]), maxima))
 }
@@ -236,9 +236,10 @@ pub struct ControlChoice {
     pub affine: bool,
     /// The ridge λ (0: exact interpolation).
     pub smoothing: f64,
-    /// Root-mean-square leave-one-out error per example (‖Δ coefficients‖, so mm over the
-    /// region's vertices for shape, RGB levels over its pixels for texture), of the map
-    /// chosen and of the paper's.
+    /// Root-mean-square over the examples of the leave-one-out error ‖Δ coefficients‖ (the
+    /// PCA basis is orthonormal, so that is the root-sum-square over every coordinate of the
+    /// region's vertices, in mm, or every channel of its pixels), of the map chosen and of
+    /// the paper's.
     pub loo_rms: f64,
     pub paper_loo_rms: f64,
 }

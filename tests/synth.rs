@@ -171,6 +171,42 @@ fn a_measurement_reaching_into_a_later_feature_is_still_met_when_both_are_asked(
     }
 }
 
+/// Every example's own 52 measurements (GET /v1/examples/{id}) are accepted when asked
+/// back, the signed ones too (a receding chin has a negative prominence).
+#[test]
+fn every_examples_own_measurements_are_accepted() {
+    let model = model();
+    for id in model.example_ids() {
+        let example = model.example(id).unwrap();
+        let mut features = serde_json::Map::new();
+        for def in &MEASUREMENTS {
+            let value = example["measurements"][def.id].as_f64().unwrap();
+            assert!(value.is_finite(), "{id} {}", def.id);
+            let entry = features.entry(def.feature.name()).or_insert_with(|| json!({"measurements": {}}));
+            entry["measurements"][def.id] = json!(value);
+        }
+        let face = model.synthesize(&request(json!({ "features": features })));
+        assert!(face.is_ok(), "{id}'s own measurements refused: {:?}", face.err());
+    }
+    // The signed depths are not floored at 0 like distances: their accepted range is the
+    // population's mean ± 4 SD whatever its sign.
+    for def in MEASUREMENTS.iter().filter(|d| d.kind == facesynth::anthropometry::Kind::AxialZ) {
+        let f = def.feature.name();
+        let description = model.description();
+        let m = description["features"].as_array().unwrap().iter().find(|x| x["id"] == f).unwrap()["measurements"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["id"] == def.id)
+            .unwrap()
+            .clone();
+        let want =
+            stat(&model, f, def.id, "mean") - facesynth::synth::compile::ACCEPTED_SDS * stat(&model, f, def.id, "sd");
+        let got = m["accepted"]["min"].as_f64().unwrap();
+        assert!((got - want).abs() < 1e-9, "{}: accepted from {got}, want {want}", def.id);
+    }
+}
+
 #[test]
 fn random_faces_are_seeded_plausible_and_differ_by_seed() {
     let model = model();

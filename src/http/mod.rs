@@ -389,20 +389,37 @@ pub async fn serve(
 
 /// SIGTERM and Ctrl-C, as one stream of shutdown signals (the first starts the shutdown
 /// delay, a second ends it).
+/// Both streams are registered once, so a signal between two calls is not lost.
 struct Signals {
     #[cfg(unix)]
     term: Option<tokio::signal::unix::Signal>,
+    #[cfg(unix)]
+    interrupt: Option<tokio::signal::unix::Signal>,
 }
 
 impl Signals {
     fn new() -> Signals {
+        #[cfg(unix)]
+        use tokio::signal::unix::{signal, SignalKind};
         Signals {
             #[cfg(unix)]
-            term: tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok(),
+            term: signal(SignalKind::terminate()).ok(),
+            #[cfg(unix)]
+            interrupt: signal(SignalKind::interrupt()).ok(),
         }
     }
 
     async fn next(&mut self) {
+        #[cfg(unix)]
+        let Signals { term: term_stream, interrupt } = self;
+        #[cfg(unix)]
+        let ctrl_c = async {
+            match interrupt.as_mut() {
+                Some(s) => drop(s.recv().await),
+                None => std::future::pending::<()>().await,
+            }
+        };
+        #[cfg(not(unix))]
         let ctrl_c = async {
             if tokio::signal::ctrl_c().await.is_err() {
                 std::future::pending::<()>().await;
@@ -410,7 +427,7 @@ impl Signals {
         };
         #[cfg(unix)]
         let term = async {
-            match self.term.as_mut() {
+            match term_stream.as_mut() {
                 Some(s) => drop(s.recv().await),
                 None => std::future::pending::<()>().await,
             }
@@ -527,7 +544,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
                 () = signals.next() => {
                     phase.send_replace(Phase::Draining);
                     tokio::select! {
-                        () = signals.next() => info!("a second signal: stopping without the rest of the delay"),
+                        () = signals.next() => info!("a second signal: no more new requests"),
                         e = &mut failed_rx => record(e),
                     }
                 }

@@ -181,7 +181,7 @@ fn add_rbf(w: &mut BundleWriter, prefix: &str, rbf: &crate::rbf::Rbf) {
     w.add_f64(&format!("{prefix}/rbf_centres"), &[n, d], &row_major(rbf.centres()));
     w.add_f64(&format!("{prefix}/rbf_rho"), &[n], rbf.rho());
     w.add_f64(&format!("{prefix}/rbf_weights"), &[n, k], &row_major(rbf.weights()));
-    // The control maps of eq. 5–8 have no affine part; an empty array says so.
+    // The paper's control maps (eq. 5–8) have no affine part; an empty array says so.
     match rbf.affine() {
         Some(a) => w.add_f64(&format!("{prefix}/rbf_affine"), &[d + 1, k], &row_major(a)),
         None => w.add_f64(&format!("{prefix}/rbf_affine"), &[0, k], &[]),
@@ -232,7 +232,7 @@ fn texture_arrays(w: &mut BundleWriter, feature: &FeatureTexture, samples_coeffi
 /// How a control map was fitted, for the manifest (`facesynth inspect` shows it).
 fn control_manifest(c: &ControlChoice) -> Value {
     json!({
-        "fit": if c.smoothing > 0.0 || c.affine { "smoothed" } else { "exact" },
+        "fit": if c.smoothing > 0.0 { "smoothed" } else if c.affine { "exact, affine" } else { "exact" },
         "affine": c.affine,
         "ridge": c.smoothing,
         "loo_rms": c.loo_rms,
@@ -326,8 +326,11 @@ pub fn write_bundle(
             .map(|(k, &j)| {
                 let def = &MEASUREMENTS[j];
                 let values: Vec<f64> = (0..m).map(|i| shape.measurements[(i, j)]).collect();
-                // Lengths are positive; angles and inclinations may be anything.
-                let lower = if def.unit == crate::anthropometry::Unit::Mm { 0.0 } else { f64::NEG_INFINITY };
+                // Distances are positive; angles, inclinations and the signed depths
+                // (axial-z: a receding chin is a negative prominence) may be anything.
+                let signed =
+                    def.unit != crate::anthropometry::Unit::Mm || def.kind == crate::anthropometry::Kind::AxialZ;
+                let lower = if signed { f64::NEG_INFINITY } else { 0.0 };
                 let mut v = control_stats(&values, Some(fs.maxima[k]), lower, f64::INFINITY);
                 v["id"] = json!(def.id);
                 v["label"] = json!(def.label);
@@ -610,7 +613,7 @@ pub fn summary(bundle: &crate::bundle::Bundle, open_seconds: f64) -> String {
             if c.is_object() {
                 let _ = writeln!(
                     out,
-                    "         {kind:<7} control map: {}, ridge {:.3e}, leave-one-out RMS {:.2} (the paper's exact map: {:.2})",
+                    "         {kind:<7} control map: {}, ridge {:.3e}, leave-one-out error {:.2} (the paper's exact map: {:.2}; root-sum-square over the region)",
                     if c["affine"] == true { "affine + multiquadric" } else { "multiquadric" },
                     c["ridge"].as_f64().unwrap_or(0.0),
                     c["loo_rms"].as_f64().unwrap_or(f64::NAN),

@@ -207,8 +207,9 @@ thread_local! {
 
 /// Gauss–Newton rounds of the correction step.
 pub const CORRECTION_ROUNDS: usize = 3;
-/// Extra passes of the correction step over the finished head, for the measurements that
-/// reach into a neighbouring feature (`Model::execute`).
+/// Extra passes of the correction step over the finished head (`Model::execute`): a
+/// feature corrected before another was placed is corrected again, since a measurement
+/// may reach into a neighbour (every earlier feature is redone, coupled or not).
 pub const RECORRECTION_SWEEPS: usize = 1;
 
 /// A requested value in a message: as given when its magnitude is ordinary (so a value
