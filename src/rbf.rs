@@ -29,7 +29,11 @@ impl Kernel {
     /// matrix's eigenvalues away from 0 on the side where, on the weights the affine
     /// constraints allow, they all lie: the Gaussian is positive definite and r² ln r
     /// conditionally positive definite, but the multiquadric and r are conditionally
-    /// *negative* definite (order 1), so for them the ridge is subtracted.
+    /// *negative* definite (order 1), so for them the ridge is subtracted. (With a ρ_j per
+    /// centre the multiquadric matrix is not quite symmetric, and the theorem is for one
+    /// ρ; its symmetric part stays negative definite on the weights the affine part allows
+    /// on our data. Without the affine part the ridge can meet the one positive eigenvalue
+    /// and make the system singular, so `stats::control_map` smooths only with it.)
     fn ridge_sign(self) -> f64 {
         match self {
             Kernel::Gaussian | Kernel::ThinPlate => 1.0,

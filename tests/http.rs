@@ -1193,9 +1193,17 @@ fn a_shutdown_delay_ends_by_itself_and_then_the_listener_closes() {
     let client = client();
     assert_eq!(client.get(format!("http://{addr}/readyz")).send().unwrap().status(), 200);
     phase.send(Phase::Draining).unwrap();
+    let draining = Instant::now();
     let (status, body) = problem(client.get(format!("http://{addr}/readyz")).send().unwrap());
     assert_eq!((status, problem_type(&body)), (503, "shutting-down"));
+    // A new connection during the delay is still served.
+    assert_eq!(reqwest::blocking::Client::new().get(format!("http://{addr}/healthz")).send().unwrap().status(), 200);
     runtime.block_on(server).unwrap().unwrap();
+    assert!(
+        draining.elapsed() >= Duration::from_millis(300),
+        "serve returned {:?} into a 300 ms delay",
+        draining.elapsed()
+    );
     let refused = std::net::TcpStream::connect(addr).unwrap_err();
     assert_eq!(refused.kind(), std::io::ErrorKind::ConnectionRefused, "{refused}");
     drop(phase);

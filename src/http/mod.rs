@@ -510,15 +510,21 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         let loading = slot.clone();
         std::thread::Builder::new()
             .name("facesynth-load".into())
-            .spawn(move || match load_model(args.bundle) {
-                Ok(model) => {
-                    let id = model.bundle_id().to_string();
-                    let _ = loading.set(Arc::new(model));
-                    let ms = (started.elapsed().as_secs_f64() * 1e4).round() / 10.0;
-                    info!(bundle = %id, ms_since_start = ms, "ready: serving bundle {id} ({ms} ms after start)");
-                }
-                Err(e) => {
-                    let _ = failed_tx.send(e);
+            // A panic while loading is a failure like any other: without the catch the
+            // sender would be dropped unsent and the service would stay not ready for ever.
+            .spawn(move || {
+                match std::panic::catch_unwind(|| load_model(args.bundle)).unwrap_or_else(|payload| {
+                    Err(anyhow::anyhow!("loading the model panicked: {}", pool::panic_message(payload.as_ref())))
+                }) {
+                    Ok(model) => {
+                        let id = model.bundle_id().to_string();
+                        let _ = loading.set(Arc::new(model));
+                        let ms = (started.elapsed().as_secs_f64() * 1e4).round() / 10.0;
+                        info!(bundle = %id, ms_since_start = ms, "ready: serving bundle {id} ({ms} ms after start)");
+                    }
+                    Err(e) => {
+                        let _ = failed_tx.send(e);
+                    }
                 }
             })
             .context("starting the loader thread")?;
@@ -527,7 +533,8 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         let (phase, phases) = tokio::sync::watch::channel(Phase::Serving);
         let mut signals = Signals::new();
         tokio::spawn(async move {
-            // Resolves only with a loading error (a loaded model drops the sender).
+            // Resolves only with a loading error (a loaded model drops the sender; a panic
+            // is sent as an error).
             let mut failed_rx = std::pin::pin!(async move {
                 match failed_rx.await {
                     Ok(e) => e,
