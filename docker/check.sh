@@ -60,7 +60,7 @@ fi
 
 YAMLLINT_CONFIG='{extends: default, rules: {line-length: {max: 120}, document-start: disable,
   truthy: {check-keys: false}, comments: {min-spaces-from-content: 1}}}'
-SCRIPTS=(docker/loadtest.sh docker/check.sh docker/healthcheck.sh docker/rollout.sh)
+SCRIPTS=(docker/loadtest.sh docker/check.sh docker/healthcheck.sh docker/rollout.sh docker/haproxy-local.sh)
 
 # --- shell ------------------------------------------------------------------------------
 for s in "${SCRIPTS[@]}"; do
@@ -234,10 +234,7 @@ PY
         python3 "$TMP/backend.py" "$B3" s3 "$TMP/hits" &
         PID_S3=$!
         PIDS+=("$PID_S1" "$PID_S2" "$PID_S3")
-        sed -e "s/^    server-template facesynth 10 facesynth:8080/    server s1 127.0.0.1:$B1\n    server s2 127.0.0.1:$B2\n    server s3 127.0.0.1:$B3/" \
-            -e 's/ resolvers docker init-addr none//' -e '/^resolvers docker/,/^$/d' \
-            -e "s/^    bind :8080/    bind 127.0.0.1:$LB/" -e "s/^    bind :8404/    bind 127.0.0.1:$ST/" \
-            docker/haproxy.cfg >"$TMP/haproxy.cfg"
+        bash docker/haproxy-local.sh "$LB" "$ST" "$B1" "$B2" "$B3" >"$TMP/haproxy.cfg"
         haproxy -W -db -f "$TMP/haproxy.cfg" >"$TMP/haproxy.log" 2>&1 &
         PIDS+=("$!")
         up=0

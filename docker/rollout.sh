@@ -34,10 +34,7 @@ cleanup() {
 trap cleanup EXIT
 port_free() { ! (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
 
-sed -e "s/^    server-template facesynth 10 facesynth:8080/    server s1 127.0.0.1:$B1\n    server s2 127.0.0.1:$B2/" \
-    -e 's/ resolvers docker init-addr none//' -e '/^resolvers docker/,/^$/d' \
-    -e "s/^    bind :8080/    bind 127.0.0.1:$LB/" -e "s/^    bind :8404/    bind 127.0.0.1:$ST/" \
-    docker/haproxy.cfg >"$TMP/haproxy.cfg"
+bash docker/haproxy-local.sh "$LB" "$ST" "$B1" "$B2" >"$TMP/haproxy.cfg"
 
 echo "| shutdown delay | 200 | other statuses | redispatched | s1 left the pool on | s1 log |"
 echo "|---|---|---|---|---|---|"

@@ -239,14 +239,8 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         };
         let ((ja, ma), (jb, mb)) = (find(a)?, find(b)?);
         for end in 0..2 {
-            let target = |m: &(&crate::anthropometry::MeasurementDef, f64, f64, f64, [[f64; 2]; 2])| {
-                if end == 0 {
-                    m.2
-                } else {
-                    m.3
-                }
-            };
-            let (ta, tb) = (target(ma), target(mb));
+            // Both at P10, then both at P90.
+            let (ta, tb) = if end == 0 { (ma.2, mb.2) } else { (ma.3, mb.3) };
             let mut features = serde_json::Map::new();
             for (def, t) in [(ma.0, ta), (mb.0, tb)] {
                 let entry = features.entry(def.feature.name()).or_insert_with(|| json!({"measurements": {}}));
