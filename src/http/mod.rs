@@ -410,26 +410,20 @@ impl Signals {
     }
 
     async fn next(&mut self) {
+        /// The next signal of a stream, or never when it could not be registered.
         #[cfg(unix)]
-        let Signals { term: term_stream, interrupt } = self;
-        #[cfg(unix)]
-        let ctrl_c = async {
-            match interrupt.as_mut() {
+        async fn recv(stream: &mut Option<tokio::signal::unix::Signal>) {
+            match stream {
                 Some(s) => drop(s.recv().await),
                 None => std::future::pending::<()>().await,
             }
-        };
+        }
+        #[cfg(unix)]
+        let (ctrl_c, term) = (recv(&mut self.interrupt), recv(&mut self.term));
         #[cfg(not(unix))]
         let ctrl_c = async {
             if tokio::signal::ctrl_c().await.is_err() {
                 std::future::pending::<()>().await;
-            }
-        };
-        #[cfg(unix)]
-        let term = async {
-            match term_stream.as_mut() {
-                Some(s) => drop(s.recv().await),
-                None => std::future::pending::<()>().await,
             }
         };
         #[cfg(not(unix))]
