@@ -35,7 +35,9 @@ pub struct FeatureShape {
     pub controls: DMatrix<f64>,
     /// How the edit of this feature carries into the surrounding head (appendix B).
     pub blend: crate::blend::ShapeBlend,
-    /// ∂(measurement)/∂(coefficient) at the average head, for the correction step.
+    /// 52 × k: ∂(every measurement)/∂(this feature's coefficients) at the average head,
+    /// for the correction step, which solves for all the features asked at once: a
+    /// feature moves some of its neighbours' measurements too.
     pub jacobian: DMatrix<f64>,
     /// The examples' standard deviation along each mode (the PCA prior).
     pub mode_sd: Vec<f64>,
@@ -89,6 +91,7 @@ pub fn build_shape_model(
     let flat = hierarchy.midpoints(&generic.mesh.positions, hierarchy.levels());
     let cylinder = crate::blend::cylinder_coords(&flat);
     let alpha = crate::blend::shape_alpha(&flat);
+    let measurer = anthropometry::Measurer::new(generic, hierarchy, hierarchy.levels());
     let features = Region::FEATURES
         .iter()
         .map(|&region| {
@@ -118,7 +121,7 @@ pub fn build_shape_model(
                 mode_sd,
                 blend: crate::blend::ShapeBlend::new(region, &regions, &cylinder, alpha),
             };
-            feature.jacobian = feature.jacobian_at(generic, hierarchy, &mean)?;
+            feature.jacobian = feature.jacobian_at(&measurer, hierarchy, &mean)?;
             Ok(feature)
         })
         .collect::<Result<Vec<_>>>()?;
@@ -136,29 +139,29 @@ pub fn build_shape_model(
 pub const PRIOR_WEIGHT: f64 = 0.07;
 
 impl FeatureShape {
-    /// This feature's measurements of a head with the feature set to `coefficients`.
-    fn measure_with(
+    /// Central differences of all 52 measurements along each mode, half an SD each way,
+    /// measured as the correction step measures (`Measurer`).
+    fn jacobian_at(
         &self,
-        generic: &GenericModel,
+        measurer: &anthropometry::Measurer,
         hierarchy: &Hierarchy,
         base: &[Point3<f64>],
-        coefficients: &DVector<f64>,
-    ) -> Result<DVector<f64>> {
-        let all = measure(generic, hierarchy, &self.place(base, coefficients))?;
-        Ok(DVector::from_iterator(self.measurements.len(), self.measurements.iter().map(|&j| all[j])))
-    }
-
-    /// Central differences of the measurements along each mode, half an SD each way.
-    fn jacobian_at(&self, generic: &GenericModel, hierarchy: &Hierarchy, base: &[Point3<f64>]) -> Result<DMatrix<f64>> {
+    ) -> Result<DMatrix<f64>> {
+        let all: Vec<usize> = (0..MEASUREMENTS.len()).collect();
+        let triangles = hierarchy.triangles[hierarchy.levels()].clone();
+        let measure_at = |a: &DVector<f64>| -> Result<DVector<f64>> {
+            let head = Mesh::new(self.place(base, a), triangles.clone());
+            Ok(DVector::from_vec(measurer.measure(&head, &all)?))
+        };
         let k = self.pca.modes();
-        let mut j = DMatrix::zeros(self.measurements.len(), k);
+        let mut j = DMatrix::zeros(all.len(), k);
         for mode in 0..k {
             let h = 0.5 * self.mode_sd[mode].max(1e-9);
             let mut a = DVector::zeros(k);
             a[mode] = h;
-            let plus = self.measure_with(generic, hierarchy, base, &a)?;
+            let plus = measure_at(&a)?;
             a[mode] = -h;
-            let minus = self.measure_with(generic, hierarchy, base, &a)?;
+            let minus = measure_at(&a)?;
             j.set_column(mode, &((plus - minus) / (2.0 * h)));
         }
         Ok(j)

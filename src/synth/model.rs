@@ -96,7 +96,8 @@ struct ShapeFeature {
     maxima: Vec<f64>,
     gaussian: Gaussian,
     map: Rbf,
-    /// d × k: ∂ measurement / ∂ coefficient at the average head.
+    /// 52 × k: ∂ every measurement / ∂ this feature's coefficients at the average head
+    /// (a feature moves some of its neighbours' measurements too).
     jacobian: DMatrix<f64>,
     measured_at_mean: DVector<f64>,
     mode_sd: Vec<f64>,
@@ -162,6 +163,15 @@ enum TexturePlan {
     Exact(usize),
 }
 
+/// A feature the correction step solves for (`Model::correct`): its control map's answer
+/// a₀, the (local index, value) measurements asked of it and its caricature factor.
+struct Unknown<'p> {
+    fi: usize,
+    anchor: &'p DVector<f64>,
+    specified: &'p [(usize, f64)],
+    eta: f64,
+}
+
 #[derive(Debug, Clone)]
 struct FeaturePlan {
     shape: ShapePlan,
@@ -207,10 +217,6 @@ thread_local! {
 
 /// Gauss–Newton rounds of the correction step.
 pub const CORRECTION_ROUNDS: usize = 3;
-/// Extra passes of the correction step over the finished head (`Model::execute`): a
-/// feature corrected before another was placed is corrected again, since a measurement
-/// may reach into a neighbour (every earlier feature is redone, coupled or not).
-pub const RECORRECTION_SWEEPS: usize = 1;
 
 /// A requested value in a message: as given when its magnitude is ordinary (so a value
 /// just past a bound does not print as the bound), else short (`1e308`, not 309 digits).
@@ -399,6 +405,14 @@ impl Model {
                     return Err(bad(format!("{name} control map does not match its PCA")));
                 }
                 let jacobian = matrix(&format!("{sp}/jacobian"))?;
+                if jacobian.shape() != (MEASUREMENTS.len(), modes) {
+                    return Err(bad(format!(
+                        "{sp}/jacobian is {} × {}, expected {} × {modes} (every measurement by every mode)",
+                        jacobian.nrows(),
+                        jacobian.ncols(),
+                        MEASUREMENTS.len()
+                    )));
+                }
                 let blend = ShapeBlend::from_arrays(
                     region,
                     bundle.u32(&format!("{sp}/blend_vertices"))?.1,
@@ -805,58 +819,79 @@ impl Model {
         f.map.eval(&q)
     }
 
-    /// The correction step. The control map follows the examples, not the measurements
+    /// The correction step. The control maps follow the examples, not the measurements
     /// asked, so a requested measurement is otherwise met only roughly (docs/validation.md
-    /// has both). A few Gauss–Newton rounds on the coefficients pull the *specified*
-    /// measurements onto their targets (residuals in population SDs), re-measuring the
-    /// placed feature each round (with the shared topology and located landmarks that is
-    /// about a millisecond) and stepping with the Jacobian precomputed at the average
-    /// head. The PCA prior w Σ ((a − a₀)_k / sd_k)²
-    /// anchors the result at the RBF's a₀, so many specified measurements that the
-    /// feature cannot all meet exactly do not drag it away; a step that does not lower
-    /// the objective is halved, so a measurement that is not smooth in the coefficients
-    /// cannot throw the shape away.
+    /// has both). A few Gauss–Newton rounds pull the *specified* measurements of every
+    /// feature onto their targets (residuals in population SDs), solving for the
+    /// coefficients of all the features asked at once: some measurements reach into a
+    /// neighbour (the nasolabial angle ends on the mouth's labrale superius, the mouth's
+    /// heights start at the nose and end on the chin), and features corrected one after
+    /// the other pull against each other. Each round re-measures the whole head (with the
+    /// shared topology and located landmarks that is a fraction of a millisecond) and
+    /// steps with the 52 × Σk Jacobian taken at the average head. The PCA prior
+    /// w Σ ((a − a₀)_k / sd_k)² anchors every feature at its map's answer a₀, so many
+    /// specified measurements that the features cannot all meet exactly do not drag them
+    /// away; a step that does not lower the objective is halved, so a measurement that is
+    /// not smooth in the coefficients cannot throw the shape away.
     ///
-    /// `head` is the head with the feature as it stands (the base's, or an earlier
-    /// correction's), `a` where the search starts and `anchor` the map's answer a₀.
-    fn correct(
-        &self,
-        fi: usize,
-        head: &[Point3<f64>],
-        mut a: DVector<f64>,
-        anchor: &DVector<f64>,
-        specified: &[(usize, f64)],
-    ) -> DVector<f64> {
-        let f = &self.shape[fi];
-        if specified.is_empty() || !self.correction {
-            return a;
-        }
-        let k = f.modes;
-        let indices: Vec<usize> = specified.iter().map(|s| f.measurements[s.0]).collect();
-        // Residuals in population SDs: millimetres and degrees do not compare, and a
-        // measurement with a narrow range must count as much as one with a wide one.
-        let scale: Vec<f64> = specified.iter().map(|s| 1.0 / f.gaussian.sd(s.0).max(1e-9)).collect();
-        let js = DMatrix::from_fn(specified.len(), k, |r, c| f.jacobian[(specified[r].0, c)] * scale[r]);
-        let prior = DMatrix::from_diagonal(&DVector::from_iterator(
-            k,
-            f.mode_sd.iter().map(|s| PRIOR_WEIGHT / (s * s).max(1e-12)),
-        ));
-        let Some(solver) = (js.transpose() * &js + &prior).cholesky() else { return a };
-        let mut scratch = Mesh::new(head.to_vec(), self.levels[crate::synth::compile::LEVELS].triangles.clone());
-        let mut residual_at = |a: &DVector<f64>| -> Option<DVector<f64>> {
-            scratch.positions.copy_from_slice(head);
-            self.place(fi, head, &mut scratch.positions, &self.reconstruct_shape(fi, a));
-            let now = self.measurer.measure(&scratch, &indices).ok()?;
-            Some(DVector::from_iterator(
-                specified.len(),
-                specified.iter().zip(now).zip(&scale).map(|((s, v), w)| (s.1 - v) * w),
-            ))
+    /// `fixed` is the head with every other feature placed (blends are additive:
+    /// appendix B, eq. 11), `rest` the base before any edit. Returns each unknown's
+    /// coefficients (before η).
+    fn correct(&self, rest: &[Point3<f64>], fixed: &[Point3<f64>], unknowns: &[Unknown]) -> Vec<DVector<f64>> {
+        let split = |a: &DVector<f64>| -> Vec<DVector<f64>> {
+            let mut offset = 0;
+            unknowns
+                .iter()
+                .map(|u| {
+                    let k = self.shape[u.fi].modes;
+                    offset += k;
+                    a.rows(offset - k, k).into_owned()
+                })
+                .collect()
         };
-        // The objective: Σ_j (r_j(a) / sd_j)² + w Σ_k ((a − a₀)_k / sd_k)², anchored at the
-        // RBF's a₀.
-        let a0 = anchor.clone();
+        let a0 = DVector::from_iterator(
+            unknowns.iter().map(|u| u.anchor.len()).sum(),
+            unknowns.iter().flat_map(|u| u.anchor.iter().copied()),
+        );
+        if !self.correction {
+            return split(&a0);
+        }
+        // One row per specified measurement: its index among the 52, its target and the
+        // inverse of its population SD (millimetres and degrees do not compare, and a
+        // measurement with a narrow range must count as much as one with a wide one).
+        let rows: Vec<(usize, f64, f64)> = unknowns
+            .iter()
+            .flat_map(|u| {
+                let f = &self.shape[u.fi];
+                u.specified
+                    .iter()
+                    .map(move |&(q, target)| (f.measurements[q], target, 1.0 / f.gaussian.sd(q).max(1e-9)))
+            })
+            .collect();
+        let indices: Vec<usize> = rows.iter().map(|r| r.0).collect();
+        let columns: Vec<(usize, usize)> =
+            unknowns.iter().flat_map(|u| (0..self.shape[u.fi].modes).map(move |c| (u.fi, c))).collect();
+        let js = DMatrix::from_fn(rows.len(), columns.len(), |r, c| {
+            self.shape[columns[c].0].jacobian[(rows[r].0, columns[c].1)] * rows[r].2
+        });
+        let prior = DMatrix::from_diagonal(&DVector::from_iterator(
+            columns.len(),
+            columns.iter().map(|&(fi, c)| PRIOR_WEIGHT / (self.shape[fi].mode_sd[c].powi(2)).max(1e-12)),
+        ));
+        let Some(solver) = (js.transpose() * &js + &prior).cholesky() else { return split(&a0) };
+        let mut scratch = Mesh::new(fixed.to_vec(), self.levels[crate::synth::compile::LEVELS].triangles.clone());
+        let mut residual_at = |a: &DVector<f64>| -> Option<DVector<f64>> {
+            scratch.positions.copy_from_slice(fixed);
+            for (u, coefficients) in unknowns.iter().zip(split(a)) {
+                self.place(u.fi, rest, &mut scratch.positions, &self.reconstruct_shape(u.fi, &coefficients));
+            }
+            let now = self.measurer.measure(&scratch, &indices).ok()?;
+            Some(DVector::from_iterator(rows.len(), rows.iter().zip(now).map(|(&(_, target, w), v)| (target - v) * w)))
+        };
+        // The objective: Σ_j (r_j(a) / sd_j)² + w Σ_k ((a − a₀)_k / sd_k)².
         let objective = |r: &DVector<f64>, a: &DVector<f64>| r.norm_squared() + (a - &a0).dot(&(&prior * (a - &a0)));
-        let Some(mut residual) = residual_at(&a) else { return a };
+        let mut a = a0.clone();
+        let Some(mut residual) = residual_at(&a) else { return split(&a0) };
         let mut scale = 1.0;
         for _ in 0..CORRECTION_ROUNDS {
             let gradient = js.transpose() * &residual - &prior * (&a - &a0);
@@ -869,11 +904,13 @@ impl Model {
                 _ => scale *= 0.5,
             }
         }
-        a
+        split(&a)
     }
 
     /// Sets feature `fi`'s region of `head` to `region` and blends the change into the
-    /// skin around it (appendix B); `rest` is the head before.
+    /// skin around it (appendix B); `rest` is the base before any edit. Blends write only
+    /// skin outside every feature region and add up (eq. 11), so the features may be
+    /// placed in any order.
     fn place(&self, fi: usize, rest: &[Point3<f64>], head: &mut [Point3<f64>], region: &[Point3<f64>]) {
         let f = &self.shape[fi];
         for (&v, p) in f.vertices.iter().zip(region) {
@@ -1185,20 +1222,18 @@ impl Model {
         let rest = self.base_positions(base);
         let mut head = rest.clone();
         let n = rest.len();
-        // The corrected coefficients (before η) of each feature placed by coefficients, and
-        // whether another feature has moved since (its correction is then stale).
-        let mut corrected: Vec<Option<DVector<f64>>> = vec![None; plans.len()];
-        let mut stale = vec![false; plans.len()];
+        // Every feature whose shape is fixed is placed first; the features with specified
+        // measurements are then solved for together (the correction step) and placed.
+        let mut unknowns = Vec::new();
         for (fi, plan) in plans.iter().enumerate() {
             let f = &self.shape[fi];
             let region: Vec<Point3<f64>> = match &plan.shape {
                 ShapePlan::Base => continue,
-                ShapePlan::Coefficients { a, specified, eta } => {
-                    let c = self.correct(fi, &head, a.clone(), a, specified);
-                    let region = self.reconstruct_shape(fi, &(&c * *eta));
-                    corrected[fi] = Some(c);
-                    region
+                ShapePlan::Coefficients { a, specified, eta } if !specified.is_empty() => {
+                    unknowns.push(Unknown { fi, anchor: a, specified, eta: *eta });
+                    continue;
                 }
+                ShapePlan::Coefficients { a, eta, .. } => self.reconstruct_shape(fi, &(a * *eta)),
                 ShapePlan::Caricature(eta) => {
                     let mean = self.f32_array(&format!("shape/{}/mean", f.region.name()));
                     f.vertices
@@ -1221,36 +1256,12 @@ impl Model {
                         .collect()
                 }
             };
-            let before = head.clone();
-            self.place(fi, &before, &mut head, &region);
-            for other in (0..fi).filter(|&o| corrected[o].is_some()) {
-                stale[other] = true;
-            }
+            self.place(fi, &rest, &mut head, &region);
         }
-        // Some measurements reach into a neighbouring feature (the nasolabial angle ends on
-        // the mouth's labrale superius, the mouth's heights start at the nose and the
-        // chin), so a feature corrected before its neighbour was placed may have been
-        // pulled onto its targets against a neighbour that then moved. Correct such
-        // features again on the finished head, starting where they stand and anchored at
-        // the map's answer as before; one that moves makes the others stale in turn.
-        for _ in 0..RECORRECTION_SWEEPS {
-            for (fi, plan) in plans.iter().enumerate() {
-                let ShapePlan::Coefficients { a, specified, eta } = &plan.shape else { continue };
-                if specified.is_empty() || !stale[fi] {
-                    continue;
-                }
-                let Some(start) = corrected[fi].take() else { continue };
-                let c = self.correct(fi, &head, start.clone(), a, specified);
-                stale[fi] = false;
-                if c != start {
-                    let region = self.reconstruct_shape(fi, &(&c * *eta));
-                    let before = head.clone();
-                    self.place(fi, &before, &mut head, &region);
-                    for other in (0..plans.len()).filter(|&o| o != fi && corrected[o].is_some()) {
-                        stale[other] = true;
-                    }
-                }
-                corrected[fi] = Some(c);
+        if !unknowns.is_empty() {
+            let solved = self.correct(&rest, &head, &unknowns);
+            for (u, c) in unknowns.iter().zip(solved) {
+                self.place(u.fi, &rest, &mut head, &self.reconstruct_shape(u.fi, &(c * u.eta)));
             }
         }
         let t1 = Instant::now();

@@ -371,8 +371,8 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         md,
         "\n### Measurements of two features asked together\n\nPairs where one measurement reaches into the other \
          feature's region, both asked at their 10th (or both at their 90th) percentile, with the correction step \
-         (features are placed in the order eyes, nose, mouth, chin, and those corrected before a neighbour moved are \
-         corrected again on the finished head).\n\n| measurements | percentile | error of the first | error of the second |\n|---|---|---|---|"
+         (it solves for both features' coefficients at once, with each measurement's derivatives by the other \
+         feature's modes too).\n\n| measurements | percentile | error of the first | error of the second |\n|---|---|---|---|"
     );
     for (a, b, end, ea, eb) in &pairs {
         let _ = writeln!(
@@ -390,19 +390,26 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
 }
 
 const SHEET_CAPTION: &str = "Row by row, each tile front and profile: the average head; nose width at P10 and P90; \
-mouth width at P10 and P90; soft-tissue chin prominence at P10 and P90; intercanthal width at P10 and P90; three \
+mouth width at P10 and P90; soft-tissue chin prominence at P10 and P90; intercanthal width at P10 and P90; the \
+nasolabial angle with the upper lip's inclination, both at P10 and both at P90, and the labiomental angle with the \
+chin's height, both at P90 (measurements that reach into each other's feature, corrected jointly); three \
 random faces (seeds 1, 2, 3); example 1 and its caricature (η = 1.8 on every feature); the average head with \
 example 2's nose transferred exactly (shape and texture).";
 
-fn percentile_request(model: &Model, feature: &str, id: &str, key: &str) -> Result<SynthesizeRequest> {
-    let value = model.description()["features"]
-        .as_array()
-        .and_then(|fs| fs.iter().find(|f| f["id"] == feature))
-        .and_then(|f| f["measurements"].as_array())
-        .and_then(|ms| ms.iter().find(|x| x["id"] == id))
-        .and_then(|x| x[key].as_f64())
-        .with_context(|| format!("no {key} of {id}"))?;
-    Ok(serde_json::from_value(json!({"features": {feature: {"measurements": {id: value}}}}))?)
+/// A request asking each (feature, measurement) at the population's `key` percentile.
+fn percentile_request(model: &Model, asked: &[(&str, &str)], key: &str) -> Result<SynthesizeRequest> {
+    let mut features = serde_json::Map::new();
+    for &(feature, id) in asked {
+        let value = model.description()["features"]
+            .as_array()
+            .and_then(|fs| fs.iter().find(|f| f["id"] == feature))
+            .and_then(|f| f["measurements"].as_array())
+            .and_then(|ms| ms.iter().find(|x| x["id"] == id))
+            .and_then(|x| x[key].as_f64())
+            .with_context(|| format!("no {key} of {id}"))?;
+        features.insert(feature.into(), json!({"measurements": {id: value}}));
+    }
+    Ok(serde_json::from_value(json!({ "features": features }))?)
 }
 
 /// The faces of docs/synthesis.png (see [`SHEET_CAPTION`]).
@@ -413,9 +420,17 @@ fn contact_sheet(model: &Model) -> Result<RgbImage> {
         [("nose", "nose_width"), ("mouth", "mouth_width"), ("chin", "chin_prominence"), ("eyes", "intercanthal_width")]
     {
         for key in ["p10", "p90"] {
-            let r = percentile_request(model, feature, id, key)?;
+            let r = percentile_request(model, &[(feature, id)], key)?;
             faces.push(model.synthesize(&r).map_err(err)?);
         }
+    }
+    let coupled = [
+        (&[("nose", "nasolabial_angle"), ("mouth", "upper_lip_inclination")][..], "p10"),
+        (&[("nose", "nasolabial_angle"), ("mouth", "upper_lip_inclination")][..], "p90"),
+        (&[("mouth", "labiomental_angle"), ("chin", "chin_height")][..], "p90"),
+    ];
+    for (asked, key) in coupled {
+        faces.push(model.synthesize(&percentile_request(model, asked, key)?).map_err(err)?);
     }
     for seed in 1..=3 {
         let r: SynthesizeRequest = serde_json::from_value(json!({"random": {"seed": seed}}))?;
