@@ -1,0 +1,51 @@
+//! Renders the faces of `POST /v1/synthesize` requests, front and profile, to one PNG:
+//! one row per request, textured on the left and shaded without texture on the right, so
+//! that a line on a face can be told to be in the texture or in the geometry.
+//!
+//! ```text
+//! cargo run --release --example render_request -- --out /tmp/faces.png '{"random": {"seed": 2}}' '{}'
+//! ```
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use facesynth::render::{contact_sheet, render_front_and_profile, RenderOptions};
+use facesynth::synth::{Model, SynthesizeRequest, DEFAULT_BUNDLE};
+
+#[derive(Parser)]
+struct Args {
+    /// The model bundle.
+    #[arg(long, default_value = DEFAULT_BUNDLE)]
+    bundle: PathBuf,
+    /// The PNG to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Height of each view in pixels.
+    #[arg(long, default_value_t = 360)]
+    size: u32,
+    /// Request bodies (JSON), one row each.
+    #[arg(required = true)]
+    requests: Vec<String>,
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    let model = Model::open(&args.bundle)?;
+    let mut tiles = Vec::new();
+    for (i, body) in args.requests.iter().enumerate() {
+        let request: SynthesizeRequest =
+            serde_json::from_str(body).with_context(|| format!("request {} is not a synthesize request", i + 1))?;
+        let face = model.synthesize(&request).map_err(|e| anyhow::anyhow!("request {}: {e}", i + 1))?;
+        let mesh = model.mesh(&face);
+        for textured in [true, false] {
+            let opts = RenderOptions { height: args.size, textured, ..Default::default() };
+            tiles.push(render_front_and_profile(&mesh, Some(&face.texture), &opts));
+        }
+    }
+    contact_sheet(&tiles, 2, 6, [255, 255, 255])
+        .save(&args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    println!("{}", args.out.display());
+    Ok(())
+}
