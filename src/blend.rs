@@ -8,7 +8,11 @@
 //! * [`ShapeBlend`] (appendix B, eq. 10–11): each non-feature vertex follows the
 //!   displacement *vector* of its nearest feature vertex (nearest in the cylindrical image
 //!   plane of the undeformed generic mesh), weighted by `exp(−d/α)`. Eq. 11 prints the
-//!   displacement's norm; that is a typo (a norm cannot be added to a position).
+//!   displacement's norm; that is a typo (a norm cannot be added to a position). Here the
+//!   single nearest vertex is replaced by a smoothed assignment, a weighted mean of nearby
+//!   feature vertices ([`SHAPE_SMOOTHING_ROUNDS`]): the nearest vertex switches abruptly
+//!   along lines fanning out from the corners of the mouth and the eyes, and an edit that
+//!   moves a corner and the middle differently creased the skin along them.
 //! * [`TextureBlend`] (appendix C, eq. 12–13): the colour change of a feature's boundary
 //!   pixels propagated ring by ring over `N` rings of the cylindrical texture, with the
 //!   static ratios `W^j / s_k^j` precomputed (the paper keeps them in the mask's alpha
@@ -132,11 +136,12 @@ pub fn shape_weight(d_f: f64, d_other: f64, alpha: f64) -> f64 {
 }
 
 /// Precomputed shape blending of one feature: for every non-feature vertex inside the
-/// feature's blend zone, the feature vertex it follows and its weight.
+/// feature's blend zone, the feature vertices it follows and their weights.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ShapeBlend {
     pub feature: Region,
-    /// (non-feature vertex j, nearest feature vertex k, weight w_jF), sorted by j.
+    /// (non-feature vertex j, feature vertex k, weight), sorted by j then k: j's entries
+    /// are its weight w_jF spread over the feature vertices it follows.
     pub entries: Vec<(u32 /*vertex*/, u32 /*feature vertex*/, f32 /*weight*/)>,
 }
 
@@ -148,11 +153,113 @@ pub struct ShapeBlendArrays {
     pub weights: Vec<f32>,
 }
 
+/// Rounds of neighbour averaging applied offline to a shape blend table
+/// ([`smooth_assignment`]).
+pub const SHAPE_SMOOTHING_ROUNDS: usize = 20;
+/// Shares of a smoothed assignment below this are dropped ([`smooth_assignment`]).
+const SHAPE_MIN_SHARE: f64 = 1e-3;
+
+/// Appendix B lets each skin vertex follow its single nearest feature vertex. That
+/// assignment is piecewise constant: where it switches from one feature vertex to
+/// another (the edges of the nearest-vertex cells, which fan out from the corners of the
+/// mouth and the eyes), the displacement field has a kink, and an edit that moves the
+/// corners and the middle of a feature differently shows it as a crease running out from
+/// the corner. So the assignment is smoothed here, not the weight: each skin vertex of
+/// the zone starts with its nearest feature vertex (a distribution with all its mass on
+/// one vertex), and `SHAPE_SMOOTHING_ROUNDS` rounds replace every distribution by the
+/// mean of itself and of its mesh neighbours' (a feature vertex's being itself), over
+/// the neighbours in the zone or in the feature. The entry weights are then the vertex's
+/// weight `w` of the module documentation times that distribution. The taper, the reach
+/// and the locality are exactly as before (a vertex's entries sum to its `w`), but each
+/// skin vertex follows a weighted mean of nearby feature vertices whose weights vary
+/// smoothly from vertex to vertex, and skin next to the feature follows the feature's
+/// edge beside it.
+fn smooth_assignment(
+    feature: Region,
+    regions: &[Region],
+    triangles: &[[u32; 3]],
+    nearest: Vec<(u32, u32, f64)>,
+    rounds: usize,
+) -> Vec<(u32, u32, f32)> {
+    let n = regions.len();
+    let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for t in triangles {
+        for a in 0..3 {
+            let (p, q) = (t[a], t[(a + 1) % 3]);
+            neighbours[p as usize].push(q);
+            neighbours[q as usize].push(p);
+        }
+    }
+    for list in &mut neighbours {
+        list.sort_unstable();
+        list.dedup();
+    }
+    let mut slot = vec![usize::MAX; n];
+    for (z, &(j, _, _)) in nearest.iter().enumerate() {
+        slot[j as usize] = z;
+    }
+    let zone: Vec<u32> = nearest.iter().map(|e| e.0).collect();
+    let mut rows: Vec<Vec<(u32, f64)>> = nearest.iter().map(|&(_, k, _)| vec![(k, 1.0)]).collect();
+    for _ in 0..rounds {
+        rows = zone
+            .par_iter()
+            .enumerate()
+            .map(|(z, &j)| {
+                let around: Vec<u32> = neighbours[j as usize]
+                    .iter()
+                    .copied()
+                    .filter(|&m| regions[m as usize] == feature || slot[m as usize] != usize::MAX)
+                    .collect();
+                if around.is_empty() {
+                    return rows[z].clone();
+                }
+                let share = 0.5 / around.len() as f64;
+                let mut acc: Vec<(u32, f64)> = rows[z].iter().map(|&(k, p)| (k, 0.5 * p)).collect();
+                for m in around {
+                    if regions[m as usize] == feature {
+                        acc.push((m, share));
+                    } else {
+                        acc.extend(rows[slot[m as usize]].iter().map(|&(k, p)| (k, p * share)));
+                    }
+                }
+                acc.sort_unstable_by_key(|e| e.0);
+                let mut merged: Vec<(u32, f64)> = Vec::with_capacity(acc.len());
+                for (k, p) in acc {
+                    match merged.last_mut() {
+                        Some(last) if last.0 == k => last.1 += p,
+                        _ => merged.push((k, p)),
+                    }
+                }
+                merged
+            })
+            .collect();
+    }
+    // Drop the negligible tail of each distribution and rescale the rest to sum to 1, so
+    // that the vertex's entries still sum to its weight.
+    nearest
+        .iter()
+        .zip(rows)
+        .flat_map(|(&(j, _, w), row)| {
+            let kept: Vec<(u32, f64)> = row.into_iter().filter(|e| e.1 >= SHAPE_MIN_SHARE).collect();
+            let total: f64 = kept.iter().map(|e| e.1).sum();
+            kept.into_iter().map(move |(k, p)| (j, k, (w * p / total) as f32))
+        })
+        .collect()
+}
+
 impl ShapeBlend {
     /// Offline: `regions` and `cylinder_coords` (from [`cylinder_coords`], mm) per vertex
-    /// of the undeformed generic mesh at the level being blended; `alpha` from
-    /// [`shape_alpha`].
-    pub fn new(feature: Region, regions: &[Region], cylinder_coords: &[[f64; 2]], alpha: f64) -> ShapeBlend {
+    /// of the undeformed generic mesh at the level being blended, `triangles` its
+    /// triangles; `alpha` from [`shape_alpha`]; `smoothing_rounds` of the assignment
+    /// ([`SHAPE_SMOOTHING_ROUNDS`]; 0 is appendix B's nearest vertex).
+    pub fn new(
+        feature: Region,
+        regions: &[Region],
+        cylinder_coords: &[[f64; 2]],
+        alpha: f64,
+        triangles: &[[u32; 3]],
+        smoothing_rounds: usize,
+    ) -> ShapeBlend {
         assert_ne!(feature, Region::Rest, "blending is per feature");
         assert_eq!(regions.len(), cylinder_coords.len(), "one region per vertex");
         assert!(alpha > 0.0, "alpha must be positive");
@@ -164,7 +271,7 @@ impl ShapeBlend {
             return ShapeBlend { feature, entries: Vec::new() };
         }
         let reach = SHAPE_CUTOFF_ALPHAS * alpha;
-        let entries: Vec<(u32, u32, f32)> = (0..regions.len() as u32)
+        let nearest: Vec<(u32, u32, f64)> = (0..regions.len() as u32)
             .into_par_iter()
             .filter(|&j| regions[j as usize] == Region::Rest)
             .filter_map(|j| {
@@ -181,10 +288,10 @@ impl ShapeBlend {
                     .map(|&i| cylinder_distance(x, cylinder_coords[i as usize]))
                     .fold(f64::INFINITY, f64::min);
                 let w = shape_weight(d_f, d_other, alpha);
-                (w > 0.0).then_some((j, k, w as f32))
+                (w > 0.0).then_some((j, k, w))
             })
             .collect();
-        ShapeBlend { feature, entries }
+        ShapeBlend { feature, entries: smooth_assignment(feature, regions, triangles, nearest, smoothing_rounds) }
     }
 
     /// Runtime: `rest` are the positions before the edit, `edited` the same mesh with the
@@ -697,18 +804,95 @@ mod tests {
         assert!(shape_weight(10.0, 1e-3, alpha) < 1e-6);
     }
 
+    /// Appendix B's nearest-vertex assignment switches abruptly between feature vertices
+    /// (a crease where an edit moves them differently); the smoothed one changes little
+    /// from a skin vertex to its neighbour, and each vertex's entries still sum to the
+    /// nearest-vertex table's weight (so the taper and the reach are unchanged).
+    #[test]
+    fn the_smoothed_assignment_varies_gently_between_neighbouring_skin_vertices() {
+        use std::collections::HashMap;
+        let l = level2();
+        let triangles = &l.hierarchy.triangles[2];
+        let rows = |blend: &ShapeBlend| {
+            let mut rows: HashMap<u32, Vec<(u32, f64)>> = HashMap::new();
+            for &(j, k, w) in &blend.entries {
+                rows.entry(j).or_default().push((k, w as f64));
+            }
+            rows
+        };
+        for feature in Region::FEATURES {
+            let inside: Vec<usize> = (0..l.regions.len()).filter(|&i| l.regions[i] == feature).collect();
+            let distance_to_feature = |j: u32| {
+                inside
+                    .iter()
+                    .map(|&i| cylinder_distance(l.coords[j as usize], l.coords[i]))
+                    .fold(f64::INFINITY, f64::min)
+            };
+            // The largest L1 distance between two neighbouring skin vertices' assignments
+            // (each row divided by its weight), over skin edges at least 5 mm from the feature.
+            let largest_change = |rows: &HashMap<u32, Vec<(u32, f64)>>| {
+                let far: HashMap<u32, bool> = rows.keys().map(|&j| (j, distance_to_feature(j) >= 5.0)).collect();
+                edges(triangles)
+                    .iter()
+                    .filter(|[a, b]| far.get(a) == Some(&true) && far.get(b) == Some(&true))
+                    .map(|[a, b]| {
+                        let mut change: HashMap<u32, f64> = HashMap::new();
+                        for (j, sign) in [(a, 1.0), (b, -1.0)] {
+                            let total: f64 = rows[j].iter().map(|e| e.1).sum();
+                            for &(k, w) in &rows[j] {
+                                *change.entry(k).or_default() += sign * w / total;
+                            }
+                        }
+                        change.values().map(|v| v.abs()).sum::<f64>()
+                    })
+                    .fold(0.0, f64::max)
+            };
+            let paper = rows(&ShapeBlend::new(feature, &l.regions, &l.coords, l.alpha, triangles, 0));
+            let smoothed =
+                rows(&ShapeBlend::new(feature, &l.regions, &l.coords, l.alpha, triangles, SHAPE_SMOOTHING_ROUNDS));
+            assert!(paper.values().all(|row| row.len() == 1));
+            let mut keys: Vec<&u32> = smoothed.keys().collect();
+            keys.sort_unstable();
+            let mut paper_keys: Vec<&u32> = paper.keys().collect();
+            paper_keys.sort_unstable();
+            assert_eq!(keys, paper_keys, "{feature:?}: the smoothed table moves other vertices");
+            for (j, row) in &smoothed {
+                let total: f64 = row.iter().map(|e| e.1).sum();
+                assert!(
+                    (total - paper[j][0].1).abs() < 1e-5,
+                    "{feature:?} vertex {j}: {total} against {}",
+                    paper[j][0].1
+                );
+            }
+            let (before, after) = (largest_change(&paper), largest_change(&smoothed));
+            eprintln!("{feature:?}: largest change of assignment across a skin edge {before:.3} (nearest vertex), {after:.3} (smoothed)");
+            assert!(before > 1.99, "the nearest vertex switches somewhere: {before}");
+            assert!(after < 1.0, "{feature:?}: {after}");
+        }
+    }
+
     #[test]
     fn nose_edit_blends_into_its_surroundings_and_leaves_other_features_alone() {
         let l = level2();
         eprintln!("alpha = {:.2} mm, level-2 vertices {}", l.alpha, l.positions.len());
-        let blends: Vec<ShapeBlend> =
-            Region::FEATURES.iter().map(|&f| ShapeBlend::new(f, &l.regions, &l.coords, l.alpha)).collect();
+        let blends: Vec<ShapeBlend> = Region::FEATURES
+            .iter()
+            .map(|&f| {
+                ShapeBlend::new(f, &l.regions, &l.coords, l.alpha, &l.hierarchy.triangles[2], SHAPE_SMOOTHING_ROUNDS)
+            })
+            .collect();
         for b in &blends {
             b.check(l.positions.len()).unwrap();
+            let inside: Vec<usize> = (0..l.regions.len()).filter(|&i| l.regions[i] == b.feature).collect();
             let reach = b
                 .entries
                 .iter()
-                .map(|&(j, k, _)| cylinder_distance(l.coords[j as usize], l.coords[k as usize]))
+                .map(|&(j, _, _)| {
+                    inside
+                        .iter()
+                        .map(|&i| cylinder_distance(l.coords[j as usize], l.coords[i]))
+                        .fold(f64::INFINITY, f64::min)
+                })
                 .fold(0.0, f64::max);
             eprintln!("{:?}: {} entries, blend zone reaches {reach:.1} mm", b.feature, b.entries.len());
             assert!(b

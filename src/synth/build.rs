@@ -119,7 +119,14 @@ pub fn build_shape_model(
                 controls,
                 jacobian: DMatrix::zeros(0, 0),
                 mode_sd,
-                blend: crate::blend::ShapeBlend::new(region, &regions, &cylinder, alpha),
+                blend: crate::blend::ShapeBlend::new(
+                    region,
+                    &regions,
+                    &cylinder,
+                    alpha,
+                    &hierarchy.triangles[hierarchy.levels()],
+                    crate::blend::SHAPE_SMOOTHING_ROUNDS,
+                ),
             };
             feature.jacobian = feature.jacobian_at(&measurer, hierarchy, &mean)?;
             Ok(feature)
