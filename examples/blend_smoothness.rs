@@ -11,7 +11,7 @@
 //! column per table.
 //!
 //! ```text
-//! cargo run --release --example blend_smoothness -- --faces 50 --sheet docs/blend-smoothing.png 0 20
+//! cargo run --release --example blend_smoothness -- --faces 50 --sheet docs/blend-smoothing.png 0 10
 //! ```
 
 use std::path::PathBuf;

@@ -155,9 +155,9 @@ pub struct ShapeBlendArrays {
 
 /// Rounds of neighbour averaging applied offline to a shape blend table
 /// ([`smooth_assignment`]).
-pub const SHAPE_SMOOTHING_ROUNDS: usize = 20;
+pub const SHAPE_SMOOTHING_ROUNDS: usize = 10;
 /// Shares of a smoothed assignment below this are dropped ([`smooth_assignment`]).
-const SHAPE_MIN_SHARE: f64 = 1e-3;
+const SHAPE_MIN_SHARE: f64 = 1e-2;
 
 /// Appendix B lets each skin vertex follow its single nearest feature vertex. That
 /// assignment is piecewise constant: where it switches from one feature vertex to
