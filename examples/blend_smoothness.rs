@@ -20,7 +20,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use facesynth::blend::{cylinder_coords, regions_at_level, shape_alpha, ShapeBlend};
 use facesynth::fit::generic::{GenericModel, Region};
-use facesynth::mesh::{Hierarchy, Mesh};
+use facesynth::mesh::{vertex_neighbours, Hierarchy, Mesh};
 use facesynth::render::{contact_sheet, render_front_and_profile, RenderOptions};
 use facesynth::synth::{Model, SynthesizeRequest, DEFAULT_BUNDLE};
 use nalgebra::{Point3, Vector3};
@@ -46,6 +46,7 @@ struct Args {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    anyhow::ensure!(args.faces > 0, "--faces must be at least 1");
     let model = Model::open(&args.bundle)?;
     let generic = GenericModel::load(&args.generic).with_context(|| format!("loading {}", args.generic.display()))?;
     let hierarchy = Hierarchy::new(generic.mesh.vertex_count(), &generic.mesh.triangles, 2);
@@ -54,18 +55,7 @@ fn main() -> Result<()> {
     let coords = cylinder_coords(&flat);
     let alpha = shape_alpha(&flat);
     let triangles = &hierarchy.triangles[2];
-    let mut neighbours: Vec<Vec<usize>> = vec![Vec::new(); regions.len()];
-    for t in triangles {
-        for a in 0..3 {
-            let (p, q) = (t[a] as usize, t[(a + 1) % 3] as usize);
-            neighbours[p].push(q);
-            neighbours[q].push(p);
-        }
-    }
-    for list in &mut neighbours {
-        list.sort_unstable();
-        list.dedup();
-    }
+    let neighbours = vertex_neighbours(regions.len(), triangles);
 
     let to_points = |p: &[[f32; 3]]| -> Vec<Point3<f64>> {
         p.iter().map(|q| Point3::new(q[0] as f64, q[1] as f64, q[2] as f64)).collect()
@@ -105,7 +95,7 @@ fn main() -> Result<()> {
             let d: Vec<Vector3<f64>> = edited.iter().zip(&average).map(|(e, a)| e - a).collect();
             for &j in &zone {
                 let around = &neighbours[j];
-                let mean = around.iter().map(|&n| d[n]).sum::<Vector3<f64>>() / around.len() as f64;
+                let mean = around.iter().map(|&n| d[n as usize]).sum::<Vector3<f64>>() / around.len() as f64;
                 bending.push((d[j] - mean).norm() * 1000.0);
             }
         }

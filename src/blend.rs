@@ -182,18 +182,7 @@ fn smooth_assignment(
     rounds: usize,
 ) -> Vec<(u32, u32, f32)> {
     let n = regions.len();
-    let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); n];
-    for t in triangles {
-        for a in 0..3 {
-            let (p, q) = (t[a], t[(a + 1) % 3]);
-            neighbours[p as usize].push(q);
-            neighbours[q as usize].push(p);
-        }
-    }
-    for list in &mut neighbours {
-        list.sort_unstable();
-        list.dedup();
-    }
+    let neighbours = crate::mesh::vertex_neighbours(n, triangles);
     let mut slot = vec![usize::MAX; n];
     for (z, &(j, _, _)) in nearest.iter().enumerate() {
         slot[j as usize] = z;
@@ -222,7 +211,9 @@ fn smooth_assignment(
                         acc.extend(rows[slot[m as usize]].iter().map(|&(k, p)| (k, p * share)));
                     }
                 }
-                acc.sort_unstable_by_key(|e| e.0);
+                // A stable sort: equal keys are summed in the order they were pushed, so
+                // the weights do not depend on the sort's implementation.
+                acc.sort_by_key(|e| e.0);
                 let mut merged: Vec<(u32, f64)> = Vec::with_capacity(acc.len());
                 for (k, p) in acc {
                     match merged.last_mut() {
@@ -234,13 +225,14 @@ fn smooth_assignment(
             })
             .collect();
     }
-    // Drop the negligible tail of each distribution and rescale the rest to sum to 1, so
-    // that the vertex's entries still sum to its weight.
+    // Drop the negligible tail of each distribution (never its largest share) and rescale
+    // the rest to sum to 1, so that the vertex's entries still sum to its weight.
     nearest
         .iter()
         .zip(rows)
         .flat_map(|(&(j, _, w), row)| {
-            let kept: Vec<(u32, f64)> = row.into_iter().filter(|e| e.1 >= SHAPE_MIN_SHARE).collect();
+            let largest = row.iter().map(|e| e.1).fold(0.0, f64::max);
+            let kept: Vec<(u32, f64)> = row.into_iter().filter(|e| e.1 >= SHAPE_MIN_SHARE.min(largest)).collect();
             let total: f64 = kept.iter().map(|e| e.1).sum();
             kept.into_iter().map(move |(k, p)| (j, k, (w * p / total) as f32))
         })
@@ -303,6 +295,14 @@ impl ShapeBlend {
             let d = edited[k as usize] - rest[k as usize];
             edited[j as usize] += d * w as f64;
         }
+    }
+
+    /// The skin vertices the blend moves, sorted, each once.
+    pub fn zone(&self) -> Vec<u32> {
+        let mut zone: Vec<u32> = self.entries.iter().map(|e| e.0).collect();
+        zone.sort_unstable();
+        zone.dedup();
+        zone
     }
 
     /// Checks the table against a mesh of `vertex_count` vertices.

@@ -24,7 +24,7 @@
 //! `<manifest>` is a JSON object written in this fixed key order (format version 2):
 //!
 //! ```text
-//! {"magic":"facesynth-bundle","format_version":2,"header_crc32":"<8 hex digits>","id":"<64 hex digits>",
+//! {"magic":"facesynth-bundle","format_version":3,"header_crc32":"<8 hex digits>","id":"<64 hex digits>",
 //!  "crc32":{"<array name>":"<8 hex digits>", ...},"model":<caller manifest>}
 //! ```
 //!
@@ -80,8 +80,10 @@ compile_error!(
 );
 
 /// Version of the on-disk format written by [`BundleWriter`] and accepted by [`Bundle::open`]
-/// (2: CRC-32 checksums of the header and of every array; 1 had none).
-pub const FORMAT_VERSION: u32 = 2;
+/// (3: each feature's shape Jacobian covers all 52 measurements and a blend table gives a
+/// skin vertex several entries, which an older program would misread without noticing;
+/// 2: CRC-32 checksums of the header and of every array; 1 had none).
+pub const FORMAT_VERSION: u32 = 3;
 /// Value of the manifest's `magic` field.
 pub const MAGIC: &str = "facesynth-bundle";
 /// Key of the manifest in the safetensors `__metadata__` map.
@@ -1093,7 +1095,7 @@ mod tests {
     #[test]
     fn other_versions_are_refused() {
         let (_d, path) = scratch("v.bundle");
-        for version in [0, 1, 3, 12345] {
+        for version in [0, 1, 2, 4, 12345] {
             let mut w = sample();
             w.format_version = version;
             w.write(&path).unwrap();
@@ -1102,7 +1104,11 @@ mod tests {
                 matches!(e, BundleError::WrongVersion { found, expected: FORMAT_VERSION, .. } if found == u64::from(version)),
                 "{e}"
             );
-            assert!(e.to_string().contains(&format!("format version {version}, this program reads version 2")), "{e}");
+            assert!(
+                e.to_string()
+                    .contains(&format!("format version {version}, this program reads version {FORMAT_VERSION}")),
+                "{e}"
+            );
             assert!(matches!(Bundle::open_unverified(&path), Err(BundleError::WrongVersion { .. })));
         }
         // A version-1 file as that version wrote it (no checksums).
@@ -1111,7 +1117,7 @@ mod tests {
         let meta = HashMap::from([(METADATA_KEY.to_string(), v1)]);
         fs::write(&path, safetensors::serialize([("x", &a)], Some(meta)).unwrap()).unwrap();
         let e = Bundle::open(&path).unwrap_err();
-        assert!(matches!(e, BundleError::WrongVersion { found: 1, expected: 2, .. }), "{e}");
+        assert!(matches!(e, BundleError::WrongVersion { found: 1, expected: FORMAT_VERSION, .. }), "{e}");
         assert!(e.to_string().contains("rebuild it with this version's `facesynth build`"), "{e}");
     }
 

@@ -452,6 +452,23 @@ pub fn segment_distance(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>) -> f6
     (p - closest_on_segment(p, a, b)).norm()
 }
 
+/// Each vertex's neighbours along the triangles' edges, sorted, each once.
+pub fn vertex_neighbours(vertex_count: usize, triangles: &[[u32; 3]]) -> Vec<Vec<u32>> {
+    let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); vertex_count];
+    for t in triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            neighbours[a as usize].push(b);
+            neighbours[b as usize].push(a);
+        }
+    }
+    for list in &mut neighbours {
+        list.sort_unstable();
+        list.dedup();
+    }
+    neighbours
+}
+
 /// The vertices on a border edge, in index order.
 pub fn boundary_vertices(triangles: &[[u32; 3]]) -> Vec<u32> {
     let mut vertices: Vec<u32> = boundary_edges(triangles).into_iter().flatten().collect();

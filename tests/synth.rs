@@ -153,31 +153,59 @@ fn a_requested_nose_width_is_met_within_five_percent_of_the_range() {
 fn measurements_reaching_into_each_others_features_are_met_when_both_are_asked() {
     let model = model();
     let index = |id: &str| MEASUREMENTS.iter().position(|m| m.id == id).unwrap();
-    let pairs = [
-        [("mouth", "labiomental_angle"), ("chin", "chin_height")],
-        [("nose", "nasolabial_angle"), ("mouth", "upper_lip_inclination")],
+    let labiomental = [("mouth", "labiomental_angle"), ("chin", "chin_height")];
+    let nasolabial = [("nose", "nasolabial_angle"), ("mouth", "upper_lip_inclination")];
+    // Each pair with both at −½ SD and both at +½ SD; the labiomental pair also at opposite
+    // full SDs.
+    let cases = [
+        (labiomental, [-0.5, -0.5]),
+        (labiomental, [0.5, 0.5]),
+        (labiomental, [-1.0, 1.0]),
+        (nasolabial, [-0.5, -0.5]),
+        (nasolabial, [0.5, 0.5]),
     ];
-    for pair in pairs {
-        for sign in [-0.5, 0.5] {
-            let target = |(feature, id): (&str, &str)| {
-                stat(&model, feature, id, "mean") + sign * stat(&model, feature, id, "sd")
-            };
-            let mut features = serde_json::Map::new();
-            for (feature, id) in pair {
-                features.insert(feature.into(), json!({"measurements": {id: target((feature, id))}}));
-            }
-            let face = model.synthesize(&request(json!({ "features": features }))).unwrap();
-            let measured = model.measure_positions(&face.positions).unwrap();
-            for (feature, id) in pair {
-                let range = stat(&model, feature, id, "max") - stat(&model, feature, id, "min");
-                let (asked, got) = (target((feature, id)), measured[index(id)]);
-                assert!(
-                    (got - asked).abs() <= 0.05 * range,
-                    "{id} with {pair:?} at {sign:+} SD: asked {asked:.2}, got {got:.2} (range {range:.2})"
-                );
-            }
+    for (pair, signs) in cases {
+        let target = |q: usize| {
+            let (feature, id) = pair[q];
+            stat(&model, feature, id, "mean") + signs[q] * stat(&model, feature, id, "sd")
+        };
+        let mut features = serde_json::Map::new();
+        for (q, (feature, id)) in pair.into_iter().enumerate() {
+            features.insert(feature.into(), json!({"measurements": {id: target(q)}}));
+        }
+        let face = model.synthesize(&request(json!({ "features": features }))).unwrap();
+        let measured = model.measure_positions(&face.positions).unwrap();
+        for (q, (feature, id)) in pair.into_iter().enumerate() {
+            let range = stat(&model, feature, id, "max") - stat(&model, feature, id, "min");
+            let (asked, got) = (target(q), measured[index(id)]);
+            assert!(
+                (got - asked).abs() <= 0.05 * range,
+                "{id} with {pair:?} at {signs:?} SD: asked {asked:.2}, got {got:.2} (range {range:.2})"
+            );
         }
     }
+}
+
+/// A caricatured feature is scaled after its own correction; a neighbour's measurement
+/// that reaches into it (the upper lip's inclination starts at the nose's subnasale) must
+/// be met beside the caricatured feature the head ends up with (solved beside the
+/// uncaricatured nose, it missed by 11.6 % here; now 0.4 %).
+#[test]
+fn a_neighbours_measurement_is_met_beside_a_caricatured_feature() {
+    let model = model();
+    let index = |id: &str| MEASUREMENTS.iter().position(|m| m.id == id).unwrap();
+    let (id, feature) = ("upper_lip_inclination", "mouth");
+    let asked = stat(&model, feature, id, "mean") + 0.5 * stat(&model, feature, id, "sd");
+    let range = stat(&model, feature, id, "max") - stat(&model, feature, id, "min");
+    let width = stat(&model, "nose", "nose_width", "p10");
+    let face = model
+        .synthesize(&request(json!({"features": {
+            "nose": {"measurements": {"nose_width": width}, "caricature": 3.0},
+            "mouth": {"measurements": {id: asked}},
+        }})))
+        .unwrap();
+    let got = model.measure_positions(&face.positions).unwrap()[index(id)];
+    assert!((got - asked).abs() <= 0.05 * range, "{id}: asked {asked:.2}, got {got:.2} (range {range:.2})");
 }
 
 /// Every example's own 52 measurements (GET /v1/examples/{id}) are accepted when asked

@@ -1143,20 +1143,7 @@ fn orient_outward(mesh: &mut Mesh, centre: &Point3<f64>) {
 }
 
 fn neighbours(mesh: &Mesh) -> Vec<Vec<u32>> {
-    let mut nb: Vec<HashSet<u32>> = vec![HashSet::new(); mesh.vertex_count()];
-    for t in &mesh.triangles {
-        for k in 0..3 {
-            nb[t[k] as usize].insert(t[(k + 1) % 3]);
-            nb[t[(k + 1) % 3] as usize].insert(t[k]);
-        }
-    }
-    nb.into_iter()
-        .map(|s| {
-            let mut v: Vec<u32> = s.into_iter().collect();
-            v.sort_unstable();
-            v
-        })
-        .collect()
+    crate::mesh::vertex_neighbours(mesh.vertex_count(), &mesh.triangles)
 }
 
 /// One round of spring relaxation (DistMesh-like) of the free vertices, tangential to

@@ -142,7 +142,9 @@ pub fn build_shape_model(
 /// must change with it. On the 186 fits with the smoothed control maps, 0.25 left the
 /// eye-fissure inclination (a range of 12°) 8.8 % off at P10 and 0.1 left it 5.8 % off;
 /// 0.07 brings every measurement within 4.5 % of its range, and 0.05 costs more
-/// cross-validation error for no measurement that 0.07 misses (docs/validation.md).
+/// cross-validation error for no measurement that 0.07 misses (docs/validation.md). Those
+/// figures were taken with each feature corrected alone; the joint correction of 0.5.0
+/// leaves every single-measurement figure within 0.2 points of them (it was not retuned).
 pub const PRIOR_WEIGHT: f64 = 0.07;
 
 impl FeatureShape {

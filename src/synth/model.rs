@@ -413,6 +413,16 @@ impl Model {
                         MEASUREMENTS.len()
                     )));
                 }
+                let measured_at_mean = DVector::from_vec(f64s(&format!("{sp}/measured_at_mean"))?.1);
+                let mode_sd = f64s(&format!("{sp}/mode_sd"))?.1;
+                if measured_at_mean.len() != indices.len() || mode_sd.len() != modes {
+                    return Err(bad(format!(
+                        "{sp}: {} measurements at the mean and {} mode SDs, expected {} and {modes}",
+                        measured_at_mean.len(),
+                        mode_sd.len(),
+                        indices.len()
+                    )));
+                }
                 let blend = ShapeBlend::from_arrays(
                     region,
                     bundle.u32(&format!("{sp}/blend_vertices"))?.1,
@@ -421,9 +431,7 @@ impl Model {
                 )
                 .map_err(|e| bad(format!("{e}")))?;
                 blend.check(n).map_err(|e| bad(format!("{e}")))?;
-                let mut blend_zone: Vec<u32> = blend.entries.iter().map(|e| e.0).collect();
-                blend_zone.sort_unstable();
-                blend_zone.dedup();
+                let blend_zone = blend.zone();
                 if vertices.iter().any(|&v| v as usize >= n) {
                     return Err(bad(format!("{name} region vertex out of range")));
                 }
@@ -435,8 +443,8 @@ impl Model {
                     gaussian,
                     map,
                     jacobian,
-                    measured_at_mean: DVector::from_vec(f64s(&format!("{sp}/measured_at_mean"))?.1),
-                    mode_sd: f64s(&format!("{sp}/mode_sd"))?.1,
+                    measured_at_mean,
+                    mode_sd,
                     modes,
                     vertices,
                     blend,
@@ -828,7 +836,7 @@ impl Model {
     /// heights start at the nose and end on the chin), and features corrected one after
     /// the other pull against each other. Each round re-measures the whole head (with the
     /// shared topology and located landmarks that is a fraction of a millisecond) and
-    /// steps with the 52 × Σk Jacobian taken at the average head. The PCA prior
+    /// steps with the specified rows of the 52 × Σk Jacobian at the average head. The PCA prior
     /// w Σ ((a − a₀)_k / sd_k)² anchors every feature at its map's answer a₀, so many
     /// specified measurements that the features cannot all meet exactly do not drag them
     /// away; a step that does not lower the objective is halved, so a measurement that is
@@ -1258,10 +1266,18 @@ impl Model {
             };
             self.place(fi, &rest, &mut head, &region);
         }
-        if !unknowns.is_empty() {
-            let solved = self.correct(&rest, &head, &unknowns);
-            for (u, c) in unknowns.iter().zip(solved) {
-                self.place(u.fi, &rest, &mut head, &self.reconstruct_shape(u.fi, &(c * u.eta)));
+        // A caricatured feature (η ≠ 1) meets its own measurements before η scales it, so
+        // it is corrected alone and placed at c·η first; the others are then solved
+        // together beside it as the head will have it (a neighbour's measurement may reach
+        // into it). The caricatured feature's own correction sees those others at the base.
+        let (alone, together): (Vec<Unknown>, Vec<Unknown>) = unknowns.into_iter().partition(|u| u.eta != 1.0);
+        for u in &alone {
+            let solved = self.correct(&rest, &head, std::slice::from_ref(u));
+            self.place(u.fi, &rest, &mut head, &self.reconstruct_shape(u.fi, &(&solved[0] * u.eta)));
+        }
+        if !together.is_empty() {
+            for (u, c) in together.iter().zip(self.correct(&rest, &head, &together)) {
+                self.place(u.fi, &rest, &mut head, &self.reconstruct_shape(u.fi, &c));
             }
         }
         let t1 = Instant::now();
