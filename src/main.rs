@@ -159,7 +159,7 @@ enum Command {
     },
     /// Print a bundle's manifest summary (verifying its checksum).
     Inspect { bundle: PathBuf },
-    /// Serve the HTTP API and the web page from a model bundle (building the default one when it is missing).
+    /// Serve the HTTP API and the web page from a model bundle (building the default one when it is missing or in another format).
     Serve(facesynth::http::ServeArgs),
 }
 

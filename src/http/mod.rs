@@ -456,14 +456,31 @@ fn log_panics() {
     }));
 }
 
+/// Why `facesynth serve` must build the default bundle before serving it: it is missing,
+/// or it is in another bundle format (written by an older or newer facesynth), which this
+/// program cannot read and which is only ever a build of the default population. A
+/// damaged bundle is not rebuilt: its error is reported.
+fn default_bundle_build_reason(path: &std::path::Path) -> Option<&'static str> {
+    if !path.exists() {
+        Some("missing")
+    } else if matches!(
+        crate::bundle::Bundle::open_unverified(path),
+        Err(crate::bundle::BundleError::WrongVersion { .. })
+    ) {
+        Some("in another bundle format")
+    } else {
+        None
+    }
+}
+
 fn load_model(bundle: Option<PathBuf>) -> anyhow::Result<Model> {
     let path = match bundle {
         Some(path) => path,
         None => {
             let path = PathBuf::from(crate::synth::DEFAULT_BUNDLE);
-            if !path.exists() {
-                info!(bundle = %path.display(), "the default bundle is missing: building it (this takes a few minutes)");
-                crate::synth::build_default_bundle(&path)
+            if let Some(reason) = default_bundle_build_reason(&path) {
+                info!(bundle = %path.display(), "the default bundle is {reason}: building it (this takes a few minutes)");
+                crate::synth::build_default_bundle(&path, reason)
                     .with_context(|| format!("building the default bundle {}", path.display()))?;
             }
             path
@@ -567,6 +584,29 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A default bundle in another format is rebuilt; a missing one is built; a good or a
+    /// damaged one is opened (and a damaged one then reports its error).
+    #[test]
+    fn the_default_bundle_is_built_when_missing_or_in_another_format() {
+        use crate::bundle::BundleWriter;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("default.facesynth");
+        assert_eq!(default_bundle_build_reason(&path), Some("missing"));
+        let mut w = BundleWriter::new(serde_json::json!({}));
+        w.add_f32("x", &[1], &[1.0]);
+        w.write(&path).unwrap();
+        assert_eq!(default_bundle_build_reason(&path), None);
+        // A format-1 file, as that version wrote it.
+        let a = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![1], &[0u8; 4]).unwrap();
+        let header =
+            format!(r#"{{"magic":"facesynth-bundle","format_version":1,"id":"{}","model":{{}}}}"#, "0".repeat(64));
+        let meta = std::collections::HashMap::from([("facesynth".to_string(), header)]);
+        std::fs::write(&path, safetensors::serialize([("x", a)], Some(meta)).unwrap()).unwrap();
+        assert_eq!(default_bundle_build_reason(&path), Some("in another bundle format"));
+        std::fs::write(&path, b"not a bundle").unwrap();
+        assert_eq!(default_bundle_build_reason(&path), None);
+    }
     use crate::http::auth::ApiKeys;
     use axum::http::StatusCode;
     use tower::ServiceExt;

@@ -1472,10 +1472,10 @@ impl Source<'_> {
 }
 
 /// Builds the default bundle (population of 186, seed 1, fitted, modelled) into `out`,
-/// reporting progress on stderr.
-pub fn build_default_bundle(out: &Path) -> anyhow::Result<()> {
+/// reporting progress on stderr; `reason` says why (it is missing, or in another format).
+pub fn build_default_bundle(out: &Path, reason: &str) -> anyhow::Result<()> {
     let started = Instant::now();
-    eprintln!("{} is missing: building it (population of 186, fit, model; a few minutes)", out.display());
+    eprintln!("{} is {reason}: building it (population of 186, fit, model; a few minutes)", out.display());
     let opts = crate::synth::compile::BuildOptions {
         population: None,
         fits: None,
