@@ -1137,6 +1137,32 @@ fn sigterm_lets_the_request_in_flight_finish_then_exits_0() {
     assert!(logs.contains("SIGTERM") && logs.contains("stopped"), "{logs}");
 }
 
+/// A signal during the grace period stops the server at once: with a request held
+/// mid-body, the first SIGTERM waits for it (up to the 10 s request timeout plus 5 s), a
+/// second one ends the wait, and the held request gets no answer.
+#[test]
+fn a_second_sigterm_during_the_grace_period_stops_at_once() {
+    let mut server = Server::start(&[]);
+    let body = json!({"features": {"nose": {"caricature": 1.4}}}).to_string();
+    let mut stream = start_slow_request(&server.addr(), &body, 1);
+    std::thread::sleep(Duration::from_millis(300));
+    server.signal("TERM");
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(server.wait_exit(Duration::ZERO).is_none(), "the server exited with a request in flight");
+    server.signal("TERM");
+    let signalled = Instant::now();
+    let exit = server.wait_exit(Duration::from_secs(5)).expect("a second SIGTERM did not cut the grace period short");
+    eprintln!("exited {:?} after the second SIGTERM", signalled.elapsed());
+    assert_eq!(exit.code(), Some(0), "{}", server.logs().join("\n"));
+    let mut rest = Vec::new();
+    let _ = stream.read_to_end(&mut rest);
+    assert!(rest.is_empty(), "the abandoned request was answered: {:?}", String::from_utf8_lossy(&rest));
+    std::thread::sleep(Duration::from_millis(100));
+    let logs = server.logs().join("\n");
+    assert!(logs.contains("a further signal: stopping at once"), "{logs}");
+    assert!(logs.contains("leaving the requests in flight unanswered connections=1"), "{logs}");
+}
+
 /// With a shutdown delay, SIGTERM turns `/readyz` to 503 while the service goes on
 /// answering (each answer closing its connection, so that a proxy reconnects elsewhere);
 /// a second SIGTERM stops it long before the 60 s delay is over.

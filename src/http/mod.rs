@@ -294,11 +294,14 @@ pub enum Phase {
     Draining,
     /// Stop accepting now and let the requests in flight finish.
     Stopping,
+    /// Stop at once, leaving any request still in flight unanswered: what an operator who
+    /// cannot wait out the grace period asks for.
+    Abandoning,
 }
 
 /// Serves `model` (once it is in the slot) on `listener` until `phases` says to stop (or
-/// its sender is dropped), then lets in-flight requests finish (for at most the request
-/// timeout plus 5 s).
+/// its sender is dropped), then lets in-flight requests finish: for at most the request
+/// timeout plus 5 s, and only until `phases` says [`Phase::Abandoning`].
 ///
 /// Each connection is HTTP/1.1 (what `axum::serve` offered with axum's default features)
 /// with a header read timeout: a client that has not sent a whole request head within
@@ -335,7 +338,7 @@ pub async fn serve(
                     drain_ends = Some(tokio::time::Instant::now() + delay);
                 }
             }
-            Phase::Stopping => break,
+            Phase::Stopping | Phase::Abandoning => break,
         }
         let drain_over = async {
             match drain_ends {
@@ -378,17 +381,27 @@ pub async fn serve(
     drop(listener);
     drop(connection);
     stop.send_replace(true);
+    let abandon = async {
+        // A dropped sender abandons nothing: the grace period runs its course.
+        if phases.wait_for(|p| *p == Phase::Abandoning).await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
     tokio::select! {
         () = open.closed() => Ok(()),
         () = tokio::time::sleep(grace) => {
             warn!(grace_ms = grace.as_millis() as u64, "requests still in flight after the grace period; stopping anyway");
             Ok(())
         }
+        () = abandon => {
+            warn!(connections = open.receiver_count(), "told to stop at once: leaving the requests in flight unanswered");
+            Ok(())
+        }
     }
 }
 
-/// SIGTERM and Ctrl-C, as one stream of shutdown signals (the first starts the shutdown
-/// delay, a second ends it).
+/// SIGTERM and Ctrl-C, as one stream of shutdown signals: each takes the shutdown one
+/// step further (see `shutdown_steps`).
 /// Both streams are registered once, so a signal between two calls is not lost.
 struct Signals {
     #[cfg(unix)]
@@ -432,6 +445,19 @@ impl Signals {
             () = ctrl_c => info!("Ctrl-C: shutting down"),
             () = term => info!("SIGTERM: shutting down"),
         }
+    }
+}
+
+/// The phases that successive shutdown signals send: with a shutdown delay, the first
+/// starts it and the second ends it (the listener closes, the requests in flight finish);
+/// without one, the first closes the listener at once. The signal after that stops the
+/// process at once, so that an operator need not wait out the grace period (up to the
+/// request timeout plus 5 s) for a request that is stuck.
+fn shutdown_steps(delay: Duration) -> &'static [Phase] {
+    if delay.is_zero() {
+        &[Phase::Stopping, Phase::Abandoning]
+    } else {
+        &[Phase::Draining, Phase::Stopping, Phase::Abandoning]
     }
 }
 
@@ -543,6 +569,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         let failed = failure.clone();
         let (phase, phases) = tokio::sync::watch::channel(Phase::Serving);
         let mut signals = Signals::new();
+        let steps = shutdown_steps(config.shutdown_delay);
         tokio::spawn(async move {
             // Resolves only with a loading error (a loaded model drops the sender; a panic
             // is sent as an error).
@@ -558,17 +585,28 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
                     *slot = Some(e);
                 }
             };
-            tokio::select! {
-                () = signals.next() => {
-                    phase.send_replace(Phase::Draining);
-                    tokio::select! {
-                        () = signals.next() => info!("a second signal: no more new requests"),
-                        e = &mut failed_rx => record(e),
+            let mut step = 0;
+            let mut loading = true;
+            while step < steps.len() {
+                tokio::select! {
+                    () = signals.next() => {
+                        match (step, steps[step]) {
+                            (_, Phase::Abandoning) => info!("a further signal: stopping at once"),
+                            (1.., Phase::Stopping) => info!("a second signal: no more new requests"),
+                            _ => {}
+                        }
+                        phase.send_replace(steps[step]);
+                        step += 1;
+                    }
+                    e = &mut failed_rx, if loading => {
+                        record(e);
+                        loading = false;
+                        step = steps.iter().position(|p| *p == Phase::Stopping).expect("a step");
+                        phase.send_replace(steps[step]);
+                        step += 1;
                     }
                 }
-                e = &mut failed_rx => record(e),
             }
-            phase.send_replace(Phase::Stopping);
         });
         let served = serve(listener, config, slot, phases).await.context("serving");
         web.stop_build();
