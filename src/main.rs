@@ -306,8 +306,8 @@ fn run(command: Command) -> Result<ExitCode> {
             })?;
             let failed: Vec<&fit::SubjectOutcome> = outcomes.iter().filter(|o| o.result.is_err()).collect();
             for f in &failed {
-                if let Err(e) = &f.result {
-                    eprintln!("subject {} failed: {e:#}", f.id);
+                if let Some(why) = f.reason() {
+                    eprintln!("subject {} failed: {why}", f.id);
                 }
             }
             eprintln!(

@@ -125,6 +125,45 @@ impl Mesh {
         Self::read_ply_bytes(&bytes).with_context(|| format!("parsing PLY {}", path.display()))
     }
 
+    /// Reads a scan stored as Wavefront OBJ, as photogrammetry and many scanners export
+    /// it: the faces of every object in the file, polygons split into fans, with texture
+    /// coordinates when the file has them (materials are not read; the texture comes
+    /// beside the scan). OBJ indexes positions and texture coordinates separately, so a
+    /// position on a seam of the texture atlas has one coordinate per side; it becomes
+    /// one vertex per coordinate, as per-vertex coordinates need (`ScanSurface` joins
+    /// such copies again for the topology). OBJ's v runs up the image and this crate's t
+    /// down it (row 0 at the top, as PLY scans and glTF have it): t = 1 − v.
+    pub fn read_obj_scan(path: &Path) -> Result<Mesh> {
+        let options =
+            tobj::LoadOptions { triangulate: true, single_index: true, ignore_points: true, ignore_lines: true };
+        let (models, _materials) =
+            tobj::load_obj(path, &options).map_err(|e| anyhow::anyhow!("parsing OBJ {}: {e}", path.display()))?;
+        let models: Vec<&tobj::Model> = models.iter().filter(|m| !m.mesh.indices.is_empty()).collect();
+        let textured = models.iter().filter(|m| !m.mesh.texcoords.is_empty()).count();
+        if textured != 0 && textured != models.len() {
+            let bare = models.iter().find(|m| m.mesh.texcoords.is_empty()).expect("one without");
+            bail!(
+                "OBJ {}: object {:?} has no texture coordinates, other objects have them; a scan needs them \
+                 throughout",
+                path.display(),
+                bare.name
+            );
+        }
+        let mut mesh = Mesh { positions: Vec::new(), triangles: Vec::new(), uvs: (textured > 0).then(Vec::new) };
+        for model in models {
+            let m = &model.mesh;
+            let offset = mesh.positions.len() as u32;
+            mesh.positions
+                .extend(m.positions.chunks_exact(3).map(|p| Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)));
+            mesh.triangles.extend(m.indices.chunks_exact(3).map(|t| [t[0] + offset, t[1] + offset, t[2] + offset]));
+            if let Some(uvs) = mesh.uvs.as_mut() {
+                uvs.extend(m.texcoords.chunks_exact(2).map(|t| [t[0], 1.0 - t[1]]));
+            }
+        }
+        mesh.validate().with_context(|| format!("OBJ {}", path.display()))?;
+        Ok(mesh)
+    }
+
     pub fn read_ply_bytes(bytes: &[u8]) -> Result<Mesh> {
         let mut reader = std::io::Cursor::new(bytes);
         let mut line = String::new();
@@ -148,7 +187,7 @@ impl Mesh {
         }
         let mut vertex_count = None;
         let mut face_count = None;
-        let mut vertex_props: Vec<String> = Vec::new();
+        let mut vertex_props: Vec<(String, PlyScalar)> = Vec::new();
         let mut face_index_type = None;
         let mut current = "";
         for l in &header {
@@ -164,9 +203,11 @@ impl Mesh {
                     current = "face";
                 }
                 ["element", other, _] => bail!("unsupported PLY element '{other}'"),
-                ["property", "float", name] if current == "vertex" => vertex_props.push(name.to_string()),
-                ["property", ty, _] if current == "vertex" => {
-                    bail!("unsupported vertex property type '{ty}' (float only)")
+                ["property", "list", ..] if current == "vertex" => bail!("unsupported vertex property '{l}' (a list)"),
+                ["property", ty, name] if current == "vertex" => {
+                    let ty = PlyScalar::parse(ty)
+                        .with_context(|| format!("unsupported vertex property '{l}' (a scalar type such as float)"))?;
+                    vertex_props.push((name.to_string(), ty));
                 }
                 ["property", "list", "uchar", ty @ ("int" | "uint"), "vertex_indices" | "vertex_index"]
                     if current == "face" =>
@@ -182,14 +223,22 @@ impl Mesh {
         if face_count > 0 && face_index_type.is_none() {
             bail!("face element without a vertex_indices list");
         }
-        let find = |names: &[&str]| names.iter().find_map(|n| vertex_props.iter().position(|p| p == n));
+        let find = |names: &[&str]| names.iter().find_map(|n| vertex_props.iter().position(|p| p.0 == *n));
         let (ix, iy, iz) = (
             find(&["x"]).context("no x property")?,
             find(&["y"]).context("no y property")?,
             find(&["z"]).context("no z property")?,
         );
         let tex = find(&["s", "u", "texture_u"]).zip(find(&["t", "v", "texture_v"]));
-        let stride = vertex_props.len() * 4;
+        let offsets: Vec<usize> = vertex_props
+            .iter()
+            .scan(0, |at, p| {
+                let here = *at;
+                *at += p.1.size();
+                Some(here)
+            })
+            .collect();
+        let stride: usize = vertex_props.iter().map(|p| p.1.size()).sum();
         let body = &bytes[reader.position() as usize..];
         // The counts come from the header, which may say anything: nothing is allocated
         // for them until the body is known to be large enough to hold them.
@@ -208,14 +257,14 @@ impl Mesh {
                 body.len() - vertex_bytes
             );
         }
-        let f = |off: usize| f32::from_le_bytes(body[off..off + 4].try_into().unwrap());
+        let f = |base: usize, prop: usize| vertex_props[prop].1.read(&body[base + offsets[prop]..]);
         let mut positions = Vec::with_capacity(vertex_count);
         let mut uvs = tex.map(|_| Vec::with_capacity(vertex_count));
         for v in 0..vertex_count {
             let base = v * stride;
-            positions.push(Point3::new(f(base + ix * 4) as f64, f(base + iy * 4) as f64, f(base + iz * 4) as f64));
+            positions.push(Point3::new(f(base, ix), f(base, iy), f(base, iz)));
             if let (Some(uvs), Some((is, it))) = (uvs.as_mut(), tex) {
-                uvs.push([f(base + is * 4), f(base + it * 4)]);
+                uvs.push([f(base, is) as f32, f(base, it) as f32]);
             }
         }
         let mut off = vertex_bytes;
@@ -242,6 +291,63 @@ impl Mesh {
         let mesh = Mesh { positions, triangles, uvs };
         mesh.validate()?;
         Ok(mesh)
+    }
+}
+
+/// A scalar type of a PLY vertex property. Scanners write more than float coordinates:
+/// colours as uchar, confidences, doubles; the reader takes coordinates and texture
+/// coordinates of any of them and steps over the rest.
+#[derive(Debug, Clone, Copy)]
+enum PlyScalar {
+    I8,
+    U8,
+    I16,
+    U16,
+    I32,
+    U32,
+    F32,
+    F64,
+}
+
+impl PlyScalar {
+    /// The PLY type names, with the sized aliases (`uint8`, `float32`, …) many exporters
+    /// write.
+    fn parse(name: &str) -> Option<PlyScalar> {
+        Some(match name {
+            "char" | "int8" => PlyScalar::I8,
+            "uchar" | "uint8" => PlyScalar::U8,
+            "short" | "int16" => PlyScalar::I16,
+            "ushort" | "uint16" => PlyScalar::U16,
+            "int" | "int32" => PlyScalar::I32,
+            "uint" | "uint32" => PlyScalar::U32,
+            "float" | "float32" => PlyScalar::F32,
+            "double" | "float64" => PlyScalar::F64,
+            _ => return None,
+        })
+    }
+
+    fn size(self) -> usize {
+        match self {
+            PlyScalar::I8 | PlyScalar::U8 => 1,
+            PlyScalar::I16 | PlyScalar::U16 => 2,
+            PlyScalar::I32 | PlyScalar::U32 | PlyScalar::F32 => 4,
+            PlyScalar::F64 => 8,
+        }
+    }
+
+    /// The little-endian value at the start of `bytes` (which holds at least `size`).
+    fn read(self, bytes: &[u8]) -> f64 {
+        let b = |n: usize| &bytes[..n];
+        match self {
+            PlyScalar::I8 => bytes[0] as i8 as f64,
+            PlyScalar::U8 => bytes[0] as f64,
+            PlyScalar::I16 => i16::from_le_bytes(b(2).try_into().expect("2 bytes")) as f64,
+            PlyScalar::U16 => u16::from_le_bytes(b(2).try_into().expect("2 bytes")) as f64,
+            PlyScalar::I32 => i32::from_le_bytes(b(4).try_into().expect("4 bytes")) as f64,
+            PlyScalar::U32 => u32::from_le_bytes(b(4).try_into().expect("4 bytes")) as f64,
+            PlyScalar::F32 => f32::from_le_bytes(b(4).try_into().expect("4 bytes")) as f64,
+            PlyScalar::F64 => f64::from_le_bytes(b(8).try_into().expect("8 bytes")),
+        }
     }
 }
 
@@ -549,6 +655,71 @@ mod tests {
             assert!(err.contains(&path.display().to_string()), "{err}");
             assert!(err.contains(&format!("element {element} {count}")), "{err}");
         }
+    }
+
+    /// Scanners write doubles, colours and confidences beside the coordinates: a PLY with
+    /// double positions, uchar colours and float texture coordinates reads as the same
+    /// mesh, and a list-valued vertex property is refused rather than misread.
+    #[test]
+    fn ply_vertex_properties_of_other_scalar_types_are_read_or_stepped_over() {
+        let m = tetra();
+        let uvs = m.uvs.as_ref().unwrap();
+        let header = |extra: &str| {
+            format!(
+                "ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty double x\nproperty double y\n\
+                 property double z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n{extra}\
+                 property float32 s\nproperty float32 t\nelement face 4\nproperty list uchar int vertex_indices\n\
+                 end_header\n"
+            )
+        };
+        let mut bytes = header("property ushort confidence\n").into_bytes();
+        for (p, uv) in m.positions.iter().zip(uvs) {
+            for c in [p.x, p.y, p.z] {
+                bytes.extend_from_slice(&c.to_le_bytes());
+            }
+            bytes.extend_from_slice(&[200, 150, 100]);
+            bytes.extend_from_slice(&7u16.to_le_bytes());
+            for c in uv {
+                bytes.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        for t in &m.triangles {
+            bytes.push(3);
+            for i in t {
+                bytes.extend_from_slice(&(*i as i32).to_le_bytes());
+            }
+        }
+        assert_eq!(Mesh::read_ply_bytes(&bytes).unwrap(), m);
+        let listed = header("property list uchar float wedge\n");
+        let err = Mesh::read_ply_bytes(listed.as_bytes()).unwrap_err().to_string();
+        assert!(err.contains("property list uchar float wedge") && err.contains("a list"), "{err}");
+    }
+
+    /// OBJ: a quad becomes two triangles, a position with two texture coordinates (a seam)
+    /// becomes two vertices, and v, which runs up the image, becomes t = 1 − v.
+    #[test]
+    fn an_obj_scan_splits_seams_and_flips_v() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("scan.obj");
+        let text = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 2 0 0\n\
+                    vt 0 0\nvt 0.5 0\nvt 0.5 0.25\nvt 0 0.25\nvt 0.75 0\nvt 0.6 0\n\
+                    f 1/1 2/2 3/3 4/4\nf 2/6 5/5 3/3\n";
+        std::fs::write(&path, text).unwrap();
+        let mesh = Mesh::read_obj_scan(&path).unwrap();
+        assert_eq!(mesh.triangles.len(), 3);
+        // Positions 1–5, plus a second copy of position 2 for its second coordinate.
+        assert_eq!(mesh.positions.len(), 6);
+        let uvs = mesh.uvs.as_ref().unwrap();
+        let at = |x: f64, y: f64| -> Vec<[f32; 2]> {
+            (0..6).filter(|&i| mesh.positions[i] == Point3::new(x, y, 0.0)).map(|i| uvs[i]).collect()
+        };
+        assert_eq!(at(0.0, 1.0), vec![[0.0, 0.75]]);
+        let mut seam = at(1.0, 0.0);
+        seam.sort_by(|a, b| a[0].total_cmp(&b[0]));
+        assert_eq!(seam, vec![[0.5, 1.0], [0.6, 1.0]]);
+        let bare = tmp.path().join("bare.obj");
+        std::fs::write(&bare, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+        assert!(Mesh::read_obj_scan(&bare).unwrap().uvs.is_none());
     }
 
     #[test]

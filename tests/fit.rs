@@ -57,7 +57,7 @@ fn a_real_subject_fits_within_the_targets() {
     let fit = fitter.fit(&scan).unwrap();
     assert_eq!(fit.fine.len(), fitter.hierarchy.vertex_counts[LEVELS]);
     let truth_map = TruthMap::load(&root().join("models/generic")).unwrap();
-    let r = report::evaluate(fitter, &fit, &population().join("S001"), Some(&truth_map)).unwrap();
+    let r = report::evaluate(fitter, &fit, &scan, &population().join("S001"), Some(&truth_map)).unwrap();
     assert!(r.fit.surface_mm.mean <= 0.3, "surface mean {}", r.fit.surface_mm.mean);
     assert!(r.fit.surface_mm.p95 <= 1.0, "surface p95 {}", r.fit.surface_mm.p95);
     assert!(r.feature_points_mm.mean <= 1.5, "feature points {}", r.feature_points_mm.mean);
@@ -98,6 +98,78 @@ fn a_rigidly_moved_scan_fits_to_the_same_result_and_a_scaled_one_to_the_scaled_r
     let diffs: Vec<f64> = reference.base.iter().zip(&scaled.base).map(|(a, b)| (c + (a - c) * s - b).norm()).collect();
     let mean = diffs.iter().sum::<f64>() / diffs.len() as f64;
     assert!(mean < 0.05, "scaled fit differs by {mean} mm on average");
+}
+
+/// Writes `mesh` as OBJ with its texture atlas cut in two down the middle of the face:
+/// the texture coordinates are written twice, as two charts with the same values, and
+/// the triangles right of x = 0 take theirs from the second chart. Nothing about the
+/// surface or the texture changes; only the file has a seam.
+fn write_obj_with_seam(mesh: &Mesh, path: &Path) {
+    use std::fmt::Write;
+    let uvs = mesh.uvs.as_ref().unwrap();
+    let n = mesh.positions.len();
+    let mut text = String::from("# a scan whose texture atlas has a seam down the face\n");
+    for p in &mesh.positions {
+        writeln!(text, "v {} {} {}", p.x as f32, p.y as f32, p.z as f32).unwrap();
+    }
+    for _chart in 0..2 {
+        for [s, t] in uvs {
+            // OBJ's v runs up the image.
+            writeln!(text, "vt {s} {}", 1.0 - t).unwrap();
+        }
+    }
+    for t in &mesh.triangles {
+        let chart = if t.iter().all(|&i| mesh.positions[i as usize].x > 0.0) { n } else { 0 };
+        let corners: Vec<String> = t.iter().map(|&i| format!("{}/{}", i + 1, i as usize + 1 + chart)).collect();
+        writeln!(text, "f {}", corners.join(" ")).unwrap();
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+/// A scan as photogrammetry exports it, an OBJ with a JPEG, fits as the same scan does
+/// from PLY and PNG. The OBJ's atlas has a seam down the face (`write_obj_with_seam`), so
+/// reading it makes two copies of every vertex on the seam, one per chart; the fit must
+/// join them again, or the seam would be a hole's rim down the nose and the lips, which
+/// the fit refuses to attach to.
+#[test]
+fn an_obj_scan_with_a_texture_seam_and_a_jpeg_fits_as_its_ply_does() {
+    let id = "S001";
+    let reference = fitter().fit(&scan(id)).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let source = population().join(id);
+    std::fs::copy(source.join("landmarks.json"), dir.join("landmarks.json")).unwrap();
+    image::open(source.join("texture.png")).unwrap().to_rgb8().save(dir.join("texture.jpg")).unwrap();
+    let ply = Mesh::read_ply(&source.join("scan.ply")).unwrap();
+    write_obj_with_seam(&ply, &dir.join("scan.obj"));
+    let obj = ScanInput::load(dir, id, &fitter().generic.feature_names()).unwrap();
+    let copies = obj.mesh.positions.len() - ply.positions.len();
+    assert!(copies > 100, "the seam made {copies} copies");
+    let fit = fitter().fit(&obj).unwrap();
+    let worst = reference.fine.iter().zip(&fit.fine).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+    assert!(worst < 1e-6, "the OBJ scan fitted up to {worst} mm from the PLY one");
+    assert_eq!((fit.attached_base, fit.attached_fine), (reference.attached_base, reference.attached_fine));
+    let uv_gap = reference
+        .scan_uvs
+        .iter()
+        .zip(&fit.scan_uvs)
+        .map(|(a, b)| match (a, b) {
+            (Some(a), Some(b)) => (a[0] - b[0]).abs().max((a[1] - b[1]).abs()),
+            (None, None) => 0.0,
+            _ => f64::INFINITY,
+        })
+        .fold(0.0, f64::max);
+    assert!(uv_gap < 1e-5, "texture coordinates differ by up to {uv_gap}");
+    // JPEG is lossy: the resampled texture is close to the PNG's, not equal.
+    let (a, b) = (reference.texture.as_raw(), fit.texture.as_raw());
+    let mean = a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).abs()).sum::<f64>() / a.len() as f64;
+    eprintln!("{copies} seam copies; fit within {worst:.1e} mm; texture mean difference {mean:.2} levels");
+    assert!(mean < 4.0, "the texture from the JPEG differs by {mean:.2} levels on average");
+
+    // Two scans in one folder: which to fit is not for the fitter to guess.
+    std::fs::copy(source.join("scan.ply"), dir.join("scan.ply")).unwrap();
+    let e = format!("{:#}", ScanInput::load(dir, id, &fitter().generic.feature_names()).err().expect("two scans"));
+    assert!(e.contains(id) && e.contains("scan.ply and scan.obj"), "{e}");
 }
 
 #[test]

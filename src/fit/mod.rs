@@ -43,19 +43,53 @@ pub struct ScanInput {
     pub landmarks: Vec<Point3<f64>>,
 }
 
+/// The names a subject's scan may have, in the order they are looked for.
+pub const SCAN_FILES: [&str; 2] = ["scan.ply", "scan.obj"];
+/// The names its colour image may have.
+pub const TEXTURE_FILES: [&str; 3] = ["texture.png", "texture.jpg", "texture.jpeg"];
+
+/// The one file of a subject folder among `names`: an error names the subject when there
+/// is none, or more than one (which of two scans to fit is not for the fitter to guess).
+fn one_of(dir: &Path, id: &str, names: &[&str], what: &str) -> Result<PathBuf> {
+    let present: Vec<&str> = names.iter().copied().filter(|n| dir.join(n).is_file()).collect();
+    match present.as_slice() {
+        [one] => Ok(dir.join(one)),
+        [] => bail!("subject {id}: no {what} in {} (looked for {})", dir.display(), names.join(", ")),
+        several => bail!("subject {id}: {} in {}; keep one {what}", several.join(" and "), dir.display()),
+    }
+}
+
+/// A subject's scan and colour image: `scan.ply` (binary little-endian) or `scan.obj`,
+/// and `texture.png` or `texture.jpg` (docs/own-scans.md).
+pub fn scan_files(dir: &Path, id: &str) -> Result<(PathBuf, PathBuf)> {
+    Ok((one_of(dir, id, &SCAN_FILES, "scan")?, one_of(dir, id, &TEXTURE_FILES, "texture image")?))
+}
+
+/// Reads a scan file by its extension (see `scan_files`).
+pub fn read_scan(path: &Path) -> Result<Mesh> {
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("obj")) {
+        Mesh::read_obj_scan(path)
+    } else {
+        Mesh::read_ply(path)
+    }
+}
+
 impl ScanInput {
-    /// Reads `dir/scan.ply`, `dir/texture.png` and `dir/landmarks.json`, checking the
-    /// landmarks against the generic model's names. Errors name the subject and the fault.
+    /// Reads the scan and its colour image (`scan_files`) and `dir/landmarks.json`,
+    /// checking the landmarks against the generic model's names. Errors name the subject
+    /// and the fault.
     pub fn load(dir: &Path, id: &str, names: &[&str]) -> Result<ScanInput> {
-        let mesh = Mesh::read_ply(&dir.join("scan.ply")).with_context(|| format!("subject {id}: reading scan.ply"))?;
+        let (scan_path, texture_path) = scan_files(dir, id)?;
+        let file = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let mesh = read_scan(&scan_path).with_context(|| format!("subject {id}: reading {}", file(&scan_path)))?;
         if mesh.triangles.is_empty() {
             bail!("subject {id}: the scan has no triangles");
         }
         if mesh.uvs.is_none() {
             bail!("subject {id}: the scan has no texture coordinates");
         }
-        let texture = image::open(dir.join("texture.png"))
-            .with_context(|| format!("subject {id}: reading texture.png"))?
+        let texture = image::open(&texture_path)
+            .with_context(|| format!("subject {id}: reading {}", file(&texture_path)))?
             .to_rgb8();
         let text = std::fs::read(dir.join("landmarks.json"))
             .with_context(|| format!("subject {id}: reading landmarks.json"))?;
@@ -629,6 +663,16 @@ pub struct SubjectOutcome {
     pub result: Result<report::SubjectReport>,
 }
 
+impl SubjectOutcome {
+    /// Why the subject failed, without the leading `subject ID: ` that most errors carry
+    /// (the callers name the subject themselves); `None` when it was fitted.
+    pub fn reason(&self) -> Option<String> {
+        let e = format!("{:#}", self.result.as_ref().err()?);
+        let prefix = format!("subject {}: ", self.id);
+        Some(e.strip_prefix(&prefix).map_or(e.clone(), str::to_string))
+    }
+}
+
 /// Fits every subject of a population folder into `opts.out` (per subject: `base.ply`,
 /// `level2.ply`, `texture.png`, `fit.json`; and `report.json`). A subject that fails is
 /// reported by name and does not stop the others. Like `population`, the output goes to
@@ -656,16 +700,14 @@ pub fn fit_population(opts: &FitOptions) -> Result<(Vec<SubjectOutcome>, report:
                     let scan = ScanInput::load(&opts.population.join(id), id, &names)?;
                     let fit = fitter.fit(&scan)?;
                     write_fit(&fitter, &fit, &dir.join(id))?;
-                    report::evaluate(&fitter, &fit, &opts.population.join(id), truth_map.as_ref())
+                    report::evaluate(&fitter, &fit, &scan, &opts.population.join(id), truth_map.as_ref())
                 })();
                 SubjectOutcome { id: id.clone(), result }
             })
             .collect();
         if outcomes.iter().all(|o| o.result.is_err()) {
-            let reasons: Vec<String> = outcomes
-                .iter()
-                .filter_map(|o| o.result.as_ref().err().map(|e| format!("  subject {}: {e:#}", o.id)))
-                .collect();
+            let reasons: Vec<String> =
+                outcomes.iter().filter_map(|o| o.reason().map(|why| format!("  subject {}: {why}", o.id))).collect();
             bail!(
                 "no subject of {} could be fitted ({} failed), so nothing was written{}:\n{}",
                 opts.population.display(),

@@ -3,6 +3,10 @@
 //! and the correspondence error — distance of each fitted vertex to its true home, the
 //! figure that matters for PCA, since sliding along the skin is invisible to the surface
 //! distance. The same figures for the global warp alone with each kernel (Fig. 6).
+//!
+//! Real scans have no ground truth: a subject without `truth/` is measured against its
+//! own scan instead (`Reference::Scan`), which shows whether the fit covers the scan and
+//! meets the tagged feature points, though not how it slides along the skin.
 
 use std::path::Path;
 
@@ -12,7 +16,7 @@ use serde::Serialize;
 
 use super::generic::{Region, TruthMap};
 use super::surface::ScanSurface;
-use super::{global_warp, Fit, Fitter, SubjectOutcome};
+use super::{global_warp, Fit, Fitter, ScanInput, SubjectOutcome};
 use crate::mesh::Mesh;
 use crate::rbf::Kernel;
 
@@ -56,14 +60,38 @@ pub struct Correspondence {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct StageFigures {
-    /// Level-2 (or, for the warp alone, level-0) vertices to the true surface.
+    /// Level-2 (or, for the warp alone, level-0) vertices to the true surface (to the
+    /// scan's, for a subject measured against its scan).
     pub surface_mm: Stats,
     pub correspondence_mm: Option<Correspondence>,
+}
+
+/// What a subject's fit is measured against.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum Reference {
+    /// The ground truth beside a simulated scan (`truth/`): the true surface, the true
+    /// landmarks and, with the generic's truth map, every vertex's true home.
+    Truth,
+    /// The scan itself, for a real scan: its surface and its tagged feature points. No
+    /// correspondence error: only a truth knows where a vertex belongs.
+    Scan,
+}
+
+impl Reference {
+    /// What the surface and the feature points were measured to, for report tables.
+    fn targets(self) -> (&'static str, &'static str) {
+        match self {
+            Reference::Truth => ("true surface", "true landmarks"),
+            Reference::Scan => ("scan surface", "tagged feature points"),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct SubjectReport {
     pub id: String,
+    pub against: Reference,
     pub fit: StageFigures,
     pub feature_points_mm: Stats,
     /// The global warp alone, per kernel: multiquadric (the paper's), Gaussian, thin-plate.
@@ -87,28 +115,43 @@ fn correspondence(fitted: &[Point3<f64>], homes: &[Point3<f64>], regions: &[Regi
     }
 }
 
-/// Evaluates one fit against `subject_dir/truth/`.
-pub fn evaluate(fitter: &Fitter, fit: &Fit, subject_dir: &Path, truth_map: Option<&TruthMap>) -> Result<SubjectReport> {
+/// Evaluates one fit of `scan`: against `subject_dir/truth/` when there is one, else
+/// against the scan itself (`Reference`).
+pub fn evaluate(
+    fitter: &Fitter,
+    fit: &Fit,
+    scan: &ScanInput,
+    subject_dir: &Path,
+    truth_map: Option<&TruthMap>,
+) -> Result<SubjectReport> {
     let id = &fit.id;
-    let mut truth = Mesh::read_ply(&subject_dir.join("truth/surface.ply"))
-        .with_context(|| format!("subject {id}: truth surface"))?;
-    for p in &mut truth.positions {
-        *p = fit.pose * *p;
-    }
-    let true_landmarks = super::parse_landmarks(
-        &std::fs::read(subject_dir.join("truth/landmarks.json"))
-            .with_context(|| format!("subject {id}: truth landmarks"))?,
-        &fitter.generic.feature_names(),
-    )?;
-    let truth_surface = ScanSurface::new(&truth)?;
-    let distances = |points: &[Point3<f64>]| -> Vec<f64> {
-        points.iter().map(|p| (truth_surface.closest(p).position - p).norm()).collect()
+    let posed = |mut mesh: Mesh| {
+        mesh.positions.iter_mut().for_each(|p| *p = fit.pose * *p);
+        mesh
     };
-    let homes = truth_map.map(|m| m.homes_on(&truth));
+    let truth_dir = subject_dir.join("truth");
+    let (against, surface, landmarks) = if truth_dir.is_dir() {
+        let truth =
+            Mesh::read_ply(&truth_dir.join("surface.ply")).with_context(|| format!("subject {id}: truth surface"))?;
+        let true_landmarks = super::parse_landmarks(
+            &std::fs::read(truth_dir.join("landmarks.json"))
+                .with_context(|| format!("subject {id}: truth landmarks"))?,
+            &fitter.generic.feature_names(),
+        )
+        .with_context(|| format!("subject {id}: truth/landmarks.json"))?;
+        (Reference::Truth, posed(truth), true_landmarks)
+    } else {
+        (Reference::Scan, posed(scan.mesh.clone()), scan.landmarks.clone())
+    };
+    let reference_surface = ScanSurface::new(&surface).with_context(|| format!("subject {id}: {against:?} surface"))?;
+    let distances = |points: &[Point3<f64>]| -> Vec<f64> {
+        points.iter().map(|p| (reference_surface.closest(p).position - p).norm()).collect()
+    };
+    let homes = truth_map.filter(|_| against == Reference::Truth).map(|m| m.homes_on(&surface));
     let regions = &fitter.generic.regions;
     let fitted_points = fitter.generic.feature_positions(&fit.base);
     let feature_errors: Vec<f64> =
-        fitted_points.iter().zip(&true_landmarks).map(|(p, t)| (p - fit.pose * t).norm()).collect();
+        fitted_points.iter().zip(&landmarks).map(|(p, t)| (p - fit.pose * t).norm()).collect();
     // Every kernel on the fit's last warp correspondences, recomputed: `fit.warped` may
     // come from another kernel (the second warp's `slide_kernel`).
     let warp_only = [Kernel::Multiquadric, Kernel::Gaussian, Kernel::ThinPlate, Kernel::Biharmonic]
@@ -126,6 +169,7 @@ pub fn evaluate(fitter: &Fitter, fit: &Fit, subject_dir: &Path, truth_map: Optio
         .collect::<Result<Vec<_>>>()?;
     Ok(SubjectReport {
         id: id.clone(),
+        against,
         fit: StageFigures {
             surface_mm: Stats::of(&distances(&fit.fine)),
             correspondence_mm: homes.as_ref().map(|h| correspondence(&fit.base, h, regions)),
@@ -178,6 +222,9 @@ pub struct PopulationReport {
 
 #[derive(Debug, Serialize)]
 pub struct Overall {
+    /// What every subject was measured against; `None` when some were measured against
+    /// their truth and some against their scan.
+    pub against: Option<Reference>,
     pub fit: StageFigures,
     pub feature_points_mm: Stats,
     pub warp_only: Vec<(Kernel, StageFigures)>,
@@ -185,9 +232,10 @@ pub struct Overall {
 
 pub fn population_report(outcomes: &[SubjectOutcome]) -> PopulationReport {
     let subjects: Vec<SubjectReport> = outcomes.iter().filter_map(|o| o.result.as_ref().ok().cloned()).collect();
-    let failed =
-        outcomes.iter().filter_map(|o| o.result.as_ref().err().map(|e| (o.id.clone(), format!("{e:#}")))).collect();
+    let failed = outcomes.iter().filter_map(|o| o.reason().map(|why| (o.id.clone(), why))).collect();
+    let against = subjects.first().map(|s| s.against).filter(|a| subjects.iter().all(|s| s.against == *a));
     let overall = (!subjects.is_empty()).then(|| Overall {
+        against,
         fit: pooled_stage(&subjects.iter().map(|s| &s.fit).collect::<Vec<_>>()),
         feature_points_mm: pooled(&subjects.iter().map(|s| s.feature_points_mm).collect::<Vec<_>>()),
         warp_only: subjects[0]
@@ -216,8 +264,12 @@ pub fn markdown(report: &PopulationReport, command: &str) -> String {
         |name: &str, st: &Stats| format!("| {name} | {:.3} | {:.3} | {:.3} | {:.3} |", st.mean, st.rms, st.p95, st.max);
     let _ = writeln!(s, "Distances in mm; per-subject figures pooled (mean of means, RMS of RMS, mean of 95th percentiles, max of max).\n");
     let _ = writeln!(s, "| figure | mean | RMS | p95 | max |\n|---|---|---|---|---|");
-    let _ = writeln!(s, "{}", row("level-2 vertices → true surface", &o.fit.surface_mm));
-    let _ = writeln!(s, "{}", row("feature points → true landmarks", &o.feature_points_mm));
+    let (surface, points) = match o.against {
+        Some(reference) => reference.targets(),
+        None => ("true surface, or the scan's without a truth", "true or tagged landmarks"),
+    };
+    let _ = writeln!(s, "{}", row(&format!("level-2 vertices → {surface}"), &o.fit.surface_mm));
+    let _ = writeln!(s, "{}", row(&format!("feature points → {points}"), &o.feature_points_mm));
     if let Some(c) = &o.fit.correspondence_mm {
         for (name, st) in [
             ("all", &c.all),
@@ -234,22 +286,22 @@ pub fn markdown(report: &PopulationReport, command: &str) -> String {
     let _ = writeln!(s, "\n## The global warp alone, by kernel (Fig. 6)\n");
     let _ = writeln!(s, "| kernel | surface mean | surface p95 | correspondence mean | correspondence, feature regions |\n|---|---|---|---|---|");
     for (kernel, st) in &o.warp_only {
-        let (c_all, c_feat) =
-            st.correspondence_mm.as_ref().map_or((f64::NAN, f64::NAN), |c| (c.all.mean, c.features.mean));
-        let _ = writeln!(
-            s,
-            "| {kernel:?} | {:.3} | {:.3} | {c_all:.3} | {c_feat:.3} |",
-            st.surface_mm.mean, st.surface_mm.p95
-        );
+        // Without a truth there is no correspondence error to show.
+        let (c_all, c_feat) = st.correspondence_mm.as_ref().map_or(("—".into(), "—".into()), |c| {
+            (format!("{:.3}", c.all.mean), format!("{:.3}", c.features.mean))
+        });
+        let _ =
+            writeln!(s, "| {kernel:?} | {:.3} | {:.3} | {c_all} | {c_feat} |", st.surface_mm.mean, st.surface_mm.p95);
     }
-    let corr_mean = |k: &(Kernel, StageFigures)| k.1.correspondence_mm.as_ref().map_or(f64::NAN, |c| c.all.mean);
-    for (what, key) in [
-        (
-            "closest to the true surface",
-            &(|k: &(Kernel, StageFigures)| k.1.surface_mm.mean) as &dyn Fn(&(Kernel, StageFigures)) -> f64,
-        ),
-        ("best correspondence", &corr_mean),
-    ] {
+    type Key = dyn Fn(&(Kernel, StageFigures)) -> f64;
+    let surface_mean: &Key = &|k| k.1.surface_mm.mean;
+    let correspondence_mean: &Key = &|k| k.1.correspondence_mm.as_ref().map_or(f64::NAN, |c| c.all.mean);
+    let closest = format!("closest to the {surface}");
+    let mut rankings = vec![(closest.as_str(), surface_mean)];
+    if o.warp_only.iter().all(|k| k.1.correspondence_mm.is_some()) {
+        rankings.push(("best correspondence", correspondence_mean));
+    }
+    for (what, key) in rankings {
         let mut ranked: Vec<&(Kernel, StageFigures)> = o.warp_only.iter().collect();
         ranked.sort_by(|a, b| key(a).total_cmp(&key(b)));
         if let [best, second, ..] = ranked.as_slice() {
@@ -269,7 +321,8 @@ pub fn markdown(report: &PopulationReport, command: &str) -> String {
 
 /// `docs/fitting.png`: per subject one row — the scan (textured), the fitted level-2
 /// mesh with its cylindrical texture, and the level-0 correspondence error as a colour
-/// map (0 mm dark to 10 mm bright).
+/// map (0 mm dark to 10 mm bright); for a subject without a truth, the level-0 vertices'
+/// distance to the scan on the same scale.
 pub fn contact_sheet(
     fitter: &Fitter,
     population: &Path,
@@ -283,18 +336,23 @@ pub fn contact_sheet(
         .par_iter()
         .map(|id| {
             let sub = population.join(id);
-            let scan = Mesh::read_ply(&sub.join("scan.ply"))?;
-            let scan_texture = image::open(sub.join("texture.png"))?.to_rgb8();
+            let (scan_path, texture_path) = super::scan_files(&sub, id)?;
+            let scan = super::read_scan(&scan_path)?;
+            let scan_texture = image::open(texture_path)?.to_rgb8();
             let fitted = Mesh::read_ply(&fits.join(id).join("level2.ply"))?;
             let texture = image::open(fits.join(id).join("texture.png"))?.to_rgb8();
             let base = Mesh::read_ply(&fits.join(id).join("base.ply"))?;
-            let homes = truth_map.homes_on(&posed_truth(&sub, &fits.join(id))?);
-            let colors: Vec<[u8; 3]> = base
-                .positions
-                .iter()
-                .zip(&homes)
-                .map(|(p, h)| crate::render::color_ramp((p - h).norm(), 0.0, 10.0))
-                .collect();
+            let errors: Vec<f64> = if sub.join("truth").is_dir() {
+                let homes = truth_map.homes_on(&posed_truth(&sub, &fits.join(id))?);
+                base.positions.iter().zip(&homes).map(|(p, h)| (p - h).norm()).collect()
+            } else {
+                let pose = recorded_pose(&fits.join(id))?;
+                let mut posed = scan.clone();
+                posed.positions.iter_mut().for_each(|p| *p = pose * *p);
+                let surface = ScanSurface::new(&posed).with_context(|| format!("subject {id}"))?;
+                base.positions.iter().map(|p| (surface.closest(p).position - p).norm()).collect()
+            };
+            let colors: Vec<[u8; 3]> = errors.iter().map(|&e| crate::render::color_ramp(e, 0.0, 10.0)).collect();
             let base = Mesh::new(base.positions, fitter.hierarchy.triangles[0].clone());
             Ok(vec![
                 crate::render::render_front_and_profile(&scan, Some(&scan_texture), &opts),
@@ -311,6 +369,17 @@ pub fn contact_sheet(
 /// standard posture by the pose its fit recorded (`fit_dir/fit.json`), where the fitted
 /// meshes are: for comparing a fit with the truth after the fact.
 pub fn posed_truth(subject_dir: &Path, fit_dir: &Path) -> Result<Mesh> {
+    let pose = recorded_pose(fit_dir)?;
+    let mut truth = Mesh::read_ply(&subject_dir.join("truth/surface.ply"))
+        .with_context(|| format!("reading {}/truth/surface.ply", subject_dir.display()))?;
+    for p in &mut truth.positions {
+        *p = pose * *p;
+    }
+    Ok(truth)
+}
+
+/// The pose (scan → standard posture) a fit recorded in `fit_dir/fit.json`.
+fn recorded_pose(fit_dir: &Path) -> Result<nalgebra::Isometry3<f64>> {
     let file = fit_dir.join("fit.json");
     let fit_json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?)
@@ -322,16 +391,10 @@ pub fn posed_truth(subject_dir: &Path, fit_dir: &Path) -> Result<Mesh> {
         anyhow::bail!(shape_error());
     }
     let r = nalgebra::Matrix3::from_fn(|i, j| rows[i][j]);
-    let pose = nalgebra::Isometry3::from_parts(
+    Ok(nalgebra::Isometry3::from_parts(
         nalgebra::Translation3::new(t[0], t[1], t[2]),
         nalgebra::UnitQuaternion::from_matrix(&r),
-    );
-    let mut truth = Mesh::read_ply(&subject_dir.join("truth/surface.ply"))
-        .with_context(|| format!("reading {}/truth/surface.ply", subject_dir.display()))?;
-    for p in &mut truth.positions {
-        *p = pose * *p;
-    }
-    Ok(truth)
+    ))
 }
 
 /// The mean of the subjects' cylindrical textures (`docs/mean-texture.png`): sharp

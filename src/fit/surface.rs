@@ -28,6 +28,11 @@ pub struct ScanSurface {
     bvh: TriMesh,
     triangles: Vec<[u32; 3]>,
     uvs: Option<Vec<[f32; 2]>>,
+    /// Each vertex's first copy at its position (see `weld_coincident`): the topology
+    /// (borders, vertex normals) is of the welded mesh, the texture coordinates of the
+    /// copies.
+    weld: Vec<u32>,
+    /// Border vertices and edges, as welded vertex indices.
     border_vertices: HashSet<u32>,
     border_edges: HashSet<(u32, u32)>,
     /// Area-weighted vertex normals, for `smooth_normal`.
@@ -42,20 +47,30 @@ impl ScanSurface {
         mesh.validate()?;
         let bvh = TriMesh::with_flags(mesh.positions.clone(), mesh.triangles.clone(), TriMeshFlags::empty())
             .map_err(|e| anyhow::anyhow!("the scan cannot be indexed: {e:?}"))?;
+        let weld = weld_coincident(&mesh.positions);
+        let welded: Vec<[u32; 3]> = mesh
+            .triangles
+            .iter()
+            .map(|t| t.map(|i| weld[i as usize]))
+            .filter(|[a, b, c]| a != b && b != c && c != a)
+            .collect();
         let mut border_edges = HashSet::new();
         let mut border_vertices = HashSet::new();
-        for [a, b] in crate::mesh::boundary_edges(&mesh.triangles) {
+        for [a, b] in crate::mesh::boundary_edges(&welded) {
             border_edges.insert((a.min(b), a.max(b)));
             border_vertices.insert(a);
             border_vertices.insert(b);
         }
+        let welded_normals = Mesh::new(mesh.positions.clone(), welded).vertex_normals();
+        let vertex_normals = weld.iter().map(|&w| welded_normals[w as usize]).collect();
         Ok(ScanSurface {
             bvh,
             triangles: mesh.triangles.clone(),
             uvs: mesh.uvs.clone(),
+            weld,
             border_vertices,
             border_edges,
-            vertex_normals: mesh.vertex_normals(),
+            vertex_normals,
         })
     }
 
@@ -68,6 +83,7 @@ impl ScanSurface {
     ) -> SurfacePoint {
         let tri = self.triangles[triangle as usize];
         let [a, b, c] = tri.map(|i| self.bvh.vertices()[i as usize]);
+        let tri = tri.map(|i| self.weld[i as usize]);
         let n = (b - a).cross(&(c - a));
         let normal = if n.norm() > 0.0 { n.normalize() } else { Vector3::zeros() };
         let on_border = match location {
@@ -182,6 +198,18 @@ impl ScanSurface {
         }
         Some([u.rem_euclid(1.0), v])
     }
+}
+
+/// For each vertex, the first vertex at exactly its position. A scan with per-vertex
+/// texture coordinates has a copy of each vertex on a seam of its texture atlas, one per
+/// side (OBJ files become such meshes, and many PLY exporters write them): the copies
+/// share no edge, so without welding every seam would be a border, and the fit would
+/// refuse the skin along it as the rim of a hole. A scan without copies welds to itself.
+fn weld_coincident(positions: &[Point3<f64>]) -> Vec<u32> {
+    // `+ 0.0` makes −0.0 and 0.0 one key.
+    let key = |p: &Point3<f64>| [p.x, p.y, p.z].map(|c| (c + 0.0).to_bits());
+    let mut first: HashMap<[u64; 3], u32> = HashMap::with_capacity(positions.len());
+    positions.iter().enumerate().map(|(i, p)| *first.entry(key(p)).or_insert(i as u32)).collect()
 }
 
 /// A border of the scan as a set of segments: a grid scan's border is a staircase of
