@@ -501,3 +501,46 @@ fn build_and_validate_name_a_missing_population_and_an_unknown_exclusion() {
     assert!(e.contains("--exclude S999") && e.contains("S001 to S002"), "{e}");
     assert!(!out.exists());
 }
+
+/// Real scans come without a truth: a population folder laid out as docs/own-scans.md
+/// says (a manifest of ids, no `truth/`, one scan as OBJ with a JPEG) fits, and the report
+/// measures each fit against its own scan and tagged feature points, with no
+/// correspondence error, instead of failing for want of a truth.
+#[test]
+fn scans_without_a_truth_fit_and_are_measured_against_the_scan() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (pop, out) = (tmp.path().join("scans"), tmp.path().join("fits"));
+    let ids = ["S001", "S002"];
+    for id in ids {
+        let (from, to) = (population().join(id), pop.join(id));
+        std::fs::create_dir_all(&to).unwrap();
+        for f in ["landmarks.json", "attributes.json", "subject.json"] {
+            std::fs::copy(from.join(f), to.join(f)).unwrap();
+        }
+        if id == "S001" {
+            write_obj_with_seam(&Mesh::read_ply(&from.join("scan.ply")).unwrap(), &to.join("scan.obj"));
+            image::open(from.join("texture.png")).unwrap().to_rgb8().save(to.join("texture.jpg")).unwrap();
+        } else {
+            std::fs::copy(from.join("scan.ply"), to.join("scan.ply")).unwrap();
+            std::fs::copy(from.join("texture.png"), to.join("texture.png")).unwrap();
+        }
+    }
+    let manifest =
+        serde_json::json!({"subjects": ids.iter().map(|id| serde_json::json!({"id": id})).collect::<Vec<_>>()});
+    std::fs::write(pop.join("population.json"), serde_json::to_vec(&manifest).unwrap()).unwrap();
+    let summary = tmp.path().join("fitting.md");
+    let run = fit_cli(&pop, &out, &["--report", summary.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report["overall"]["against"], "scan", "{report:#}");
+    for subject in report["subjects"].as_array().unwrap() {
+        assert_eq!(subject["against"], "scan");
+        assert!(subject["fit"]["correspondence_mm"].is_null(), "a correspondence error without a truth");
+        // Attached vertices lie on the scan; the tagged points carry 0.5 mm of noise.
+        let (surface, points) = (&subject["fit"]["surface_mm"], &subject["feature_points_mm"]);
+        assert!(surface["p95"].as_f64().unwrap() < 0.05, "{surface}");
+        assert!(points["mean"].as_f64().unwrap() < 1.5, "{points}");
+    }
+    let md = std::fs::read_to_string(&summary).unwrap();
+    assert!(md.contains("level-2 vertices → scan surface") && !md.contains("NaN"), "{md}");
+}
