@@ -172,6 +172,21 @@ fn an_obj_scan_with_a_texture_seam_and_a_jpeg_fits_as_its_ply_does() {
     assert!(e.contains(id) && e.contains("scan.ply and scan.obj"), "{e}");
 }
 
+/// A scan wound inside out (clockwise triangles, as some exporters write them) fits as
+/// the scan does: the fit turns it round rather than trusting almost none of its closest
+/// points, whose normals would all disagree with the vertices'.
+#[test]
+fn an_inside_out_scan_fits_as_the_scan_does() {
+    let original = scan("S002");
+    let reference = fitter().fit(&original).unwrap();
+    let mut inside_out = moved(&original, &Isometry3::identity(), 1.0);
+    inside_out.mesh.triangles.iter_mut().for_each(|t| t.swap(0, 2));
+    let fit = fitter().fit(&inside_out).unwrap();
+    assert_eq!((fit.attached_base, fit.attached_fine), (reference.attached_base, reference.attached_fine));
+    let worst = reference.fine.iter().zip(&fit.fine).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+    assert!(worst < 1e-6, "the inside-out scan fitted up to {worst} mm from the scan");
+}
+
 #[test]
 fn subdivision_quadruples_the_triangles_at_each_level() {
     let h = &fitter().hierarchy;

@@ -306,6 +306,7 @@ impl Fitter {
         for p in &mut posed.positions {
             *p = pose * *p;
         }
+        face_outward(&mut posed);
         let surface = ScanSurface::new(&posed).with_context(|| format!("subject {id}"))?;
         self.check_plausible(id, &scan.landmarks, &generic_points, &pose, &surface)?;
         let (mut centres, mut targets) = self.warp_correspondences(&scan.landmarks, &pose, &surface);
@@ -618,6 +619,42 @@ fn cranial_rays(generic: &GenericModel) -> (Vector3<f64>, Vec<CranialRay>) {
         .filter(|(_, p)| points.iter().all(|f| (f - p).norm() > 8.0))
         .collect();
     (offset, rays)
+}
+
+/// Turns a scan whose triangles are wound inside out (clockwise seen from outside, as
+/// some exporters write them) the right way round. The fit trusts a closest point only
+/// where the scan's normal agrees with the vertex's (so that no vertex lands on the far
+/// side of an ear or a lip), and an inside-out scan would have almost none: it "fitted"
+/// with 0.2 % of its vertices attached, the rest left where the warp put them. A head
+/// is nearly convex, so its triangles' area-weighted normals point away from its
+/// centroid on the whole, with holes or without; when they point towards it, every
+/// triangle is flipped. Returns whether it was.
+fn face_outward(mesh: &mut Mesh) -> bool {
+    let corners = |t: &[u32; 3]| t.map(|i| mesh.positions[i as usize]);
+    let (mut centroid, mut area) = (Vector3::zeros(), 0.0);
+    for t in &mesh.triangles {
+        let [a, b, c] = corners(t);
+        let twice_area = (b - a).cross(&(c - a)).norm();
+        centroid += (a.coords + b.coords + c.coords) / 3.0 * twice_area;
+        area += twice_area;
+    }
+    if area <= 0.0 {
+        return false;
+    }
+    let centroid = Point3::from(centroid / area);
+    let outward: f64 = mesh
+        .triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = corners(t);
+            (b - a).cross(&(c - a)).dot(&((a.coords + b.coords + c.coords) / 3.0 - centroid.coords))
+        })
+        .sum();
+    let inside_out = outward < 0.0;
+    if inside_out {
+        mesh.triangles.iter_mut().for_each(|t| t.swap(1, 2));
+    }
+    inside_out
 }
 
 /// Vertices that found no trustworthy scan point keep the warp and take the average
