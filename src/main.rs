@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 
 use facesynth::population::{self, realism, PopulationOptions};
-use facesynth::{assets, fit, mesh::Mesh, render};
+use facesynth::{assets, fit, render};
 
 #[derive(Parser)]
 #[command(name = "facesynth", version, about = "Statistical local-feature face synthesis (Zhang & Badler)")]
@@ -47,7 +47,7 @@ enum Command {
         #[arg(long)]
         sheet: Option<PathBuf>,
     },
-    /// Render a mesh (PLY) front and profile to a PNG, shaded or textured.
+    /// Render a mesh (PLY or OBJ) front and profile to a PNG, shaded or textured.
     Render {
         mesh: PathBuf,
         /// The texture image; the mesh must have texture coordinates.
@@ -245,7 +245,7 @@ fn run(command: Command) -> Result<ExitCode> {
             if out.is_dir() || !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
                 bail!("--out {}: give the path of a .png file to write", out.display());
             }
-            let mesh = Mesh::read_ply(&mesh_path)?;
+            let mesh = fit::read_scan(&mesh_path)?;
             if texture.is_some() && mesh.uvs.is_none() {
                 bail!("{} has no texture coordinates, so --texture cannot be applied to it", mesh_path.display());
             }

@@ -116,10 +116,11 @@ impl Mesh {
         Ok(())
     }
 
-    /// Reads the binary little-endian PLY subset that [`Mesh::write_ply`] writes (and that
-    /// most scanner software exports): float vertex properties x, y, z and optionally
-    /// s/t (or u/v), faces as a uchar-counted int/uint list of 3 or more indices
-    /// (polygons are fanned into triangles).
+    /// Reads binary little-endian PLY as [`Mesh::write_ply`] writes it and as scanner
+    /// software exports it: vertex properties x, y, z and optionally s/t (or u/v,
+    /// texture_u/texture_v) of any scalar type, other scalar vertex properties stepped
+    /// over; faces as a uchar-counted int/uint list of 3 or more indices (polygons are
+    /// fanned into triangles) and nothing else.
     pub fn read_ply(path: &Path) -> Result<Mesh> {
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
         Self::read_ply_bytes(&bytes).with_context(|| format!("parsing PLY {}", path.display()))
@@ -127,18 +128,56 @@ impl Mesh {
 
     /// Reads a scan stored as Wavefront OBJ, as photogrammetry and many scanners export
     /// it: the faces of every object in the file, polygons split into fans, with texture
-    /// coordinates when the file has them (materials are not read; the texture comes
-    /// beside the scan). OBJ indexes positions and texture coordinates separately, so a
-    /// position on a seam of the texture atlas has one coordinate per side; it becomes
-    /// one vertex per coordinate, as per-vertex coordinates need (`ScanSurface` joins
-    /// such copies again for the topology). OBJ's v runs up the image and this crate's t
-    /// down it (row 0 at the top, as PLY scans and glTF have it): t = 1 − v.
+    /// coordinates when the file has them. Materials are not read (the texture image comes
+    /// beside the scan), and a file that uses more than one is refused: its coordinates
+    /// would address several images. OBJ indexes positions and texture coordinates (and
+    /// normals) separately, so a position on a seam of the texture atlas has one
+    /// coordinate per side; it becomes one vertex per combination, as per-vertex
+    /// coordinates need (`ScanSurface` joins such copies again for the topology). OBJ's v
+    /// runs up the image and this crate's t down it (row 0 at the top, as glTF and
+    /// `write_ply` have it): t = 1 − v.
     pub fn read_obj_scan(path: &Path) -> Result<Mesh> {
-        let options =
-            tobj::LoadOptions { triangulate: true, single_index: true, ignore_points: true, ignore_lines: true };
-        let (models, _materials) =
-            tobj::load_obj(path, &options).map_err(|e| anyhow::anyhow!("parsing OBJ {}: {e}", path.display()))?;
+        let text = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let mut materials: Vec<&[u8]> = text
+            .split(|&b| b == b'\n')
+            .filter_map(|line| line.trim_ascii().strip_prefix(b"usemtl"))
+            .map(<[u8]>::trim_ascii)
+            .collect();
+        materials.sort_unstable();
+        materials.dedup();
+        if materials.len() > 1 {
+            let names: Vec<String> = materials.iter().map(|m| String::from_utf8_lossy(m).into_owned()).collect();
+            bail!(
+                "OBJ {} uses {} materials ({}); a scan has one texture image: bake them into one",
+                path.display(),
+                names.len(),
+                names.join(", ")
+            );
+        }
+        // With `..Default::default()` this still compiles when a crate in the build turns
+        // on one of tobj's optional features, which add fields.
+        #[allow(clippy::needless_update)]
+        let options = tobj::LoadOptions {
+            triangulate: true,
+            single_index: true,
+            ignore_points: true,
+            ignore_lines: true,
+            ..Default::default()
+        };
+        let (models, _) = tobj::load_obj_buf(&mut text.as_slice(), &options, |_| Ok(Default::default()))
+            .map_err(|e| anyhow::anyhow!("parsing OBJ {}: {e}", path.display()))?;
         let models: Vec<&tobj::Model> = models.iter().filter(|m| !m.mesh.indices.is_empty()).collect();
+        if let Some(short) = models
+            .iter()
+            .find(|m| !m.mesh.texcoords.is_empty() && m.mesh.texcoords.len() / 2 != m.mesh.positions.len() / 3)
+        {
+            bail!(
+                "OBJ {}: object {:?} gives texture coordinates to some of its faces only; a scan needs them \
+                 throughout",
+                path.display(),
+                short.name
+            );
+        }
         let textured = models.iter().filter(|m| !m.mesh.texcoords.is_empty()).count();
         if textured != 0 && textured != models.len() {
             let bare = models.iter().find(|m| m.mesh.texcoords.is_empty()).expect("one without");
@@ -209,7 +248,7 @@ impl Mesh {
                         .with_context(|| format!("unsupported vertex property '{l}' (a scalar type such as float)"))?;
                     vertex_props.push((name.to_string(), ty));
                 }
-                ["property", "list", "uchar", ty @ ("int" | "uint"), "vertex_indices" | "vertex_index"]
+                ["property", "list", "uchar" | "uint8", ty @ ("int" | "uint" | "int32" | "uint32"), "vertex_indices" | "vertex_index"]
                     if current == "face" =>
                 {
                     face_index_type = Some(ty.to_string())
@@ -720,6 +759,19 @@ mod tests {
         let bare = tmp.path().join("bare.obj");
         std::fs::write(&bare, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
         assert!(Mesh::read_obj_scan(&bare).unwrap().uvs.is_none());
+        // Coordinates on some faces only, or two materials (two images): refused, named.
+        let partial = tmp.path().join("partial.obj");
+        std::fs::write(
+            &partial,
+            "o skin\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\nf 2 4 3\n",
+        )
+        .unwrap();
+        let err = format!("{:#}", Mesh::read_obj_scan(&partial).unwrap_err());
+        assert!(err.contains("partial.obj") && err.contains("some of its faces"), "{err}");
+        let two = tmp.path().join("two.obj");
+        std::fs::write(&two, format!("usemtl face\n{text}usemtl scalp\nf 1/1 2/2 3/3\n")).unwrap();
+        let err = format!("{:#}", Mesh::read_obj_scan(&two).unwrap_err());
+        assert!(err.contains("two.obj") && err.contains("2 materials (face, scalp)"), "{err}");
     }
 
     #[test]

@@ -543,8 +543,8 @@ fn scans_without_a_truth_fit_and_are_measured_against_the_scan() {
     let manifest =
         serde_json::json!({"subjects": ids.iter().map(|id| serde_json::json!({"id": id})).collect::<Vec<_>>()});
     std::fs::write(pop.join("population.json"), serde_json::to_vec(&manifest).unwrap()).unwrap();
-    let summary = tmp.path().join("fitting.md");
-    let run = fit_cli(&pop, &out, &["--report", summary.to_str().unwrap()]);
+    let (summary, sheet) = (tmp.path().join("fitting.md"), tmp.path().join("fitting.png"));
+    let run = fit_cli(&pop, &out, &["--report", summary.to_str().unwrap(), "--sheet", sheet.to_str().unwrap()]);
     assert!(run.status.success(), "{}", stderr(&run));
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(report["overall"]["against"], "scan", "{report:#}");
@@ -558,4 +558,6 @@ fn scans_without_a_truth_fit_and_are_measured_against_the_scan() {
     }
     let md = std::fs::read_to_string(&summary).unwrap();
     assert!(md.contains("level-2 vertices → scan surface") && !md.contains("NaN"), "{md}");
+    let sheet = image::open(&sheet).unwrap();
+    assert!(sheet.width() > 0 && sheet.height() > 0);
 }

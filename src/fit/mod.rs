@@ -86,7 +86,7 @@ impl ScanInput {
             bail!("subject {id}: the scan has no triangles");
         }
         if mesh.uvs.is_none() {
-            bail!("subject {id}: the scan has no texture coordinates");
+            bail!("subject {id}: {} has no texture coordinates", file(&scan_path));
         }
         let texture = image::open(&texture_path)
             .with_context(|| format!("subject {id}: reading {}", file(&texture_path)))?

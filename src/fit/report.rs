@@ -143,7 +143,8 @@ pub fn evaluate(
     } else {
         (Reference::Scan, posed(scan.mesh.clone()), scan.landmarks.clone())
     };
-    let reference_surface = ScanSurface::new(&surface).with_context(|| format!("subject {id}: {against:?} surface"))?;
+    let reference_surface =
+        ScanSurface::new(&surface).with_context(|| format!("subject {id}: {}", against.targets().0))?;
     let distances = |points: &[Point3<f64>]| -> Vec<f64> {
         points.iter().map(|p| (reference_surface.closest(p).position - p).norm()).collect()
     };
@@ -337,8 +338,12 @@ pub fn contact_sheet(
         .map(|id| {
             let sub = population.join(id);
             let (scan_path, texture_path) = super::scan_files(&sub, id)?;
-            let scan = super::read_scan(&scan_path)?;
-            let scan_texture = image::open(texture_path)?.to_rgb8();
+            let file = |p: &Path| format!("subject {id}: reading {}", p.display());
+            let mut scan = super::read_scan(&scan_path).with_context(|| file(&scan_path))?;
+            let scan_texture = image::open(&texture_path).with_context(|| file(&texture_path))?.to_rgb8();
+            // In the standard posture, as the fit beside it: a real scan may come in any pose.
+            let pose = recorded_pose(&fits.join(id))?;
+            scan.positions.iter_mut().for_each(|p| *p = pose * *p);
             let fitted = Mesh::read_ply(&fits.join(id).join("level2.ply"))?;
             let texture = image::open(fits.join(id).join("texture.png"))?.to_rgb8();
             let base = Mesh::read_ply(&fits.join(id).join("base.ply"))?;
@@ -346,10 +351,7 @@ pub fn contact_sheet(
                 let homes = truth_map.homes_on(&posed_truth(&sub, &fits.join(id))?);
                 base.positions.iter().zip(&homes).map(|(p, h)| (p - h).norm()).collect()
             } else {
-                let pose = recorded_pose(&fits.join(id))?;
-                let mut posed = scan.clone();
-                posed.positions.iter_mut().for_each(|p| *p = pose * *p);
-                let surface = ScanSurface::new(&posed).with_context(|| format!("subject {id}"))?;
+                let surface = ScanSurface::new(&scan).with_context(|| format!("subject {id}"))?;
                 base.positions.iter().map(|p| (surface.closest(p).position - p).norm()).collect()
             };
             let colors: Vec<[u8; 3]> = errors.iter().map(|&e| crate::render::color_ramp(e, 0.0, 10.0)).collect();
