@@ -50,11 +50,31 @@ impl CylindricalMap {
     /// colour at its point of the fitted level-`level` mesh, through that mesh's scan
     /// texture coordinates (`None` where a vertex found no scan surface). Pixels with no
     /// data are filled from their neighbours so no hole shows black.
-    pub fn resample(&self, triangles: &[[u32; 3]], scan_uvs: &[Option<[f64; 2]>], scan_texture: &RgbImage) -> RgbImage {
+    ///
+    /// A triangle's corners interpolate their coordinates only when they lie in one chart
+    /// of the scan's texture atlas (`scan_charts`, per vertex); across a seam the blend
+    /// would point between the charts, at an unrelated part of the image. Such a pixel
+    /// asks `across_charts` (with the triangle and the pixel's barycentric coordinates)
+    /// for the coordinates of its own point on the scan.
+    pub fn resample(
+        &self,
+        triangles: &[[u32; 3]],
+        scan_uvs: &[Option<[f64; 2]>],
+        scan_charts: &[Option<u32>],
+        scan_texture: &RgbImage,
+        across_charts: impl Fn(u32, [f64; 3]) -> Option<[f64; 2]>,
+    ) -> RgbImage {
         let mut colors: Vec<Option<[f64; 3]>> = vec![None; WIDTH * HEIGHT];
         for (pixel, hit) in self.pixels.iter().enumerate() {
             let Some(hit) = hit else { continue };
             let tri = triangles[hit.triangle as usize];
+            let mut charts = tri.iter().filter_map(|&v| scan_charts[v as usize]);
+            let first = charts.next();
+            if charts.any(|c| Some(c) != first) {
+                colors[pixel] = across_charts(hit.triangle, hit.barycentric)
+                    .and_then(|[u, v]| sample(scan_texture, u.rem_euclid(1.0), v));
+                continue;
+            }
             let corners: Vec<([f64; 2], f64)> =
                 tri.iter().zip(hit.barycentric).filter_map(|(&v, w)| scan_uvs[v as usize].map(|uv| (uv, w))).collect();
             let total: f64 = corners.iter().map(|c| c.1).sum();

@@ -101,10 +101,14 @@ fn a_rigidly_moved_scan_fits_to_the_same_result_and_a_scaled_one_to_the_scaled_r
 }
 
 /// Writes `mesh` as OBJ with its texture atlas cut in two down the middle of the face:
-/// the texture coordinates are written twice, as two charts with the same values, and
-/// the triangles right of x = 0 take theirs from the second chart. Nothing about the
-/// surface or the texture changes; only the file has a seam.
-fn write_obj_with_seam(mesh: &Mesh, path: &Path) {
+/// the texture coordinates are written twice, as two charts, and the triangles right of
+/// x = 0 take theirs from the second chart. With `two_copies` the image is taken to be
+/// two copies of the scan's, one above the other (`stacked`), the first chart addressing
+/// the upper copy and the second the lower one (stacked, not side by side: a cylindrical
+/// scan's triangles across its back wrap round in u); without, both charts have the same
+/// values. Either way the surface and its colours are the scan's; only the file has a
+/// seam.
+fn write_obj_with_seam(mesh: &Mesh, path: &Path, two_copies: bool) {
     use std::fmt::Write;
     let uvs = mesh.uvs.as_ref().unwrap();
     let n = mesh.positions.len();
@@ -112,8 +116,9 @@ fn write_obj_with_seam(mesh: &Mesh, path: &Path) {
     for p in &mesh.positions {
         writeln!(text, "v {} {} {}", p.x as f32, p.y as f32, p.z as f32).unwrap();
     }
-    for _chart in 0..2 {
+    for chart in 0..2 {
         for [s, t] in uvs {
+            let t = if two_copies { (t + chart as f32) / 2.0 } else { *t };
             // OBJ's v runs up the image.
             writeln!(text, "vt {s} {}", 1.0 - t).unwrap();
         }
@@ -131,6 +136,12 @@ fn write_obj_with_seam(mesh: &Mesh, path: &Path) {
 /// reading it makes two copies of every vertex on the seam, one per chart; the fit must
 /// join them again, or the seam would be a hole's rim down the nose and the lips, which
 /// the fit refuses to attach to.
+/// Two copies of an image, one above the other.
+fn stacked(image: &image::RgbImage) -> image::RgbImage {
+    let h = image.height();
+    image::RgbImage::from_fn(image.width(), 2 * h, |x, y| *image.get_pixel(x, y % h))
+}
+
 #[test]
 fn an_obj_scan_with_a_texture_seam_and_a_jpeg_fits_as_its_ply_does() {
     let id = "S001";
@@ -141,7 +152,7 @@ fn an_obj_scan_with_a_texture_seam_and_a_jpeg_fits_as_its_ply_does() {
     std::fs::copy(source.join("landmarks.json"), dir.join("landmarks.json")).unwrap();
     image::open(source.join("texture.png")).unwrap().to_rgb8().save(dir.join("texture.jpg")).unwrap();
     let ply = Mesh::read_ply(&source.join("scan.ply")).unwrap();
-    write_obj_with_seam(&ply, &dir.join("scan.obj"));
+    write_obj_with_seam(&ply, &dir.join("scan.obj"), false);
     let obj = ScanInput::load(dir, id, &fitter().generic.feature_names()).unwrap();
     let copies = obj.mesh.positions.len() - ply.positions.len();
     assert!(copies > 100, "the seam made {copies} copies");
@@ -185,6 +196,33 @@ fn an_inside_out_scan_fits_as_the_scan_does() {
     assert_eq!((fit.attached_base, fit.attached_fine), (reference.attached_base, reference.attached_fine));
     let worst = reference.fine.iter().zip(&fit.fine).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
     assert!(worst < 1e-6, "the inside-out scan fitted up to {worst} mm from the scan");
+}
+
+/// An atlas whose two charts address different parts of the image: the generic's
+/// triangles that straddle the seam must not blend the charts' coordinates (the blend
+/// points between them, at an unrelated part of the image) but look up their own points
+/// on the scan. The image holds the scan's colours twice, so the texture is the
+/// cylindrical scan's.
+#[test]
+fn an_atlas_seam_does_not_mix_the_charts_colours() {
+    let id = "S001";
+    let reference = fitter().fit(&scan(id)).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let source = population().join(id);
+    std::fs::copy(source.join("landmarks.json"), dir.join("landmarks.json")).unwrap();
+    stacked(&image::open(source.join("texture.png")).unwrap().to_rgb8()).save(dir.join("texture.png")).unwrap();
+    write_obj_with_seam(&Mesh::read_ply(&source.join("scan.ply")).unwrap(), &dir.join("scan.obj"), true);
+    let atlas = ScanInput::load(dir, id, &fitter().generic.feature_names()).unwrap();
+    let fit = fitter().fit(&atlas).unwrap();
+    let off = reference
+        .texture
+        .pixels()
+        .zip(fit.texture.pixels())
+        .filter(|(a, b)| a.0.iter().zip(b.0).any(|(x, y)| x.abs_diff(y) > 40))
+        .count();
+    eprintln!("{off} pixels more than 40 levels off the cylindrical scan's texture");
+    assert!(off < 20, "{off} pixels took their colour from the wrong chart");
 }
 
 #[test]
@@ -533,7 +571,7 @@ fn scans_without_a_truth_fit_and_are_measured_against_the_scan() {
             std::fs::copy(from.join(f), to.join(f)).unwrap();
         }
         if id == "S001" {
-            write_obj_with_seam(&Mesh::read_ply(&from.join("scan.ply")).unwrap(), &to.join("scan.obj"));
+            write_obj_with_seam(&Mesh::read_ply(&from.join("scan.ply")).unwrap(), &to.join("scan.obj"), false);
             image::open(from.join("texture.png")).unwrap().to_rgb8().save(to.join("texture.jpg")).unwrap();
         } else {
             std::fs::copy(from.join("scan.ply"), to.join("scan.ply")).unwrap();

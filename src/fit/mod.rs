@@ -381,7 +381,15 @@ impl Fitter {
         let attached_fine = scan_points.iter().filter(|h| h.is_some()).count();
         let scan_uvs: Vec<Option<[f64; 2]>> =
             scan_points.iter().map(|h| h.as_ref().and_then(|h| surface.uv(h))).collect();
-        let texture = self.texture_map.resample(&self.hierarchy.triangles[LEVELS], &scan_uvs, &scan.texture);
+        let scan_charts: Vec<Option<u32>> = scan_points.iter().map(|h| h.as_ref().map(|h| surface.chart(h))).collect();
+        let triangles = &self.hierarchy.triangles[LEVELS];
+        let own_point = |t: u32, barycentric: [f64; 3]| {
+            let corners = triangles[t as usize].map(|v| positions[v as usize].coords);
+            let p =
+                Point3::from(corners[0] * barycentric[0] + corners[1] * barycentric[1] + corners[2] * barycentric[2]);
+            Some(surface.closest(&p)).filter(|q| !q.on_border).and_then(|q| surface.uv(&q))
+        };
+        let texture = self.texture_map.resample(triangles, &scan_uvs, &scan_charts, &scan.texture, own_point);
         Ok(Fit {
             id: id.clone(),
             pose,

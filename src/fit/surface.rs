@@ -32,6 +32,9 @@ pub struct ScanSurface {
     /// (borders, vertex normals) is of the welded mesh, the texture coordinates of the
     /// copies.
     weld: Vec<u32>,
+    /// The chart of the texture atlas each triangle lies in: the connected parts of the
+    /// scan before welding (see `chart`).
+    charts: Vec<u32>,
     /// Border vertices and edges, as welded vertex indices.
     border_vertices: HashSet<u32>,
     border_edges: HashSet<(u32, u32)>,
@@ -61,6 +64,7 @@ impl ScanSurface {
             border_vertices.insert(a);
             border_vertices.insert(b);
         }
+        let charts = charts(mesh.positions.len(), &mesh.triangles);
         let welded_normals = Mesh::new(mesh.positions.clone(), welded).vertex_normals();
         let vertex_normals = weld.iter().map(|&w| welded_normals[w as usize]).collect();
         Ok(ScanSurface {
@@ -68,6 +72,7 @@ impl ScanSurface {
             triangles: mesh.triangles.clone(),
             uvs: mesh.uvs.clone(),
             weld,
+            charts,
             border_vertices,
             border_edges,
             vertex_normals,
@@ -180,6 +185,12 @@ impl ScanSurface {
         n.try_normalize(1e-12).unwrap_or(point.normal)
     }
 
+    /// The texture chart a surface point lies in (see `charts`): texture coordinates of
+    /// points in one chart may be interpolated, of points in two may not.
+    pub fn chart(&self, point: &SurfacePoint) -> u32 {
+        self.charts[point.triangle as usize]
+    }
+
     /// The scan's texture coordinates at a surface point. Scan images are cylindrical,
     /// so a triangle across the back seam interpolates u the short way round.
     pub fn uv(&self, point: &SurfacePoint) -> Option<[f64; 2]> {
@@ -198,6 +209,28 @@ impl ScanSurface {
         }
         Some([u.rem_euclid(1.0), v])
     }
+}
+
+/// For each triangle, the connected part of the mesh it lies in (triangles sharing a
+/// vertex index are connected), numbered by its lowest vertex. Texture coordinates vary
+/// continuously within a part; between two parts they need not (the two sides of an
+/// atlas seam, whose copies of a vertex `weld_coincident` joins only for the topology).
+fn charts(vertex_count: usize, triangles: &[[u32; 3]]) -> Vec<u32> {
+    let mut parent: Vec<u32> = (0..vertex_count as u32).collect();
+    fn root(parent: &mut [u32], mut v: u32) -> u32 {
+        while parent[v as usize] != v {
+            parent[v as usize] = parent[parent[v as usize] as usize];
+            v = parent[v as usize];
+        }
+        v
+    }
+    for t in triangles {
+        for k in 1..3 {
+            let (a, b) = (root(&mut parent, t[0]), root(&mut parent, t[k]));
+            parent[a.max(b) as usize] = a.min(b);
+        }
+    }
+    triangles.iter().map(|t| root(&mut parent, t[0])).collect()
 }
 
 /// For each vertex, the first vertex at exactly its position. A scan with per-vertex
