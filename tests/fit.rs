@@ -6,7 +6,7 @@ use std::process::Command;
 use std::sync::OnceLock;
 
 use facesynth::fit::generic::{GenericModel, TruthMap};
-use facesynth::fit::{report, FitParams, Fitter, ScanInput, LEVELS};
+use facesynth::fit::{report, Fit, FitParams, Fitter, ScanInput, LEVELS};
 use facesynth::mesh::Mesh;
 use nalgebra::{Isometry3, Point3, Vector3};
 
@@ -142,18 +142,27 @@ fn stacked(image: &image::RgbImage) -> image::RgbImage {
     image::RgbImage::from_fn(image.width(), 2 * h, |x, y| *image.get_pixel(x, y % h))
 }
 
-#[test]
-fn an_obj_scan_with_a_texture_seam_and_a_jpeg_fits_as_its_ply_does() {
+/// S001's scan as an OBJ with a seam (`write_obj_with_seam`) in a folder of its own,
+/// with its feature points and its colour image saved as `texture` (two copies stacked
+/// with `two_copies`), loaded; beside it the fit of the PLY scan and the PLY mesh.
+fn seamed_s001(two_copies: bool, texture: &str) -> (tempfile::TempDir, ScanInput, Fit, Mesh) {
     let id = "S001";
-    let reference = fitter().fit(&scan(id)).unwrap();
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let source = population().join(id);
     std::fs::copy(source.join("landmarks.json"), dir.join("landmarks.json")).unwrap();
-    image::open(source.join("texture.png")).unwrap().to_rgb8().save(dir.join("texture.jpg")).unwrap();
+    let image = image::open(source.join("texture.png")).unwrap().to_rgb8();
+    if two_copies { stacked(&image) } else { image }.save(dir.join(texture)).unwrap();
     let ply = Mesh::read_ply(&source.join("scan.ply")).unwrap();
-    write_obj_with_seam(&ply, &dir.join("scan.obj"), false);
+    write_obj_with_seam(&ply, &dir.join("scan.obj"), two_copies);
     let obj = ScanInput::load(dir, id, &fitter().generic.feature_names()).unwrap();
+    (tmp, obj, fitter().fit(&scan(id)).unwrap(), ply)
+}
+
+#[test]
+fn an_obj_scan_with_a_texture_seam_and_a_jpeg_fits_as_its_ply_does() {
+    let (tmp, obj, reference, ply) = seamed_s001(false, "texture.jpg");
+    let (dir, id, source) = (tmp.path(), "S001", population().join("S001"));
     let copies = obj.mesh.positions.len() - ply.positions.len();
     assert!(copies > 100, "the seam made {copies} copies");
     let fit = fitter().fit(&obj).unwrap();
@@ -205,15 +214,7 @@ fn an_inside_out_scan_fits_as_the_scan_does() {
 /// cylindrical scan's.
 #[test]
 fn an_atlas_seam_does_not_mix_the_charts_colours() {
-    let id = "S001";
-    let reference = fitter().fit(&scan(id)).unwrap();
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path();
-    let source = population().join(id);
-    std::fs::copy(source.join("landmarks.json"), dir.join("landmarks.json")).unwrap();
-    stacked(&image::open(source.join("texture.png")).unwrap().to_rgb8()).save(dir.join("texture.png")).unwrap();
-    write_obj_with_seam(&Mesh::read_ply(&source.join("scan.ply")).unwrap(), &dir.join("scan.obj"), true);
-    let atlas = ScanInput::load(dir, id, &fitter().generic.feature_names()).unwrap();
+    let (_tmp, atlas, reference, _) = seamed_s001(true, "texture.png");
     let fit = fitter().fit(&atlas).unwrap();
     let off = reference
         .texture
