@@ -55,6 +55,12 @@ impl Mesh {
     }
 
     /// Axis-aligned bounding box (min, max); `None` for an empty mesh.
+    /// The mesh moved rigidly by `motion` (a scan into the standard posture, say).
+    pub fn moved(mut self, motion: &nalgebra::Isometry3<f64>) -> Mesh {
+        self.positions.iter_mut().for_each(|p| *p = motion * *p);
+        self
+    }
+
     pub fn bounding_box(&self) -> Option<(Point3<f64>, Point3<f64>)> {
         let first = *self.positions.first()?;
         Some(self.positions.iter().fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p))))

@@ -302,10 +302,7 @@ impl Fitter {
             bail!("subject {id}: the feature points are degenerate (collinear or coplanar), so the scan's pose is not determined");
         }
         let pose = rigid_alignment(&scan.landmarks, &generic_points);
-        let mut posed = scan.mesh.clone();
-        for p in &mut posed.positions {
-            *p = pose * *p;
-        }
+        let mut posed = scan.mesh.clone().moved(&pose);
         face_outward(&mut posed);
         let surface = ScanSurface::new(&posed).with_context(|| format!("subject {id}"))?;
         self.check_plausible(id, &scan.landmarks, &generic_points, &pose, &surface)?;

@@ -125,10 +125,6 @@ pub fn evaluate(
     truth_map: Option<&TruthMap>,
 ) -> Result<SubjectReport> {
     let id = &fit.id;
-    let posed = |mut mesh: Mesh| {
-        mesh.positions.iter_mut().for_each(|p| *p = fit.pose * *p);
-        mesh
-    };
     let truth_dir = subject_dir.join("truth");
     let (against, surface, landmarks) = if truth_dir.is_dir() {
         let truth =
@@ -139,9 +135,9 @@ pub fn evaluate(
             &fitter.generic.feature_names(),
         )
         .with_context(|| format!("subject {id}: truth/landmarks.json"))?;
-        (Reference::Truth, posed(truth), true_landmarks)
+        (Reference::Truth, truth.moved(&fit.pose), true_landmarks)
     } else {
-        (Reference::Scan, posed(scan.mesh.clone()), scan.landmarks.clone())
+        (Reference::Scan, scan.mesh.clone().moved(&fit.pose), scan.landmarks.clone())
     };
     let reference_surface =
         ScanSurface::new(&surface).with_context(|| format!("subject {id}: {}", against.targets().0))?;
@@ -339,11 +335,10 @@ pub fn contact_sheet(
             let sub = population.join(id);
             let (scan_path, texture_path) = super::scan_files(&sub, id)?;
             let file = |p: &Path| format!("subject {id}: reading {}", p.display());
-            let mut scan = super::read_scan(&scan_path).with_context(|| file(&scan_path))?;
-            let scan_texture = image::open(&texture_path).with_context(|| file(&texture_path))?.to_rgb8();
             // In the standard posture, as the fit beside it: a real scan may come in any pose.
-            let pose = recorded_pose(&fits.join(id))?;
-            scan.positions.iter_mut().for_each(|p| *p = pose * *p);
+            let scan =
+                super::read_scan(&scan_path).with_context(|| file(&scan_path))?.moved(&recorded_pose(&fits.join(id))?);
+            let scan_texture = image::open(&texture_path).with_context(|| file(&texture_path))?.to_rgb8();
             let fitted = Mesh::read_ply(&fits.join(id).join("level2.ply"))?;
             let texture = image::open(fits.join(id).join("texture.png"))?.to_rgb8();
             let base = Mesh::read_ply(&fits.join(id).join("base.ply"))?;
@@ -372,12 +367,9 @@ pub fn contact_sheet(
 /// meshes are: for comparing a fit with the truth after the fact.
 pub fn posed_truth(subject_dir: &Path, fit_dir: &Path) -> Result<Mesh> {
     let pose = recorded_pose(fit_dir)?;
-    let mut truth = Mesh::read_ply(&subject_dir.join("truth/surface.ply"))
+    let truth = Mesh::read_ply(&subject_dir.join("truth/surface.ply"))
         .with_context(|| format!("reading {}/truth/surface.ply", subject_dir.display()))?;
-    for p in &mut truth.positions {
-        *p = pose * *p;
-    }
-    Ok(truth)
+    Ok(truth.moved(&pose))
 }
 
 /// The pose (scan → standard posture) a fit recorded in `fit_dir/fit.json`.
