@@ -239,10 +239,21 @@ fn charts(vertex_count: usize, triangles: &[[u32; 3]]) -> Vec<u32> {
 /// share no edge, so without welding every seam would be a border, and the fit would
 /// refuse the skin along it as the rim of a hole. A scan without copies welds to itself.
 fn weld_coincident(positions: &[Point3<f64>]) -> Vec<u32> {
-    // `+ 0.0` makes −0.0 and 0.0 one key.
-    let key = |p: &Point3<f64>| [p.x, p.y, p.z].map(|c| (c + 0.0).to_bits());
-    let mut first: HashMap<[u64; 3], u32> = HashMap::with_capacity(positions.len());
-    positions.iter().enumerate().map(|(i, p)| *first.entry(key(p)).or_insert(i as u32)).collect()
+    // `+ 0.0` makes −0.0 and 0.0 one key. Sorted by key, then index: each run of one
+    // position starts with its first vertex.
+    let key = |i: u32| {
+        let p = positions[i as usize];
+        ([p.x, p.y, p.z].map(|c| (c + 0.0).to_bits()), i)
+    };
+    let mut order: Vec<u32> = (0..positions.len() as u32).collect();
+    order.sort_unstable_by_key(|&i| key(i));
+    let mut weld: Vec<u32> = (0..positions.len() as u32).collect();
+    for run in order.chunk_by(|&a, &b| key(a).0 == key(b).0) {
+        for &v in run {
+            weld[v as usize] = run[0];
+        }
+    }
+    weld
 }
 
 /// A border of the scan as a set of segments: a grid scan's border is a staircase of
