@@ -1163,6 +1163,31 @@ fn a_second_sigterm_during_the_grace_period_stops_at_once() {
     assert!(logs.contains("leaving the requests in flight unanswered connections=1"), "{logs}");
 }
 
+/// With a shutdown delay the steps are three: the first SIGTERM starts the delay, the
+/// second ends it (the request held mid-body is waited for), the third stops at once.
+#[test]
+fn with_a_shutdown_delay_the_third_sigterm_stops_at_once() {
+    let mut server = Server::start(&[("FACESYNTH_SHUTDOWN_DELAY_MS", "60000")]);
+    let body = json!({"features": {"nose": {"caricature": 1.3}}}).to_string();
+    let _held = start_slow_request(&server.addr(), &body, 1);
+    std::thread::sleep(Duration::from_millis(300));
+    for signal in 1..=2 {
+        server.signal("TERM");
+        std::thread::sleep(Duration::from_millis(500));
+        assert!(server.wait_exit(Duration::ZERO).is_none(), "the server exited after signal {signal}");
+    }
+    server.signal("TERM");
+    let exit = server.wait_exit(Duration::from_secs(5)).expect("a third SIGTERM did not stop the server at once");
+    assert_eq!(exit.code(), Some(0), "{}", server.logs().join("\n"));
+    std::thread::sleep(Duration::from_millis(100));
+    let logs = server.logs().join("\n");
+    for line in
+        ["not ready: serving on for the shutdown delay", "a second signal", "a further signal: stopping at once"]
+    {
+        assert!(logs.contains(line), "no {line:?} in {logs}");
+    }
+}
+
 /// With a shutdown delay, SIGTERM turns `/readyz` to 503 while the service goes on
 /// answering (each answer closing its connection, so that a proxy reconnects elsewhere);
 /// a second SIGTERM stops it long before the 60 s delay is over.
