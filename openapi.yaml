@@ -1235,16 +1235,20 @@ components:
             $ref: '#/components/schemas/Preset'
     Demographics:
       type: object
+      description: >-
+        Who an example is. `sex`, `age` and `ancestry` are all null for an example whose
+        database recorded none (a bundle built from real scans without `subject.json`,
+        docs/own-scans.md).
       required: [id, sex, age, ancestry]
       properties:
         id:
           type: string
         sex:
-          type: string
+          type: [string, 'null']
         age:
-          type: number
+          type: [number, 'null']
         ancestry:
-          type: string
+          type: [string, 'null']
     Example:
       allOf:
         - $ref: '#/components/schemas/Demographics'

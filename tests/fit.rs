@@ -600,3 +600,67 @@ fn scans_without_a_truth_fit_and_are_measured_against_the_scan() {
     let sheet = image::open(&sheet).unwrap();
     assert!(sheet.width() > 0 && sheet.height() > 0);
 }
+
+/// The whole path for a database of real scans: no truth and no demographics. Ten
+/// subjects (a model needs ten) laid out as docs/own-scans.md says, without
+/// `subject.json`, are fitted and built, and the bundle lists its examples with null
+/// demographics rather than refusing them.
+#[test]
+fn scans_without_a_truth_or_demographics_build_a_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (generated, pop, fits) = (tmp.path().join("generated"), tmp.path().join("scans"), tmp.path().join("fits"));
+    let bundle = tmp.path().join("scans.facesynth");
+    let out = facesynth(&[
+        "population".as_ref(),
+        "--count".as_ref(),
+        "10".as_ref(),
+        "--seed".as_ref(),
+        "4".as_ref(),
+        "--out".as_ref(),
+        generated.as_os_str(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let ids = facesynth::population::subject_ids(&generated).unwrap();
+    for id in &ids {
+        let (from, to) = (generated.join(id), pop.join(id));
+        std::fs::create_dir_all(&to).unwrap();
+        for f in ["scan.ply", "texture.png", "landmarks.json", "attributes.json"] {
+            std::fs::copy(from.join(f), to.join(f)).unwrap();
+        }
+    }
+    let manifest =
+        serde_json::json!({"subjects": ids.iter().map(|id| serde_json::json!({"id": id})).collect::<Vec<_>>()});
+    std::fs::write(pop.join("population.json"), serde_json::to_vec(&manifest).unwrap()).unwrap();
+    let run = fit_cli(&pop, &fits, &[]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let out = facesynth(&[
+        "build".as_ref(),
+        "--population".as_ref(),
+        pop.as_os_str(),
+        "--fits".as_ref(),
+        fits.as_os_str(),
+        "--out".as_ref(),
+        bundle.as_os_str(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let model = facesynth::synth::Model::open(&bundle).unwrap();
+    let examples = model.description()["examples"].as_array().unwrap().clone();
+    assert_eq!(examples.len(), ids.len());
+    for e in &examples {
+        assert!(e["sex"].is_null() && e["age"].is_null() && e["ancestry"].is_null(), "{e}");
+    }
+    // A subject.json that is there but lacks a field is named, not read as unknown.
+    std::fs::write(pop.join(&ids[0]).join("subject.json"), br#"{"sex": "female", "age": 30}"#).unwrap();
+    let again = tmp.path().join("again.facesynth");
+    let out = facesynth(&[
+        "build".as_ref(),
+        "--population".as_ref(),
+        pop.as_os_str(),
+        "--fits".as_ref(),
+        fits.as_os_str(),
+        "--out".as_ref(),
+        again.as_os_str(),
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains(&format!("{}: subject.json has no ancestry", ids[0])), "{}", stderr(&out));
+}

@@ -36,12 +36,20 @@ pub const ACCEPTED_SDS: f64 = 4.0;
 #[derive(Clone)]
 pub struct Example {
     pub id: String,
-    pub sex: String,
-    pub age: f64,
-    pub ancestry: String,
+    /// Demographics, from the subject's `subject.json`; `None` without one (a database of
+    /// real scans may not record them, and nothing in the model is learned from them:
+    /// they only label the examples in `GET /v1/model`).
+    pub demographics: Option<Demographics>,
     pub positions: Vec<Point3<f64>>,
     pub texture: image::RgbImage,
     pub attributes: Vec<f64>,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Demographics {
+    pub sex: String,
+    pub age: f64,
+    pub ancestry: String,
 }
 
 /// Refuses a `what` folder (`population`, `fit`) given as `path` that is not there.
@@ -86,7 +94,21 @@ pub fn load_examples(population: &Path, fits: &Path, exclude: &[String]) -> Resu
                 serde_json::from_slice(&std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?)
                     .with_context(|| format!("parsing {}", path.display()))
             };
-            let info = read_json("subject.json")?;
+            // All three when the file is there, so that a misspelt key is named rather than
+            // read as unknown.
+            let demographics = if subject.join("subject.json").is_file() {
+                let info = read_json("subject.json")?;
+                let text = |key: &str| {
+                    info[key].as_str().map(str::to_string).with_context(|| format!("{id}: subject.json has no {key}"))
+                };
+                Some(Demographics {
+                    sex: text("sex")?,
+                    age: info["age"].as_f64().with_context(|| format!("{id}: subject.json has no age"))?,
+                    ancestry: text("ancestry")?,
+                })
+            } else {
+                None
+            };
             let attrs = read_json("attributes.json")?;
             let attributes = ATTRIBUTES
                 .iter()
@@ -106,16 +128,7 @@ pub fn load_examples(population: &Path, fits: &Path, exclude: &[String]) -> Resu
                 "{} is not {WIDTH} × {HEIGHT}",
                 texture_path.display()
             );
-            let text = |key: &str| info[key].as_str().map(str::to_string).with_context(|| format!("{id}: no {key}"));
-            Ok(Example {
-                id: id.clone(),
-                sex: text("sex")?,
-                age: info["age"].as_f64().with_context(|| format!("{id}: no age"))?,
-                ancestry: text("ancestry")?,
-                positions,
-                texture,
-                attributes,
-            })
+            Ok(Example { id: id.clone(), demographics, positions, texture, attributes })
         })
         .collect()
 }
@@ -382,8 +395,10 @@ pub fn write_bundle(
             "kappa": crate::blend::TEXTURE_KAPPA},
         "accepted_sds": ACCEPTED_SDS,
         "features": manifest_features,
-        "examples": examples.iter().map(|e| json!({"id": e.id, "sex": e.sex, "age": e.age,
-            "ancestry": e.ancestry})).collect::<Vec<_>>(),
+        "examples": examples.iter().map(|e| {
+            let d = e.demographics.as_ref();
+            json!({"id": e.id, "sex": d.map(|d| &d.sex), "age": d.map(|d| d.age), "ancestry": d.map(|d| &d.ancestry)})
+        }).collect::<Vec<_>>(),
         "feature_points": generic.feature_points,
     });
     let mut w = BundleWriter::new(manifest);

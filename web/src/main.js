@@ -602,7 +602,9 @@ function buildStatic(model) {
   const base = $('base');
   const ex = $('tr-example');
   for (const e of model.examples ?? []) {
-    const text = `${e.id} — ${e.sex}, ${e.age}, ${e.ancestry}`;
+    // A bundle built from scans without demographics has null for all three.
+    const who = [e.sex, e.age, e.ancestry].filter((v) => v !== null && v !== undefined);
+    const text = who.length ? `${e.id} — ${who.join(', ')}` : e.id;
     base.append(el('option', { value: e.id, text }));
     ex.append(el('option', { value: e.id, text }));
   }
