@@ -245,7 +245,7 @@ fn run(command: Command) -> Result<ExitCode> {
             if out.is_dir() || !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
                 bail!("--out {}: give the path of a .png file to write", out.display());
             }
-            let mesh = fit::read_scan(&mesh_path)?;
+            let mesh = fit::read_scan(&mesh_path, fit::PlyUvOrigin::default())?;
             if texture.is_some() && mesh.uvs.is_none() {
                 bail!("{} has no texture coordinates, so --texture cannot be applied to it", mesh_path.display());
             }

@@ -664,3 +664,49 @@ fn scans_without_a_truth_or_demographics_build_a_model() {
     assert!(!out.status.success());
     assert!(stderr(&out).contains(&format!("{}: subject.json has no ancestry", ids[0])), "{}", stderr(&out));
 }
+
+/// PLY has no rule for where texture coordinates start. A database whose PLY scans run v
+/// up the image (Blender, MeshLab) declares `"ply_uv_origin": "bottom-left"` and fits to
+/// the texture of the same scan written as facesynth writes it; undeclared, its texture
+/// comes out upside down; a value that is neither is refused, naming the key.
+#[test]
+fn a_database_declares_where_its_ply_texture_coordinates_start() {
+    let id = "S001";
+    let reference = fitter().fit(&scan(id)).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let pop = tmp.path().join("scans");
+    let (from, to) = (population().join(id), pop.join(id));
+    std::fs::create_dir_all(&to).unwrap();
+    for f in ["texture.png", "landmarks.json"] {
+        std::fs::copy(from.join(f), to.join(f)).unwrap();
+    }
+    let mut v_up = Mesh::read_ply(&from.join("scan.ply")).unwrap();
+    v_up.uvs.as_mut().unwrap().iter_mut().for_each(|uv| uv[1] = 1.0 - uv[1]);
+    v_up.write_ply(&to.join("scan.ply")).unwrap();
+    let far_off = |origin: Option<&str>| -> Result<usize, String> {
+        let mut manifest = serde_json::json!({"subjects": [{"id": id}]});
+        if let Some(origin) = origin {
+            manifest["ply_uv_origin"] = origin.into();
+        }
+        std::fs::write(pop.join("population.json"), serde_json::to_vec(&manifest).unwrap()).unwrap();
+        let out = tmp.path().join(format!("fit-{}", origin.unwrap_or("undeclared")));
+        let run = fit_cli(&pop, &out, &[]);
+        if !run.status.success() {
+            return Err(stderr(&run));
+        }
+        let texture = image::open(out.join(id).join("texture.png")).unwrap().to_rgb8();
+        Ok(reference
+            .texture
+            .pixels()
+            .zip(texture.pixels())
+            .filter(|(a, b)| a.0.iter().zip(b.0).any(|(x, y)| x.abs_diff(y) > 40))
+            .count())
+    };
+    let declared = far_off(Some("bottom-left")).unwrap();
+    let undeclared = far_off(None).unwrap();
+    eprintln!("pixels more than 40 levels off: {declared} declared, {undeclared} undeclared");
+    assert!(declared < 20, "{declared} pixels off with the origin declared");
+    assert!(undeclared > 10_000, "only {undeclared} pixels off with the texture upside down");
+    let e = far_off(Some("upside-down")).unwrap_err();
+    assert!(e.contains("ply_uv_origin") && e.contains("bottom-left"), "{e}");
+}

@@ -65,13 +65,50 @@ pub fn scan_files(dir: &Path, id: &str) -> Result<(PathBuf, PathBuf)> {
     Ok((one_of(dir, id, &SCAN_FILES, "scan")?, one_of(dir, id, &TEXTURE_FILES, "texture image")?))
 }
 
-/// Reads a scan file by its extension (see `scan_files`).
-pub fn read_scan(path: &Path) -> Result<Mesh> {
-    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("obj")) {
-        Mesh::read_obj_scan(path)
-    } else {
-        Mesh::read_ply(path)
+/// Where a PLY scan's texture coordinates start. PLY has no rule: `facesynth population`
+/// writes t down the image from its top row (as glTF has it), Blender and MeshLab write v
+/// up from its bottom row (as OBJ and OpenGL have it). A database says which with
+/// `"ply_uv_origin"` in its `population.json`; nothing in a file tells them apart, and a
+/// guess would flip every texture without a word. OBJ is always bottom-left.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum PlyUvOrigin {
+    #[default]
+    TopLeft,
+    BottomLeft,
+}
+
+impl PlyUvOrigin {
+    /// The declaration of a population folder: its `population.json`'s `"ply_uv_origin"`
+    /// (`"top-left"`, the default, or `"bottom-left"`).
+    pub fn of_population(dir: &Path) -> Result<PlyUvOrigin> {
+        let file = dir.join("population.json");
+        let manifest: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?)
+                .with_context(|| format!("{} is not valid JSON", file.display()))?;
+        match manifest.get("ply_uv_origin") {
+            None => Ok(PlyUvOrigin::TopLeft),
+            Some(v) if v == "top-left" => Ok(PlyUvOrigin::TopLeft),
+            Some(v) if v == "bottom-left" => Ok(PlyUvOrigin::BottomLeft),
+            Some(v) => bail!(
+                "{}: \"ply_uv_origin\" is {v}; it is \"top-left\" (t down the image, as facesynth writes PLY) or \
+                 \"bottom-left\" (v up, as Blender and MeshLab write it)",
+                file.display()
+            ),
+        }
     }
+}
+
+/// Reads a scan file by its extension (see `scan_files`), a PLY's texture coordinates
+/// from `ply_uv_origin`.
+pub fn read_scan(path: &Path, ply_uv_origin: PlyUvOrigin) -> Result<Mesh> {
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("obj")) {
+        return Mesh::read_obj_scan(path);
+    }
+    let mut mesh = Mesh::read_ply(path)?;
+    if let (PlyUvOrigin::BottomLeft, Some(uvs)) = (ply_uv_origin, mesh.uvs.as_mut()) {
+        uvs.iter_mut().for_each(|uv| uv[1] = 1.0 - uv[1]);
+    }
+    Ok(mesh)
 }
 
 impl ScanInput {
@@ -79,9 +116,15 @@ impl ScanInput {
     /// checking the landmarks against the generic model's names. Errors name the subject
     /// and the fault.
     pub fn load(dir: &Path, id: &str, names: &[&str]) -> Result<ScanInput> {
+        ScanInput::load_as(dir, id, names, PlyUvOrigin::default())
+    }
+
+    /// `load`, for a database that declares where its PLY texture coordinates start.
+    pub fn load_as(dir: &Path, id: &str, names: &[&str], ply_uv_origin: PlyUvOrigin) -> Result<ScanInput> {
         let (scan_path, texture_path) = scan_files(dir, id)?;
         let file = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let mesh = read_scan(&scan_path).with_context(|| format!("subject {id}: reading {}", file(&scan_path)))?;
+        let mesh = read_scan(&scan_path, ply_uv_origin)
+            .with_context(|| format!("subject {id}: reading {}", file(&scan_path)))?;
         if mesh.triangles.is_empty() {
             bail!("subject {id}: the scan has no triangles");
         }
@@ -725,6 +768,7 @@ pub fn fit_population(opts: &FitOptions) -> Result<(Vec<SubjectOutcome>, report:
     let generic = GenericModel::load(&opts.generic)?;
     let truth_map = generic::TruthMap::load(&opts.generic).ok();
     let ids = crate::population::subject_ids(&opts.population)?;
+    let ply_uv_origin = PlyUvOrigin::of_population(&opts.population)?;
     let fitter = Fitter::new(generic, opts.params.clone())?;
     let names = fitter.generic.feature_names();
     let target = crate::output::Target {
@@ -739,7 +783,7 @@ pub fn fit_population(opts: &FitOptions) -> Result<(Vec<SubjectOutcome>, report:
             .par_iter()
             .map(|id| {
                 let result = (|| {
-                    let scan = ScanInput::load(&opts.population.join(id), id, &names)?;
+                    let scan = ScanInput::load_as(&opts.population.join(id), id, &names, ply_uv_origin)?;
                     let fit = fitter.fit(&scan)?;
                     write_fit(&fitter, &fit, &dir.join(id))?;
                     report::evaluate(&fitter, &fit, &scan, &opts.population.join(id), truth_map.as_ref())

@@ -329,6 +329,7 @@ pub fn contact_sheet(
 ) -> Result<image::RgbImage> {
     use rayon::prelude::*;
     let opts = crate::render::RenderOptions { height: 220, ..Default::default() };
+    let ply_uv_origin = super::PlyUvOrigin::of_population(population)?;
     let rows: Vec<Vec<image::RgbImage>> = ids
         .par_iter()
         .map(|id| {
@@ -336,8 +337,9 @@ pub fn contact_sheet(
             let (scan_path, texture_path) = super::scan_files(&sub, id)?;
             let file = |p: &Path| format!("subject {id}: reading {}", p.display());
             // In the standard posture, as the fit beside it: a real scan may come in any pose.
-            let scan =
-                super::read_scan(&scan_path).with_context(|| file(&scan_path))?.moved(&recorded_pose(&fits.join(id))?);
+            let scan = super::read_scan(&scan_path, ply_uv_origin)
+                .with_context(|| file(&scan_path))?
+                .moved(&recorded_pose(&fits.join(id))?);
             let scan_texture = image::open(&texture_path).with_context(|| file(&texture_path))?.to_rgb8();
             let fitted = Mesh::read_ply(&fits.join(id).join("level2.ply"))?;
             let texture = image::open(fits.join(id).join("texture.png"))?.to_rgb8();
