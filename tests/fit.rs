@@ -633,15 +633,18 @@ fn scans_without_a_truth_or_demographics_build_a_model() {
     std::fs::write(pop.join("population.json"), serde_json::to_vec(&manifest).unwrap()).unwrap();
     let run = fit_cli(&pop, &fits, &[]);
     assert!(run.status.success(), "{}", stderr(&run));
-    let out = facesynth(&[
-        "build".as_ref(),
-        "--population".as_ref(),
-        pop.as_os_str(),
-        "--fits".as_ref(),
-        fits.as_os_str(),
-        "--out".as_ref(),
-        bundle.as_os_str(),
-    ]);
+    let build = |out: &Path| {
+        facesynth(&[
+            "build".as_ref(),
+            "--population".as_ref(),
+            pop.as_os_str(),
+            "--fits".as_ref(),
+            fits.as_os_str(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ])
+    };
+    let out = build(&bundle);
     assert!(out.status.success(), "{}", stderr(&out));
     let model = facesynth::synth::Model::open(&bundle).unwrap();
     let examples = model.description()["examples"].as_array().unwrap().clone();
@@ -651,16 +654,7 @@ fn scans_without_a_truth_or_demographics_build_a_model() {
     }
     // A subject.json that is there but lacks a field is named, not read as unknown.
     std::fs::write(pop.join(&ids[0]).join("subject.json"), br#"{"sex": "female", "age": 30}"#).unwrap();
-    let again = tmp.path().join("again.facesynth");
-    let out = facesynth(&[
-        "build".as_ref(),
-        "--population".as_ref(),
-        pop.as_os_str(),
-        "--fits".as_ref(),
-        fits.as_os_str(),
-        "--out".as_ref(),
-        again.as_os_str(),
-    ]);
+    let out = build(&tmp.path().join("again.facesynth"));
     assert!(!out.status.success());
     assert!(stderr(&out).contains(&format!("{}: subject.json has no ancestry", ids[0])), "{}", stderr(&out));
 }
