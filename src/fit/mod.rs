@@ -676,8 +676,8 @@ fn cranial_rays(generic: &GenericModel) -> (Vector3<f64>, Vec<CranialRay>) {
 /// with 0.2 % of its vertices attached, the rest left where the warp put them. A head
 /// is nearly convex, so its triangles' area-weighted normals point away from its
 /// centroid on the whole, with holes or without; when they point towards it, every
-/// triangle is flipped. Returns whether it was.
-fn face_outward(mesh: &mut Mesh) -> bool {
+/// triangle is flipped.
+fn face_outward(mesh: &mut Mesh) {
     let corners = |t: &[u32; 3]| t.map(|i| mesh.positions[i as usize]);
     let (mut centroid, mut area) = (Vector3::zeros(), 0.0);
     for t in &mesh.triangles {
@@ -687,7 +687,7 @@ fn face_outward(mesh: &mut Mesh) -> bool {
         area += twice_area;
     }
     if area <= 0.0 {
-        return false;
+        return;
     }
     let centroid = Point3::from(centroid / area);
     let outward: f64 = mesh
@@ -698,11 +698,9 @@ fn face_outward(mesh: &mut Mesh) -> bool {
             (b - a).cross(&(c - a)).dot(&((a.coords + b.coords + c.coords) / 3.0 - centroid.coords))
         })
         .sum();
-    let inside_out = outward < 0.0;
-    if inside_out {
+    if outward < 0.0 {
         mesh.triangles.iter_mut().for_each(|t| t.swap(1, 2));
     }
-    inside_out
 }
 
 /// Vertices that found no trustworthy scan point keep the warp and take the average
