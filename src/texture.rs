@@ -42,6 +42,38 @@ impl CylindricalMap {
         self.pixels.iter().enumerate().filter(|(_, h)| h.is_some()).map(|(i, _)| i)
     }
 
+    /// Completes a subject's texture where its scan showed nothing: a pixel of the head
+    /// that is black (the colour `resample` leaves beyond a scan's reach, as the scanner
+    /// leaves it where it saw nothing) is interpolated along its row, round the back,
+    /// between the subject's own nearest coloured pixels on either side (`bridge_rows`).
+    /// A face-only scan leaves the back of the head black, which would otherwise darken
+    /// the mean texture and every head made from it; filled from its own colours, its cap
+    /// and skin go on round the back. Whole-head fits have no black pixel on the head and
+    /// are left as they are. Returns how many pixels were filled.
+    pub fn fill_unscanned(&self, texture: &mut RgbImage) -> usize {
+        let unscanned = |p: usize| texture.as_raw()[3 * p..3 * p + 3] == [0, 0, 0];
+        let gaps: Vec<usize> = self.covered().filter(|&p| unscanned(p)).collect();
+        if gaps.is_empty() {
+            return 0;
+        }
+        let mut colors: Vec<Option<[f64; 3]>> = (0..WIDTH * HEIGHT)
+            .map(|p| {
+                (self.pixels[p].is_some() && !unscanned(p)).then(|| {
+                    let rgb = &texture.as_raw()[3 * p..3 * p + 3];
+                    [rgb[0] as f64, rgb[1] as f64, rgb[2] as f64]
+                })
+            })
+            .collect();
+        bridge_rows(&mut colors, &self.pixels);
+        fill_holes(&mut colors, &self.pixels, usize::MAX);
+        for &p in &gaps {
+            if let Some(c) = colors[p] {
+                texture.as_mut()[3 * p..3 * p + 3].copy_from_slice(&c.map(|v| v.round().clamp(0.0, 255.0) as u8));
+            }
+        }
+        gaps.len()
+    }
+
     pub fn hit(&self, pixel: usize) -> Option<&Hit> {
         self.pixels[pixel].as_ref()
     }
@@ -91,7 +123,7 @@ impl CylindricalMap {
             }
             colors[pixel] = sample(scan_texture, u.rem_euclid(1.0), v);
         }
-        fill_holes(&mut colors, &self.pixels);
+        fill_holes(&mut colors, &self.pixels, SCAN_HOLE_ROUNDS);
         RgbImage::from_fn(WIDTH as u32, HEIGHT as u32, |x, y| {
             let c = colors[y as usize * WIDTH + x as usize].unwrap_or([0.0; 3]);
             image::Rgb(c.map(|v| v.round().clamp(0.0, 255.0) as u8))
@@ -126,10 +158,37 @@ fn sample(img: &RgbImage, u: f64, v: f64) -> Option<[f64; 3]> {
     (total > 1e-9).then(|| acc.map(|a| a / total))
 }
 
+/// Fills each row's runs of covered pixels without colour by linear interpolation
+/// between the coloured pixels at the run's two ends, wrapping round the cylinder: the
+/// back of a face-only scan's head then shades smoothly from one side's colour to the
+/// other's. (Growing both sides inwards, as `fill_holes` does, leaves a
+/// hard line where they meet.) Rows with no coloured pixel are left as they are.
+fn bridge_rows(colors: &mut [Option<[f64; 3]>], covered: &[Option<Hit>]) {
+    for row in 0..HEIGHT {
+        let at = |x: usize| row * WIDTH + x % WIDTH;
+        let known: Vec<usize> = (0..WIDTH).filter(|&x| colors[at(x)].is_some()).collect();
+        for (k, &from) in known.iter().enumerate() {
+            let to = if k + 1 < known.len() { known[k + 1] } else { known[0] + WIDTH };
+            let (a, b) = (colors[at(from)].expect("known"), colors[at(to)].expect("known"));
+            for x in from + 1..to {
+                if covered[at(x)].is_some() && colors[at(x)].is_none() {
+                    let t = (x - from) as f64 / (to - from) as f64;
+                    colors[at(x)] = Some([0, 1, 2].map(|c| a[c] + (b[c] - a[c]) * t));
+                }
+            }
+        }
+    }
+}
+
+/// How far (in pixels) `resample` fills a scan's holes from their rims; a pixel farther
+/// in stays black, unscanned.
+const SCAN_HOLE_ROUNDS: usize = 64;
+
 /// Fills covered pixels that got no colour by repeatedly averaging their coloured
-/// neighbours (a simple diffusion inpainting over the head's own pixels).
-fn fill_holes(colors: &mut [Option<[f64; 3]>], covered: &[Option<Hit>]) {
-    for _ in 0..64 {
+/// neighbours (a simple diffusion inpainting over the head's own pixels), for at most
+/// `rounds` rounds, or until no more can be filled.
+fn fill_holes(colors: &mut [Option<[f64; 3]>], covered: &[Option<Hit>], rounds: usize) {
+    for _ in 0..rounds {
         let missing: Vec<usize> = (0..colors.len()).filter(|&i| covered[i].is_some() && colors[i].is_none()).collect();
         if missing.is_empty() {
             return;
@@ -167,6 +226,23 @@ fn fill_holes(colors: &mut [Option<[f64; 3]>], covered: &[Option<Hit>]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn row_gaps_are_bridged_linearly_round_the_back() {
+        let hit = Some(Hit { triangle: 0, barycentric: [1.0, 0.0, 0.0], radius: 1.0 });
+        let covered = vec![hit; WIDTH * HEIGHT];
+        let mut colors: Vec<Option<[f64; 3]>> = vec![None; WIDTH * HEIGHT];
+        let row = 7 * WIDTH;
+        colors[row + 100] = Some([0.0, 0.0, 200.0]);
+        colors[row + 300] = Some([200.0, 0.0, 0.0]);
+        bridge_rows(&mut colors, &covered);
+        assert_eq!(colors[row + 200], Some([100.0, 0.0, 100.0]));
+        // Round the back: from x = 300 on to x = 100 + WIDTH, 600 columns.
+        assert_eq!(colors[row + 600], Some([100.0, 0.0, 100.0]));
+        let [r, g, b] = colors[row].expect("bridged");
+        assert!((r - 200.0 / 6.0).abs() < 1e-9 && g == 0.0 && (b - 1000.0 / 6.0).abs() < 1e-9, "{r} {g} {b}");
+        assert!(colors[6 * WIDTH + 200].is_none(), "a row without colour stays without");
+    }
 
     #[test]
     fn sampling_wraps_across_the_seam_and_skips_black_texels() {

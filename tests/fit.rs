@@ -226,6 +226,88 @@ fn an_atlas_seam_does_not_mix_the_charts_colours() {
     assert!(off < 20, "{off} pixels took their colour from the wrong chart");
 }
 
+/// `scan` with only the triangles `keep` accepts (every corner's position), and no
+/// vertex left unused.
+fn cut(scan: &ScanInput, keep: impl Fn(&Point3<f64>) -> bool) -> ScanInput {
+    let mesh = &scan.mesh;
+    let kept: Vec<[u32; 3]> =
+        mesh.triangles.iter().copied().filter(|t| t.iter().all(|&v| keep(&mesh.positions[v as usize]))).collect();
+    let mut index = vec![u32::MAX; mesh.positions.len()];
+    let mut cut = Mesh { positions: Vec::new(), triangles: Vec::new(), uvs: mesh.uvs.as_ref().map(|_| Vec::new()) };
+    for &v in kept.iter().flatten() {
+        if index[v as usize] == u32::MAX {
+            index[v as usize] = cut.positions.len() as u32;
+            cut.positions.push(mesh.positions[v as usize]);
+            if let (Some(to), Some(from)) = (cut.uvs.as_mut(), mesh.uvs.as_ref()) {
+                to.push(from[v as usize]);
+            }
+        }
+    }
+    cut.triangles = kept.iter().map(|t| t.map(|v| index[v as usize])).collect();
+    ScanInput { mesh: cut, ..moved(scan, &Isometry3::identity(), 1.0) }
+}
+
+fn landmark(scan: &ScanInput, name: &str) -> Point3<f64> {
+    let names = fitter().generic.feature_names();
+    scan.landmarks[names.iter().position(|n| *n == name).unwrap_or_else(|| panic!("no {name}"))]
+}
+
+/// The face alone, as a frontal scanner sees it: what lies more than 10 mm in front of
+/// the tragia.
+fn face_only(scan: &ScanInput) -> ScanInput {
+    let (left, right) = (landmark(scan, "t_l"), landmark(scan, "t_r"));
+    let ears = nalgebra::center(&left, &right);
+    let across = (left - right).normalize();
+    let forward = landmark(scan, "prn") - ears;
+    let forward = (forward - across * forward.dot(&across)).normalize();
+    cut(scan, |p| (p - ears).dot(&forward) > 10.0)
+}
+
+/// A face-only scan (FaceScape's, a frontal scanner's) fits its four features as its
+/// whole-head scan does; the rest of the head is the warp's, and the report says how much
+/// of it the scan covered rather than counting the back of the head as an error.
+#[test]
+fn a_scan_of_the_face_alone_fits_its_features_as_the_whole_head_does() {
+    let whole = scan("S001");
+    let face = face_only(&whole);
+    assert!(face.mesh.triangles.len() < whole.mesh.triangles.len() / 2, "the cut kept too much");
+    let truth_map = TruthMap::load(&root().join("models/generic")).unwrap();
+    let subject = population().join("S001");
+    let (whole_fit, face_fit) = (fitter().fit(&whole).unwrap(), fitter().fit(&face).unwrap());
+    let against_truth = |scan: &ScanInput, fit: &Fit| {
+        report::evaluate(fitter(), fit, scan, &subject, Some(&truth_map)).unwrap().fit.correspondence_mm.unwrap()
+    };
+    let (whole_error, face_error) = (against_truth(&whole, &whole_fit), against_truth(&face, &face_fit));
+    assert!(
+        face_error.features.mean < whole_error.features.mean + 0.1,
+        "feature regions {} mm from the face alone, {} mm from the whole head",
+        face_error.features.mean,
+        whole_error.features.mean
+    );
+    let coverage = face_fit.coverage;
+    assert!(coverage.rest < 0.6 && whole_fit.coverage.rest > 0.9, "{coverage:?}, whole {:?}", whole_fit.coverage);
+    for region in facesynth::fit::generic::Region::FEATURES {
+        assert!(coverage.of_region(region) >= 0.7, "{region:?}: {coverage:?}");
+    }
+    // Measured against the scan, the back of the head (beyond its edge) is not counted.
+    let no_truth = tempfile::tempdir().unwrap();
+    let r = report::evaluate(fitter(), &face_fit, &face, no_truth.path(), None).unwrap();
+    assert_eq!(r.against, report::Reference::Scan);
+    assert!(r.fit.surface_mm.p95 < 0.05, "{:?}", r.fit.surface_mm);
+}
+
+/// A scan with a hole where a feature is would give that feature the warp's shape and its
+/// neighbours' colours; it is refused, naming the feature, rather than fitted.
+#[test]
+fn a_scan_missing_a_feature_is_refused_naming_it() {
+    let whole = scan("S001");
+    let mouth = landmark(&whole, "sto");
+    let holed = cut(&whole, |p| (p - mouth).norm() > 25.0);
+    let e = format!("{:#}", fitter().fit(&holed).err().expect("a scan without its mouth fitted"));
+    assert!(e.contains("S001") && e.contains("does not cover the mouth ("), "{e}");
+    assert!(!e.contains("the nose") && !e.contains("the eyes"), "{e}");
+}
+
 #[test]
 fn subdivision_quadruples_the_triangles_at_each_level() {
     let h = &fitter().hierarchy;
@@ -601,10 +683,12 @@ fn scans_without_a_truth_fit_and_are_measured_against_the_scan() {
     assert!(sheet.width() > 0 && sheet.height() > 0);
 }
 
-/// The whole path for a database of real scans: no truth and no demographics. Ten
-/// subjects (a model needs ten) laid out as docs/own-scans.md says, without
-/// `subject.json`, are fitted and built, and the bundle lists its examples with null
-/// demographics rather than refusing them.
+/// The whole path for a database of real scans: no truth and no demographics, and half
+/// of the scans of the face alone. Ten subjects (a model needs ten) laid out as
+/// docs/own-scans.md says, without `subject.json`, are fitted and built, and the bundle
+/// lists its examples with null demographics rather than refusing them. The face-only
+/// examples' textures are completed round the back of the head, leaving every pixel
+/// their scans showed as it was.
 #[test]
 fn scans_without_a_truth_or_demographics_build_a_model() {
     let tmp = tempfile::tempdir().unwrap();
@@ -621,11 +705,15 @@ fn scans_without_a_truth_or_demographics_build_a_model() {
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let ids = facesynth::population::subject_ids(&generated).unwrap();
-    for id in &ids {
+    let names = fitter().generic.feature_names();
+    for (k, id) in ids.iter().enumerate() {
         let (from, to) = (generated.join(id), pop.join(id));
         std::fs::create_dir_all(&to).unwrap();
         for f in ["scan.ply", "texture.png", "landmarks.json", "attributes.json"] {
             std::fs::copy(from.join(f), to.join(f)).unwrap();
+        }
+        if k % 2 == 1 {
+            face_only(&ScanInput::load(&from, id, &names).unwrap()).mesh.write_ply(&to.join("scan.ply")).unwrap();
         }
     }
     let manifest =
@@ -651,6 +739,24 @@ fn scans_without_a_truth_or_demographics_build_a_model() {
     assert_eq!(examples.len(), ids.len());
     for e in &examples {
         assert!(e["sex"].is_null() && e["age"].is_null() && e["ancestry"].is_null(), "{e}");
+    }
+    let generic = fitter();
+    let head: Vec<usize> = generic.texture_map.covered().collect();
+    let textures = model.bundle().u8("texture/examples").unwrap().1;
+    let size = 800 * 505 * 3;
+    for (k, id) in ids.iter().enumerate() {
+        let fitted = image::open(fits.join(id).join("texture.png")).unwrap().to_rgb8();
+        let built = &textures[k * size..(k + 1) * size];
+        let texel = |image: &[u8], p: usize| [image[3 * p], image[3 * p + 1], image[3 * p + 2]];
+        let unscanned = head.iter().filter(|&&p| texel(fitted.as_raw(), p) == [0; 3]).count();
+        assert_eq!(unscanned > 20_000, k % 2 == 1, "{id}: {unscanned} head pixels without colour in its fit");
+        let black = head.iter().filter(|&&p| texel(built, p) == [0; 3]).count();
+        let changed = head
+            .iter()
+            .filter(|&&p| texel(fitted.as_raw(), p) != [0; 3])
+            .filter(|&&p| texel(fitted.as_raw(), p) != texel(built, p))
+            .count();
+        assert_eq!((black, changed), (0, 0), "{id}: black head pixels and changed scanned ones in the bundle");
     }
     // A subject.json that is there but lacks a field is named, not read as unknown.
     std::fs::write(pop.join(&ids[0]).join("subject.json"), br#"{"sex": "female", "age": 30}"#).unwrap();

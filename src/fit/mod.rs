@@ -21,6 +21,7 @@ use anyhow::{bail, Context, Result};
 use image::RgbImage;
 use nalgebra::{DMatrix, Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
+use serde::Serialize;
 use serde_json::json;
 
 use crate::mesh::{Hierarchy, Mesh};
@@ -248,6 +249,12 @@ const MAX_SCALE_RATIO: f64 = 2.0;
 const MAX_MEDIAN_OFF_SURFACE_MM: f64 = 3.0;
 const MAX_LANDMARK_OFF_SURFACE_MM: f64 = 40.0;
 
+/// Each facial feature must be at least this well covered by the scan (`Coverage`).
+/// Whole-head scans of the default population cover 75–100 % of each (a cylindrical
+/// scanner misses under the nose and the chin), face-only cuts of them as much; a scan
+/// cut off above the mouth covers a few per cent of it.
+const MIN_FEATURE_COVERAGE: f64 = 0.5;
+
 /// A neck-border vertex starts on the scan's lower edge if the first fit left it within
 /// this distance (mm) of it (it is typically 2–8 mm off); farther, it slides freely.
 const NECK_EDGE_REACH_MM: f64 = 20.0;
@@ -289,6 +296,73 @@ pub struct Fit {
     pub texture: RgbImage,
     pub attached_base: usize,
     pub attached_fine: usize,
+    /// Of each region's generic vertices, the fraction that found the scan (level 0).
+    pub coverage: Coverage,
+}
+
+/// How much of each region of the generic head found the scan: the fraction of its
+/// level-0 vertices that attached in the local deformation. A whole-head scan covers
+/// nearly all of every region; a face-only scan (a frontal scanner's) covers the four
+/// feature regions and a part of the rest, which the warp then fills.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Coverage {
+    pub eyes: f64,
+    pub nose: f64,
+    pub mouth: f64,
+    pub chin: f64,
+    pub rest: f64,
+}
+
+impl Coverage {
+    fn of(hits: &[Option<SurfacePoint>], regions: &[Region]) -> Coverage {
+        let fraction = |region: Region| {
+            let (found, total) = hits
+                .iter()
+                .zip(regions)
+                .filter(|(_, &r)| r == region)
+                .fold((0usize, 0usize), |(f, t), (h, _)| (f + h.is_some() as usize, t + 1));
+            found as f64 / total.max(1) as f64
+        };
+        Coverage {
+            eyes: fraction(Region::Eyes),
+            nose: fraction(Region::Nose),
+            mouth: fraction(Region::Mouth),
+            chin: fraction(Region::Chin),
+            rest: fraction(Region::Rest),
+        }
+    }
+
+    /// Refuses a fit whose scan misses a facial feature: that feature's shape would be
+    /// the warp's guess and its texture the neighbours' colour, and both would enter its
+    /// PCA as if measured. The rest of the head may be missing (a face-only scan): it is
+    /// the warp's, and `build` fills its colours from the examples that show them.
+    fn check_features(&self, id: &str, max_attach_mm: f64) -> Result<()> {
+        let missing: Vec<String> = Region::FEATURES
+            .into_iter()
+            .filter(|&r| self.of_region(r) < MIN_FEATURE_COVERAGE)
+            .map(|r| format!("the {} ({:.0} %)", r.name(), 100.0 * self.of_region(r)))
+            .collect();
+        if missing.is_empty() {
+            return Ok(());
+        }
+        bail!(
+            "subject {id}: the scan does not cover {} (the share of the feature's generic vertices that \
+             found the scan's surface within {max_attach_mm} mm; at least {:.0} % must): is that part of the \
+             face missing from the scan, or are its feature points misplaced?",
+            missing.join(" and "),
+            100.0 * MIN_FEATURE_COVERAGE
+        )
+    }
+
+    pub fn of_region(&self, region: Region) -> f64 {
+        match region {
+            Region::Eyes => self.eyes,
+            Region::Nose => self.nose,
+            Region::Mouth => self.mouth,
+            Region::Chin => self.chin,
+            Region::Rest => self.rest,
+        }
+    }
 }
 
 /// What stays the same for every subject: the generic model, its hierarchy and its
@@ -395,6 +469,8 @@ impl Fitter {
             (hits, base) = self.deform_locally(&surface, &warped, &on_edge);
         }
         let attached_base = hits.iter().filter(|h| h.is_some()).count();
+        let coverage = Coverage::of(&hits, &self.generic.regions);
+        coverage.check_features(id, self.params.max_attach_mm)?;
 
         // §5.3: normal meshes, one level at a time.
         let mut positions = base.clone();
@@ -442,6 +518,7 @@ impl Fitter {
             texture,
             attached_base,
             attached_fine,
+            coverage,
         })
     }
 
@@ -820,6 +897,7 @@ fn write_fit(fitter: &Fitter, fit: &Fit, dir: &Path) -> Result<()> {
         "subject": fit.id,
         "pose": {"rotation": r.matrix().row_iter().map(|row| row.iter().copied().collect::<Vec<f64>>()).collect::<Vec<_>>(), "translation_mm": [t.x, t.y, t.z]},
         "attached": {"base": fit.attached_base, "base_total": fit.base.len(), "level2": fit.attached_fine, "level2_total": fit.fine.len()},
+        "coverage": fit.coverage,
     });
     std::fs::write(dir.join("fit.json"), serde_json::to_vec_pretty(&fit_json)?)?;
     Ok(())

@@ -61,7 +61,9 @@ pub struct Correspondence {
 #[derive(Debug, Clone, Serialize)]
 pub struct StageFigures {
     /// Level-2 (or, for the warp alone, level-0) vertices to the true surface (to the
-    /// scan's, for a subject measured against its scan).
+    /// scan's, for a subject measured against its scan, over the vertices whose closest
+    /// scan point is not on the scan's edge: the others lie over a hole or beyond the
+    /// scan, which `SubjectReport::coverage` counts).
     pub surface_mm: Stats,
     pub correspondence_mm: Option<Correspondence>,
 }
@@ -97,6 +99,8 @@ pub struct SubjectReport {
     /// The global warp alone, per kernel: multiquadric (the paper's), Gaussian, thin-plate.
     pub warp_only: Vec<(Kernel, StageFigures)>,
     pub attached_fraction_level2: f64,
+    /// Of each region's generic vertices, the share that found the scan.
+    pub coverage: super::Coverage,
 }
 
 fn correspondence(fitted: &[Point3<f64>], homes: &[Point3<f64>], regions: &[Region]) -> Correspondence {
@@ -141,8 +145,17 @@ pub fn evaluate(
     };
     let reference_surface =
         ScanSurface::new(&surface).with_context(|| format!("subject {id}: {}", against.targets().0))?;
+    // A scan cannot say where the surface is over its holes or beyond its edge (the back
+    // of a face-only scan's head): a point whose closest scan point is on the scan's
+    // border is not measured against it.
     let distances = |points: &[Point3<f64>]| -> Vec<f64> {
-        points.iter().map(|p| (reference_surface.closest(p).position - p).norm()).collect()
+        points
+            .iter()
+            .filter_map(|p| {
+                let closest = reference_surface.closest(p);
+                (against == Reference::Truth || !closest.on_border).then(|| (closest.position - p).norm())
+            })
+            .collect()
     };
     let homes = truth_map.filter(|_| against == Reference::Truth).map(|m| m.homes_on(&surface));
     let regions = &fitter.generic.regions;
@@ -174,6 +187,7 @@ pub fn evaluate(
         feature_points_mm: Stats::of(&feature_errors),
         warp_only,
         attached_fraction_level2: fit.attached_fine as f64 / fit.fine.len() as f64,
+        coverage: fit.coverage,
     })
 }
 
@@ -225,6 +239,39 @@ pub struct Overall {
     pub fit: StageFigures,
     pub feature_points_mm: Stats,
     pub warp_only: Vec<(Kernel, StageFigures)>,
+    /// Each region's coverage, the mean and the lowest over the subjects.
+    pub coverage: CoverageSummary,
+}
+
+#[derive(Debug, Serialize)]
+pub struct CoverageSummary {
+    pub mean: super::Coverage,
+    pub lowest: super::Coverage,
+}
+
+impl CoverageSummary {
+    fn of(subjects: &[SubjectReport]) -> CoverageSummary {
+        let per_region = |pick: fn(&super::Coverage) -> f64| {
+            let values = subjects.iter().map(|s| pick(&s.coverage));
+            let n = subjects.len().max(1) as f64;
+            (values.clone().sum::<f64>() / n, values.fold(f64::INFINITY, f64::min))
+        };
+        let [eyes, nose, mouth, chin, rest] = [
+            per_region(|c| c.eyes),
+            per_region(|c| c.nose),
+            per_region(|c| c.mouth),
+            per_region(|c| c.chin),
+            per_region(|c| c.rest),
+        ];
+        let coverage = |pick: fn((f64, f64)) -> f64| super::Coverage {
+            eyes: pick(eyes),
+            nose: pick(nose),
+            mouth: pick(mouth),
+            chin: pick(chin),
+            rest: pick(rest),
+        };
+        CoverageSummary { mean: coverage(|m| m.0), lowest: coverage(|m| m.1) }
+    }
 }
 
 pub fn population_report(outcomes: &[SubjectOutcome]) -> PopulationReport {
@@ -243,6 +290,7 @@ pub fn population_report(outcomes: &[SubjectOutcome]) -> PopulationReport {
                 (*kernel, pooled_stage(&subjects.iter().map(|s| &s.warp_only[k].1).collect::<Vec<_>>()))
             })
             .collect(),
+        coverage: CoverageSummary::of(&subjects),
     });
     PopulationReport { fitted: subjects.len(), failed, overall, subjects }
 }
@@ -280,6 +328,21 @@ pub fn markdown(report: &PopulationReport, command: &str) -> String {
             let _ = writeln!(s, "{}", row(&format!("correspondence, {name} (level 0)"), st));
         }
     }
+    let _ = writeln!(
+        s,
+        "\nCoverage, the share of each region's generic vertices that found the scan (level 0), mean \
+         (lowest): {}.",
+        super::generic::Region::ALL
+            .iter()
+            .map(|&r| format!(
+                "{} {:.1} % ({:.1} %)",
+                r.name(),
+                100.0 * o.coverage.mean.of_region(r),
+                100.0 * o.coverage.lowest.of_region(r)
+            ))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     let _ = writeln!(s, "\n## The global warp alone, by kernel (Fig. 6)\n");
     let _ = writeln!(s, "| kernel | surface mean | surface p95 | correspondence mean | correspondence, feature regions |\n|---|---|---|---|---|");
     for (kernel, st) in &o.warp_only {
@@ -316,10 +379,14 @@ pub fn markdown(report: &PopulationReport, command: &str) -> String {
     s
 }
 
+/// The contact sheet's colour for a vertex the scan cannot measure (light grey, off the
+/// error ramp's dark-to-yellow).
+const NOT_MEASURED: [u8; 3] = [200, 200, 200];
+
 /// `docs/fitting.png`: per subject one row — the scan (textured), the fitted level-2
 /// mesh with its cylindrical texture, and the level-0 correspondence error as a colour
 /// map (0 mm dark to 10 mm bright); for a subject without a truth, the level-0 vertices'
-/// distance to the scan on the same scale.
+/// distance to the scan on the same scale, light grey beyond the scan's edge.
 pub fn contact_sheet(
     fitter: &Fitter,
     population: &Path,
@@ -344,14 +411,20 @@ pub fn contact_sheet(
             let fitted = Mesh::read_ply(&fits.join(id).join("level2.ply"))?;
             let texture = image::open(fits.join(id).join("texture.png"))?.to_rgb8();
             let base = Mesh::read_ply(&fits.join(id).join("base.ply"))?;
-            let errors: Vec<f64> = if sub.join("truth").is_dir() {
+            let errors: Vec<Option<f64>> = if sub.join("truth").is_dir() {
                 let homes = truth_map.homes_on(&posed_truth(&sub, &fits.join(id))?);
-                base.positions.iter().zip(&homes).map(|(p, h)| (p - h).norm()).collect()
+                base.positions.iter().zip(&homes).map(|(p, h)| Some((p - h).norm())).collect()
             } else {
+                // As in the report, the scan says nothing beyond its edge: those vertices
+                // are drawn in NOT_MEASURED.
                 let surface = ScanSurface::new(&scan).with_context(|| format!("subject {id}"))?;
-                base.positions.iter().map(|p| (surface.closest(p).position - p).norm()).collect()
+                base.positions
+                    .iter()
+                    .map(|p| Some(surface.closest(p)).filter(|q| !q.on_border).map(|q| (q.position - p).norm()))
+                    .collect()
             };
-            let colors: Vec<[u8; 3]> = errors.iter().map(|&e| crate::render::color_ramp(e, 0.0, 10.0)).collect();
+            let colors: Vec<[u8; 3]> =
+                errors.iter().map(|e| e.map_or(NOT_MEASURED, |e| crate::render::color_ramp(e, 0.0, 10.0))).collect();
             let base = Mesh::new(base.positions, fitter.hierarchy.triangles[0].clone());
             Ok(vec![
                 crate::render::render_front_and_profile(&scan, Some(&scan_texture), &opts),

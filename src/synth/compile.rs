@@ -272,11 +272,30 @@ pub fn write_bundle(
     ensure!(m >= 10, "a model needs at least 10 examples, got {m}");
     let hierarchy = Hierarchy::new(generic.mesh.vertex_count(), &generic.mesh.triangles, LEVELS);
     let n = hierarchy.vertex_counts[LEVELS];
+    let map = CylindricalMap::new(&generic.mesh, &hierarchy, LEVELS);
+    // Whole-head examples are used as they are; a partial scan's are completed (copied).
+    let completed: Vec<(Example, usize)> = examples
+        .par_iter()
+        .filter_map(|e| {
+            let mut texture = e.texture.clone();
+            let filled = map.fill_unscanned(&mut texture);
+            (filled > 0).then(|| (Example { texture, ..e.clone() }, filled))
+        })
+        .collect();
+    let examples: Vec<&Example> = if completed.is_empty() {
+        examples.iter().collect()
+    } else {
+        progress(&format!(
+            "{} examples' textures completed beyond their scans' reach ({} pixels in all)",
+            completed.len(),
+            completed.iter().map(|c| c.1).sum::<usize>()
+        ));
+        examples.iter().map(|e| completed.iter().find(|c| c.0.id == e.id).map_or(e, |c| &c.0)).collect()
+    };
     let shapes: Vec<Vec<Point3<f64>>> = examples.iter().map(|e| e.positions.clone()).collect();
     progress("shape statistics (PCA, measurements, control maps, blends)");
     let shape = build_shape_model(generic, &hierarchy, &shapes, fit)?;
     progress("texture statistics (PCA, attribute maps, blends)");
-    let map = CylindricalMap::new(&generic.mesh, &hierarchy, LEVELS);
     let regions2 = crate::blend::regions_at_level(&generic.regions, &hierarchy, LEVELS);
     let pixel_regions = crate::blend::pixel_regions(&map, &hierarchy.triangles[LEVELS], &regions2);
     let textures: Vec<image::RgbImage> = examples.iter().map(|e| e.texture.clone()).collect();
