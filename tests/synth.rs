@@ -242,6 +242,25 @@ fn every_examples_own_measurements_are_accepted() {
         let got = m["accepted"]["min"].as_f64().unwrap();
         assert!((got - want).abs() < 1e-9, "{}: accepted from {got}, want {want}", def.id);
     }
+    // A 3-D angle at a landmark cannot pass 180° (nor an inclination ±180°), however wide
+    // the population's spread: mean + 4 SD of the nasofrontal angle is about 185°.
+    use facesynth::anthropometry::Kind;
+    let description = model.description();
+    for feature in description["features"].as_array().unwrap() {
+        for m in feature["measurements"].as_array().unwrap() {
+            let (min, max) = (m["accepted"]["min"].as_f64().unwrap(), m["accepted"]["max"].as_f64().unwrap());
+            let def = MEASUREMENTS.iter().find(|d| d.id == m["id"]).unwrap();
+            let (floor, ceiling) = match def.kind {
+                Kind::Angle => (0.0, 180.0),
+                Kind::Inclination => (-180.0, 180.0),
+                _ => (f64::NEG_INFINITY, f64::INFINITY),
+            };
+            assert!(floor <= min && max <= ceiling, "{}: accepted {min}..{max}", def.id);
+        }
+    }
+    let too_wide = request(json!({"features": {"nose": {"measurements": {"nasofrontal_angle": 180.5}}}}));
+    let e = model.synthesize(&too_wide).err().expect("an angle over 180° accepted");
+    assert!(format!("{e:?}").contains("nasofrontal_angle"), "{e:?}");
 }
 
 #[test]

@@ -358,12 +358,17 @@ pub fn write_bundle(
             .map(|(k, &j)| {
                 let def = &MEASUREMENTS[j];
                 let values: Vec<f64> = (0..m).map(|i| shape.measurements[(i, j)]).collect();
-                // Distances are positive; angles, inclinations and the signed depths
-                // (axial-z: a receding chin is a negative prominence) may be anything.
-                let signed =
-                    def.unit != crate::anthropometry::Unit::Mm || def.kind == crate::anthropometry::Kind::AxialZ;
-                let lower = if signed { f64::NEG_INFINITY } else { 0.0 };
-                let mut v = control_stats(&values, Some(fs.maxima[k]), lower, f64::INFINITY);
+                // Distances are positive; the signed depths (axial-z: a receding chin is
+                // a negative prominence) may be anything; a 3-D angle at a landmark lies
+                // in [0°, 180°], an inclination in (−180°, 180°].
+                use crate::anthropometry::Kind;
+                let (lower, upper) = match def.kind {
+                    Kind::Angle => (0.0, 180.0),
+                    Kind::Inclination => (-180.0, 180.0),
+                    Kind::AxialZ => (f64::NEG_INFINITY, f64::INFINITY),
+                    _ => (0.0, f64::INFINITY),
+                };
+                let mut v = control_stats(&values, Some(fs.maxima[k]), lower, upper);
                 v["id"] = json!(def.id);
                 v["label"] = json!(def.label);
                 v["landmarks"] = json!(def.landmarks);
