@@ -113,6 +113,13 @@ impl FaceRequest {
             if feature.caricature == Some(1.0) {
                 feature.caricature = None;
             }
+            // −0 is 0: the same face, so the same canonical form (and ETag).
+            for value in feature.measurements.values_mut().chain(feature.normalized.values_mut()) {
+                *value += 0.0;
+            }
+            for value in feature.texture.values_mut() {
+                *value += 0.0;
+            }
         }
         features.retain(|id, feature| feature_index(id).is_none() || *feature != FeatureRequest::default());
         let random = self.random.as_ref().and_then(|random| {
@@ -492,6 +499,14 @@ mod tests {
             r#"{"features": {"nose": {"measurements": {"nose_width": 40.0}, "caricature": 1}}}"#,
         );
         same("{}", r#"{"features": {"nose": {}, "chin": {"caricature": 1.0}}}"#);
+        same(
+            r#"{"features": {"mouth": {"measurements": {"upper_lip_inclination": 0}, "texture": {"mouth_skin_dark": 0.5}}}}"#,
+            r#"{"features": {"mouth": {"measurements": {"upper_lip_inclination": -0.0}, "texture": {"mouth_skin_dark": 0.5}}}}"#,
+        );
+        same(
+            r#"{"features": {"mouth": {"normalized": {"upper_lip_inclination": -0}}}}"#,
+            r#"{"features": {"mouth": {"normalized": {"upper_lip_inclination": 0}}}}"#,
+        );
         same("{}", r#"{"base": "average", "random": {"seed": 1, "features": []}, "output": {}}"#);
         same(
             r#"{"random": {"seed": 7}}"#,
