@@ -1550,11 +1550,13 @@ fn with_api_keys_unknown_v1_paths_and_wrong_methods_are_401_too() {
         for key in [None, Some("key-two")] {
             let r = send(method.clone(), path, key);
             assert_eq!(header(&r, "www-authenticate").as_deref(), Some("Bearer"), "{method} {path}");
+            assert_eq!(header(&r, "allow"), None, "{method} {path}: a 401 shows the route's methods");
             let (status, body) = problem(r);
             assert_eq!((status, problem_type(&body)), (401, "unauthorized"), "{method} {path} {key:?}");
         }
     }
-    assert_eq!(send(M::GET, "/v1/synthesize", Some("key-one")).status(), 405);
+    let wrong_method = send(M::GET, "/v1/synthesize", Some("key-one"));
+    assert_eq!((wrong_method.status().as_u16(), header(&wrong_method, "allow").as_deref()), (405, Some("POST")));
     assert_eq!(send(M::POST, "/v1/nope", Some("key-one")).status(), 404);
     assert_eq!(send(M::POST, "/v1/synthesize", Some("key-one")).status(), 200);
     for path in ["/healthz", "/readyz", "/metrics", "/openapi.yaml", "/"] {

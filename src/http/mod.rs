@@ -134,13 +134,19 @@ fn router(state: AppState) -> Router {
         .route("/readyz", get(handlers::readyz))
         .route("/metrics", get(handlers::metrics_text))
         .route("/openapi.yaml", get(handlers::openapi));
-    let mut router = v1
+    let routes = v1
         .merge(ops)
         .merge(web::routes(state.config().web.clone()))
         .fallback(handlers::not_found)
         .method_not_allowed_fallback(handlers::method_not_allowed)
-        // After every route and both fallbacks, so that it wraps them all: an unknown
-        // `/v1` path or a wrong method on one is a 401 without a key, like a real route.
+        .with_state(state.clone());
+    // The key is checked around the routed service as a whole, before any routing: a
+    // layer on the routes runs inside each route's method router, which adds `Allow` to
+    // a wrong method's answer, so a 401 there would show which methods the path has.
+    // So an unknown `/v1` path, or a wrong method on a real one, is a bare 401 without a
+    // key, like a real route's.
+    let mut router = Router::new()
+        .fallback_service(routes)
         .layer(from_fn_with_state(state.clone(), auth::require_key))
         .layer(DefaultBodyLimit::max(body::MAX_BODY_BYTES))
         .layer(from_fn_with_state(state.clone(), deadline));
