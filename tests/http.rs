@@ -1004,7 +1004,10 @@ fn overload_is_refused_with_retry_after_and_the_server_recovers() {
             let (url, barrier) = (url.clone(), barrier.clone());
             std::thread::spawn(move || {
                 let client = client();
-                let body = json!({"random": {"seed": i}}).to_string();
+                // Every fourth asks for an example there is none of: never servable, so
+                // it is answered 404 whatever the load, not 503.
+                let body = if i % 4 == 3 { json!({"base": "S999"}) } else { json!({"random": {"seed": i}}) };
+                let body = body.to_string();
                 barrier.wait();
                 let r = client.post(&url).header("content-type", "application/json").body(body).send().unwrap();
                 let status = r.status().as_u16();
@@ -1015,11 +1018,14 @@ fn overload_is_refused_with_retry_after_and_the_server_recovers() {
         })
         .collect();
     let results: Vec<_> = threads.into_iter().map(|t| t.join().unwrap()).collect();
+    let (hopeless, results): (Vec<_>, Vec<_>) = results.into_iter().enumerate().partition(|(i, _)| i % 4 == 3);
+    let results: Vec<_> = results.into_iter().map(|(_, r)| r).collect();
+    assert!(hopeless.iter().all(|(_, r)| r.0 == 404), "unknown examples under load: {hopeless:?}");
     let ok = results.iter().filter(|r| r.0 == 200).count();
     let refused: Vec<_> = results.iter().filter(|r| r.0 == 503).collect();
-    assert_eq!(ok + refused.len(), 40, "other statuses: {results:?}");
+    assert_eq!(ok + refused.len(), 30, "other statuses: {results:?}");
     assert!(ok >= 1, "nothing was served");
-    assert!(!refused.is_empty(), "40 concurrent requests with 2 slots were all served");
+    assert!(!refused.is_empty(), "30 concurrent requests with 2 slots were all served");
     for r in &refused {
         assert_eq!(r.1.as_deref(), Some("1"));
         assert_eq!(r.2.as_deref(), Some("overloaded"));

@@ -110,7 +110,8 @@ pub async fn transfer(
     produce(state, &headers, request.canonical(), Job::Transfer(request)).await
 }
 
-/// ETag check, concurrency slot, the job on the pool, the .glb response. `tagged` is the
+/// ETag check, the request resolved, concurrency slot, the job on the pool, the .glb
+/// response. `tagged` is the
 /// canonical request under its kind (`{"synthesize": …}`), as the provenance records it.
 async fn produce(state: AppState, headers: &HeaderMap, tagged: serde_json::Value, job: Job) -> Response {
     let Some(model) = state.model() else { return Problem::not_ready().into_response() };
@@ -119,6 +120,12 @@ async fn produce(state: AppState, headers: &HeaderMap, tagged: serde_json::Value
         return (StatusCode::NOT_MODIFIED, [(ETAG, etag), (CACHE_CONTROL, HeaderValue::from_static(IMMUTABLE))])
             .into_response();
     }
+    // Before a slot is taken: a request that can never succeed gets its 4xx under load too.
+    let resolved = match job.resolve(&model) {
+        Ok(resolved) => resolved,
+        Err(e) => return Problem::from(e).into_response(),
+    };
+    let texture = job.texture();
     let Some(permit) = state.pool().try_permit() else {
         state.metrics().overload_rejections.inc();
         return Problem::overloaded().into_response();
@@ -132,7 +139,7 @@ async fn produce(state: AppState, headers: &HeaderMap, tagged: serde_json::Value
         let _in_flight = scopeguard(|| {
             metrics.jobs_in_flight.dec();
         });
-        render::run(&model, &job, metrics)
+        render::run(&model, resolved, texture, metrics)
     });
     match done.await {
         Ok(Ok(Ok(glb))) => glb_response(etag, glb),

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use crate::gltf::{encode_texture, write_glb, GlbInput};
 use crate::http::metrics::Metrics;
-use crate::synth::{Face, Model, RequestError, SynthesizeRequest, TextureOutput, TransferRequest};
+use crate::synth::{Face, Model, RequestError, Resolved, SynthesizeRequest, TextureOutput, TransferRequest};
 
 pub const GENERATOR: &str = concat!("facesynth ", env!("CARGO_PKG_VERSION"));
 
@@ -16,7 +16,16 @@ pub enum Job {
 }
 
 impl Job {
-    fn texture(&self) -> TextureOutput {
+    /// Checks and resolves the request against the model ([`Model::resolve_synthesis`]):
+    /// cheap, and everything that can refuse it.
+    pub fn resolve(&self, model: &Model) -> Result<Resolved, RequestError> {
+        match self {
+            Job::Synthesize(r) => model.resolve_synthesis(r),
+            Job::Transfer(r) => model.resolve_transfer(r),
+        }
+    }
+
+    pub fn texture(&self) -> TextureOutput {
         match self {
             Job::Synthesize(r) => r.output.texture,
             Job::Transfer(r) => r.output.texture,
@@ -33,17 +42,13 @@ pub enum Failure {
     Internal(String),
 }
 
-/// Runs a job to its .glb, recording each stage's time in `metrics`.
-pub fn run(model: &Model, job: &Job, metrics: &Metrics) -> Result<Vec<u8>, Failure> {
-    let face = match job {
-        Job::Synthesize(r) => model.synthesize(r),
-        Job::Transfer(r) => model.transfer(r),
-    }
-    .map_err(Failure::Request)?;
+/// Makes a resolved job's face and its .glb, recording each stage's time in `metrics`.
+pub fn run(model: &Model, resolved: Resolved, texture: TextureOutput, metrics: &Metrics) -> Result<Vec<u8>, Failure> {
+    let face = model.make(resolved).map_err(Failure::Request)?;
     for (stage, seconds) in &face.timings {
         metrics.stage(stage, *seconds);
     }
-    let glb = encode(model, &face, job.texture(), metrics)?;
+    let glb = encode(model, &face, texture, metrics)?;
     metrics.glb_bytes.observe(glb.len() as f64);
     Ok(glb)
 }

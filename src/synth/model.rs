@@ -179,6 +179,16 @@ struct FeaturePlan {
     resolved: Value,
 }
 
+/// A request checked and resolved against the model, ready to be made
+/// ([`Model::resolve_synthesis`], [`Model::make`]).
+pub struct Resolved {
+    base: Base,
+    plans: Vec<FeaturePlan>,
+    output: OutputOptions,
+    canonical: Value,
+    resolve_seconds: f64,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Base {
     Average,
@@ -708,10 +718,38 @@ impl Model {
     }
 
     pub fn synthesize(&self, request: &SynthesizeRequest) -> Result<Face, RequestError> {
-        self.synthesize_face(&request.face(), &request.output, "", request.canonical())
+        self.make(self.resolve_synthesis(request)?)
     }
 
     pub fn transfer(&self, request: &TransferRequest) -> Result<Face, RequestError> {
+        self.make(self.resolve_transfer(request)?)
+    }
+
+    /// Checks and resolves a synthesize request: every id found, every value in range,
+    /// the random draws made. All that can refuse a request happens here, in about
+    /// 0.1 ms, so the service does it before taking a synthesis slot: a request that can
+    /// never succeed is answered 4xx under load as it is when idle.
+    pub fn resolve_synthesis(&self, request: &SynthesizeRequest) -> Result<Resolved, RequestError> {
+        let started = Instant::now();
+        request.output.check()?;
+        let (base, plans) = self.compile_face(&request.face(), "")?;
+        Ok(Resolved {
+            base,
+            plans,
+            output: request.output,
+            canonical: request.canonical(),
+            resolve_seconds: started.elapsed().as_secs_f64(),
+        })
+    }
+
+    /// Makes the face a resolved request describes.
+    pub fn make(&self, resolved: Resolved) -> Result<Face, RequestError> {
+        let Resolved { base, plans, output, canonical, resolve_seconds } = resolved;
+        self.execute(base, plans, &output, canonical, resolve_seconds)
+    }
+
+    /// [`Model::resolve_synthesis`] for a transfer request.
+    pub fn resolve_transfer(&self, request: &TransferRequest) -> Result<Resolved, RequestError> {
         let started = Instant::now();
         let (base, mut plans) = self.compile_face(&request.source, "/source")?;
         let mut seen = [false; 4];
@@ -795,24 +833,13 @@ impl Model {
             plan.resolved["from"] = serde_json::to_value(&item.from).expect("serializes");
         }
         request.output.check()?;
-        let resolve_time = started.elapsed().as_secs_f64();
-        self.execute(base, plans, &request.output, request.canonical(), resolve_time)
-    }
-
-    /// Synthesizes a face request (a synthesize request's body without `output`).
-    /// `pointer` prefixes the JSON pointers of errors; `canonical` goes into the
-    /// provenance as the request that regenerates the face.
-    pub fn synthesize_face(
-        &self,
-        face: &FaceRequest,
-        output: &OutputOptions,
-        pointer: &str,
-        canonical: Value,
-    ) -> Result<Face, RequestError> {
-        let started = Instant::now();
-        output.check()?;
-        let (base, plans) = self.compile_face(face, pointer)?;
-        self.execute(base, plans, output, canonical, started.elapsed().as_secs_f64())
+        Ok(Resolved {
+            base,
+            plans,
+            output: request.output,
+            canonical: request.canonical(),
+            resolve_seconds: started.elapsed().as_secs_f64(),
+        })
     }
 
     fn preset_row(&self, preset: &PresetInfo, kind: &str) -> DVector<f64> {
