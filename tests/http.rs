@@ -1493,6 +1493,38 @@ fn read_until_closed(stream: &mut std::net::TcpStream) -> Result<Vec<u8>, std::i
     }
 }
 
+/// A body declared too large, or of the wrong media type, is refused from the request
+/// head alone: at once (well inside the request timeout, which would otherwise end the
+/// wait with 408), without `100 Continue` for a client that asked whether to send it.
+#[test]
+fn an_oversized_or_mistyped_body_is_refused_before_it_is_sent() {
+    let server = Server::start(&[("FACESYNTH_REQUEST_TIMEOUT_MS", "20000")]);
+    for (content_type, length, status) in
+        [("application/json", 99_999_999, "413"), ("application/json", 70_000, "413"), ("text/plain", 500, "415")]
+    {
+        let mut stream = std::net::TcpStream::connect(server.addr()).unwrap();
+        stream.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        let head = format!(
+            "POST /v1/synthesize HTTP/1.1\r\nHost: x\r\nContent-Type: {content_type}\r\nContent-Length: {length}\r\nExpect: 100-continue\r\n\r\n"
+        );
+        stream.write_all(head.as_bytes()).unwrap();
+        // The answer, up to the end of its problem document (the connection may stay
+        // open for the body it never asked for).
+        let mut got = Vec::new();
+        let mut buf = [0u8; 4096];
+        while !String::from_utf8_lossy(&got).trim_end().ends_with('}') {
+            match stream.read(&mut buf) {
+                Ok(0) => break,
+                Ok(n) => got.extend_from_slice(&buf[..n]),
+                Err(e) => panic!("{content_type} {length}: no answer without the body within 10 s ({e})"),
+            }
+        }
+        let text = String::from_utf8_lossy(&got);
+        assert!(text.starts_with(&format!("HTTP/1.1 {status} ")), "{content_type} {length}: {text}");
+        assert!(!text.contains("100 Continue"), "{text}");
+    }
+}
+
 #[test]
 fn a_stalled_or_dripped_request_head_is_disconnected_after_the_header_timeout() {
     let server = Server::start(&[("FACESYNTH_HEADER_READ_TIMEOUT_MS", "1000")]);

@@ -28,8 +28,11 @@ use std::fmt;
 
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
-use axum::http::header::CONTENT_TYPE;
+use axum::extract::Request;
+use axum::http::header::{CONTENT_LENGTH, CONTENT_TYPE};
 use axum::http::{HeaderMap, StatusCode};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
 use serde::de::{self, DeserializeOwned, DeserializeSeed, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde::Serialize;
 use serde_json::Value;
@@ -63,6 +66,23 @@ pub fn check_content_type(headers: &HeaderMap) -> Result<(), Problem> {
         }
     }
     Ok(())
+}
+
+/// Layer of the routes that take a JSON body: a request whose media type is wrong, or
+/// whose `Content-Length` declares more than [`MAX_BODY_BYTES`], is answered at once,
+/// before any of its body is read. Otherwise the service waited for the whole body (up
+/// to the request timeout, then 408) before saying 415 or 413, and answered
+/// `Expect: 100-continue` with `100 Continue`, inviting a 100 MB upload it would refuse.
+pub async fn refuse_before_reading(request: Request, next: Next) -> Response {
+    let declared = request.headers().get(CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.trim().parse::<u64>().ok());
+    let early = check_content_type(request.headers()).and_then(|()| match declared {
+        Some(length) if length > MAX_BODY_BYTES as u64 => Err(Problem::body_too_large(MAX_BODY_BYTES)),
+        _ => Ok(()),
+    });
+    match early {
+        Ok(()) => next.run(request).await,
+        Err(problem) => problem.into_response(),
+    }
 }
 
 /// The body of a JSON request: media type, size, then [`parse`].

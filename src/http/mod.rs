@@ -36,7 +36,7 @@ use axum::http::header::{
     AUTHORIZATION, CONNECTION, CONTENT_DISPOSITION, CONTENT_TYPE, ETAG, IF_NONE_MATCH, RETRY_AFTER,
 };
 use axum::http::{HeaderName, HeaderValue, Method};
-use axum::middleware::{from_fn_with_state, Next};
+use axum::middleware::{from_fn, from_fn_with_state, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::serve::ListenerExt;
@@ -125,8 +125,8 @@ pub fn app(config: Config, model: ModelSlot) -> std::io::Result<Router> {
 
 fn router(state: AppState) -> Router {
     let v1 = Router::new()
-        .route("/v1/synthesize", post(handlers::synthesize))
-        .route("/v1/transfer", post(handlers::transfer))
+        .route("/v1/synthesize", post(handlers::synthesize).layer(from_fn(body::refuse_before_reading)))
+        .route("/v1/transfer", post(handlers::transfer).layer(from_fn(body::refuse_before_reading)))
         .route("/v1/model", get(handlers::model_description))
         .route("/v1/examples/{id}", get(handlers::example));
     let ops = Router::new()
