@@ -349,6 +349,16 @@ fn texture_attributes_caricature_and_transfer() {
         ..Default::default()
     };
     let moved = model.transfer(&transfer).unwrap();
+    // The provenance says which controls the donor gave: all of both kinds.
+    let nose_resolved = &moved.provenance["resolved"]["features"]["nose"];
+    for (listed, values) in [("specified", "measurements"), ("specified_attributes", "attributes")] {
+        let mut given: Vec<&str> =
+            nose_resolved[listed].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+        let mut all: Vec<&str> = nose_resolved[values].as_object().unwrap().keys().map(String::as_str).collect();
+        given.sort_unstable();
+        all.sort_unstable();
+        assert!(!all.is_empty() && given == all, "{listed}: {given:?}, {values}: {all:?}");
+    }
     let donor_face = model.synthesize(&request(json!({"base": donor}))).unwrap();
     for &v in nose {
         assert!(distance(moved.positions[v as usize], donor_face.positions[v as usize]) < 0.1);

@@ -829,6 +829,8 @@ impl Model {
                 };
                 plan.resolved["texture"] = json!(item.mode);
                 plan.resolved["attributes"] = named(&tf.controls, &source.attributes(self, fi));
+                // All given, by the source, as `specified` says of the measurements.
+                plan.resolved["specified_attributes"] = json!(tf.controls.iter().map(|c| c.id).collect::<Vec<_>>());
             }
             plan.resolved["from"] = serde_json::to_value(&item.from).expect("serializes");
         }
