@@ -805,7 +805,7 @@ components:
             status: 401
             detail: 'this service needs an API key: send `Authorization: Bearer <key>` or `X-API-Key: <key>`'
     BodyTooLarge:
-      description: The body is over 64 KiB.
+      description: The body is over 64 KiB (refused from the request head when its Content-Length says so).
       content:
         application/problem+json:
           schema:
@@ -816,7 +816,7 @@ components:
             status: 413
             detail: the request body is over the limit of 64 KiB
     UnsupportedMediaType:
-      description: The body is not declared `application/json` (or declares a charset other than UTF-8).
+      description: The body is not declared `application/json` (or declares a charset other than UTF-8, or a Content-Encoding other than `identity`).
       content:
         application/problem+json:
           schema:

@@ -1499,9 +1499,12 @@ fn read_until_closed(stream: &mut std::net::TcpStream) -> Result<Vec<u8>, std::i
 #[test]
 fn an_oversized_or_mistyped_body_is_refused_before_it_is_sent() {
     let server = Server::start(&[("FACESYNTH_REQUEST_TIMEOUT_MS", "20000")]);
-    for (content_type, length, status) in
-        [("application/json", 99_999_999, "413"), ("application/json", 70_000, "413"), ("text/plain", 500, "415")]
-    {
+    for (content_type, length, status) in [
+        ("application/json", 99_999_999, "413"),
+        ("application/json", 70_000, "413"),
+        ("text/plain", 500, "415"),
+        ("application/json\r\nContent-Encoding: gzip", 500, "415"),
+    ] {
         let mut stream = std::net::TcpStream::connect(server.addr()).unwrap();
         stream.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
         let head = format!(

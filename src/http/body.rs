@@ -29,7 +29,7 @@ use std::fmt;
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::Request;
-use axum::http::header::{CONTENT_LENGTH, CONTENT_TYPE};
+use axum::http::header::{CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_TYPE};
 use axum::http::{HeaderMap, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
@@ -75,14 +75,32 @@ pub fn check_content_type(headers: &HeaderMap) -> Result<(), Problem> {
 /// `Expect: 100-continue` with `100 Continue`, inviting a 100 MB upload it would refuse.
 pub async fn refuse_before_reading(request: Request, next: Next) -> Response {
     let declared = request.headers().get(CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.trim().parse::<u64>().ok());
-    let early = check_content_type(request.headers()).and_then(|()| match declared {
-        Some(length) if length > MAX_BODY_BYTES as u64 => Err(Problem::body_too_large(MAX_BODY_BYTES)),
-        _ => Ok(()),
-    });
+    let early = check_content_type(request.headers())
+        .and_then(|()| check_content_encoding(request.headers()))
+        .and_then(|()| match declared {
+            Some(length) if length > MAX_BODY_BYTES as u64 => Err(Problem::body_too_large(MAX_BODY_BYTES)),
+            _ => Ok(()),
+        });
     match early {
         Ok(()) => next.run(request).await,
         Err(problem) => problem.into_response(),
     }
+}
+
+/// The body is read as sent: a compressed one (`Content-Encoding: gzip`) would be
+/// reported as malformed JSON, and a plain one labelled compressed served as if it were
+/// not, so any coding but `identity` is refused by name (RFC 9110 §15.5.16).
+fn check_content_encoding(headers: &HeaderMap) -> Result<(), Problem> {
+    for value in headers.get_all(CONTENT_ENCODING) {
+        let text = value.to_str().unwrap_or("?");
+        if text.split(',').map(str::trim).any(|coding| !coding.eq_ignore_ascii_case("identity")) {
+            return Err(Problem::unsupported_media_type(format!(
+                "Content-Encoding `{}` is not accepted; send the JSON uncompressed",
+                text.chars().take(100).collect::<String>()
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// The body of a JSON request: media type, size, then [`parse`].
