@@ -35,7 +35,7 @@ info:
     **Load.** Synthesis runs on a fixed pool of worker threads behind a global limit
     of concurrent synthesis requests (`FACESYNTH_MAX_CONCURRENCY`); a request that finds
     every slot taken is answered `503` (`overloaded`) at once with `Retry-After`, rather
-    than queued. A request that takes longer than `FACESYNTH_REQUEST_TIMEOUT_MS` is
+    than queued; a request that would be refused with a 4xx gets that 4xx, busy or not. A request that takes longer than `FACESYNTH_REQUEST_TIMEOUT_MS` is
     answered `504`, or `408` (with `Connection: close`) when the service was still
     waiting for more of its body then. Until the bundle is open, `/readyz` and `/v1/*` answer `503`
     (`not-ready`); `/healthz` answers from the first moment.

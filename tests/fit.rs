@@ -294,6 +294,7 @@ fn a_scan_of_the_face_alone_fits_its_features_as_the_whole_head_does() {
     let r = report::evaluate(fitter(), &face_fit, &face, no_truth.path(), None).unwrap();
     assert_eq!(r.against, report::Reference::Scan);
     assert!(r.fit.surface_mm.p95 < 0.05, "{:?}", r.fit.surface_mm);
+    assert!(r.fit.surface_measured < 0.8, "the back of the head measured: {}", r.fit.surface_measured);
 }
 
 /// A scan with a hole where a feature is would give that feature the warp's shape and its

@@ -1504,6 +1504,8 @@ fn an_oversized_or_mistyped_body_is_refused_before_it_is_sent() {
         ("application/json", 70_000, "413"),
         ("text/plain", 500, "415"),
         ("application/json\r\nContent-Encoding: gzip", 500, "415"),
+        // Twice the same length, which HTTP allows.
+        ("application/json\r\nContent-Length: 70000", 70_000, "413"),
     ] {
         let mut stream = std::net::TcpStream::connect(server.addr()).unwrap();
         stream.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
@@ -1526,6 +1528,14 @@ fn an_oversized_or_mistyped_body_is_refused_before_it_is_sent() {
         assert!(text.starts_with(&format!("HTTP/1.1 {status} ")), "{content_type} {length}: {text}");
         assert!(!text.contains("100 Continue"), "{text}");
     }
+    let identity = client()
+        .post(server.url("/v1/synthesize"))
+        .header("content-type", "application/json")
+        .header("content-encoding", "identity, ")
+        .body("{}")
+        .send()
+        .unwrap();
+    assert_eq!(identity.status(), 200, "Content-Encoding: identity refused");
 }
 
 #[test]

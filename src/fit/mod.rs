@@ -250,7 +250,7 @@ const MAX_MEDIAN_OFF_SURFACE_MM: f64 = 3.0;
 const MAX_LANDMARK_OFF_SURFACE_MM: f64 = 40.0;
 
 /// Each facial feature must be at least this well covered by the scan (`Coverage`).
-/// Whole-head scans of the default population cover 75–100 % of each (a cylindrical
+/// Whole-head scans of the default population cover 74.6–100 % of each (a cylindrical
 /// scanner misses under the nose and the chin), face-only cuts of them as much; a scan
 /// cut off above the mouth covers a few per cent of it.
 const MIN_FEATURE_COVERAGE: f64 = 0.5;

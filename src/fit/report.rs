@@ -63,8 +63,10 @@ pub struct StageFigures {
     /// Level-2 (or, for the warp alone, level-0) vertices to the true surface (to the
     /// scan's, for a subject measured against its scan, over the vertices whose closest
     /// scan point is not on the scan's edge: the others lie over a hole or beyond the
-    /// scan, which `SubjectReport::coverage` counts).
+    /// scan, where it cannot say where the surface is).
     pub surface_mm: Stats,
+    /// The share of the vertices `surface_mm` measured: 1 against a truth.
+    pub surface_measured: f64,
     pub correspondence_mm: Option<Correspondence>,
 }
 
@@ -148,14 +150,15 @@ pub fn evaluate(
     // A scan cannot say where the surface is over its holes or beyond its edge (the back
     // of a face-only scan's head): a point whose closest scan point is on the scan's
     // border is not measured against it.
-    let distances = |points: &[Point3<f64>]| -> Vec<f64> {
-        points
+    let distances = |points: &[Point3<f64>]| -> (Stats, f64) {
+        let measured: Vec<f64> = points
             .iter()
             .filter_map(|p| {
                 let closest = reference_surface.closest(p);
                 (against == Reference::Truth || !closest.on_border).then(|| (closest.position - p).norm())
             })
-            .collect()
+            .collect();
+        (Stats::of(&measured), measured.len() as f64 / points.len().max(1) as f64)
     };
     let homes = truth_map.filter(|_| against == Reference::Truth).map(|m| m.homes_on(&surface));
     let regions = &fitter.generic.regions;
@@ -168,20 +171,24 @@ pub fn evaluate(
         .into_iter()
         .map(|kernel| {
             let warped = global_warp(kernel, &fit.warp_centres, &fit.warp_targets, &fitter.generic.mesh.positions)?;
+            let (surface_mm, surface_measured) = distances(&warped);
             Ok((
                 kernel,
                 StageFigures {
-                    surface_mm: Stats::of(&distances(&warped)),
+                    surface_mm,
+                    surface_measured,
                     correspondence_mm: homes.as_ref().map(|h| correspondence(&warped, h, regions)),
                 },
             ))
         })
         .collect::<Result<Vec<_>>>()?;
+    let fine_surface = distances(&fit.fine);
     Ok(SubjectReport {
         id: id.clone(),
         against,
         fit: StageFigures {
-            surface_mm: Stats::of(&distances(&fit.fine)),
+            surface_mm: fine_surface.0,
+            surface_measured: fine_surface.1,
             correspondence_mm: homes.as_ref().map(|h| correspondence(&fit.base, h, regions)),
         },
         feature_points_mm: Stats::of(&feature_errors),
@@ -219,6 +226,7 @@ fn pooled_stage(stages: &[&StageFigures]) -> StageFigures {
     let corr: Vec<&Correspondence> = stages.iter().filter_map(|s| s.correspondence_mm.as_ref()).collect();
     StageFigures {
         surface_mm: pooled(&stages.iter().map(|s| s.surface_mm).collect::<Vec<_>>()),
+        surface_measured: stages.iter().map(|s| s.surface_measured).sum::<f64>() / stages.len().max(1) as f64,
         correspondence_mm: (corr.len() == stages.len() && !corr.is_empty()).then(|| pooled_correspondence(&corr)),
     }
 }

@@ -27,9 +27,10 @@ use std::collections::BTreeSet;
 use std::fmt;
 
 use axum::body::Bytes;
+use axum::body::HttpBody;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::Request;
-use axum::http::header::{CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_TYPE};
+use axum::http::header::{CONTENT_ENCODING, CONTENT_TYPE};
 use axum::http::{HeaderMap, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
@@ -68,13 +69,14 @@ pub fn check_content_type(headers: &HeaderMap) -> Result<(), Problem> {
     Ok(())
 }
 
-/// Layer of the routes that take a JSON body: a request whose media type is wrong, or
-/// whose `Content-Length` declares more than [`MAX_BODY_BYTES`], is answered at once,
-/// before any of its body is read. Otherwise the service waited for the whole body (up
+/// Layer of the routes that take a JSON body: a request whose media type or content
+/// coding is wrong, or whose declared length is more than [`MAX_BODY_BYTES`], is
+/// answered at once, before any of its body is read. Otherwise the service waited for the whole body (up
 /// to the request timeout, then 408) before saying 415 or 413, and answered
 /// `Expect: 100-continue` with `100 Continue`, inviting a 100 MB upload it would refuse.
 pub async fn refuse_before_reading(request: Request, next: Next) -> Response {
-    let declared = request.headers().get(CONTENT_LENGTH).and_then(|v| v.to_str().ok()?.trim().parse::<u64>().ok());
+    // hyper's reading of Content-Length (a list of equal values included).
+    let declared = Some(request.body().size_hint().lower()).filter(|&n| n > 0);
     let early = check_content_type(request.headers())
         .and_then(|()| check_content_encoding(request.headers()))
         .and_then(|()| match declared {
@@ -93,7 +95,9 @@ pub async fn refuse_before_reading(request: Request, next: Next) -> Response {
 fn check_content_encoding(headers: &HeaderMap) -> Result<(), Problem> {
     for value in headers.get_all(CONTENT_ENCODING) {
         let text = value.to_str().unwrap_or("?");
-        if text.split(',').map(str::trim).any(|coding| !coding.eq_ignore_ascii_case("identity")) {
+        // Empty list elements count for nothing (RFC 9110 §5.6.1).
+        let mut codings = text.split(',').map(str::trim).filter(|c| !c.is_empty());
+        if codings.any(|coding| !coding.eq_ignore_ascii_case("identity")) {
             return Err(Problem::unsupported_media_type(format!(
                 "Content-Encoding `{}` is not accepted; send the JSON uncompressed",
                 text.chars().take(100).collect::<String>()

@@ -111,8 +111,8 @@ pub async fn transfer(
 }
 
 /// ETag check, the request resolved, concurrency slot, the job on the pool, the .glb
-/// response. `tagged` is the
-/// canonical request under its kind (`{"synthesize": …}`), as the provenance records it.
+/// response. `tagged` is the canonical request under its kind (`{"synthesize": …}`), as
+/// the provenance records it.
 async fn produce(state: AppState, headers: &HeaderMap, tagged: serde_json::Value, job: Job) -> Response {
     let Some(model) = state.model() else { return Problem::not_ready().into_response() };
     let etag = entity_tag(&model.cache_key(&tagged));

@@ -360,7 +360,7 @@ pub fn write_bundle(
                 let values: Vec<f64> = (0..m).map(|i| shape.measurements[(i, j)]).collect();
                 // Distances are positive; the signed depths (axial-z: a receding chin is
                 // a negative prominence) may be anything; a 3-D angle at a landmark lies
-                // in [0°, 180°], an inclination in (−180°, 180°].
+                // in [0°, 180°], an inclination in [−180°, 180°].
                 use crate::anthropometry::Kind;
                 let (lower, upper) = match def.kind {
                     Kind::Angle => (0.0, 180.0),
