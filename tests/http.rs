@@ -1087,6 +1087,12 @@ fn api_keys_guard_v1_only() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("holds no key"));
+    // So is a key with a comment after it, which would lock its client out unseen.
+    std::fs::write(&keys, "# service keys\nkey-one\nkey-two # the web front end\n").unwrap();
+    let out = cmd.output().unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("line 3 of the API keys file") && stderr.contains("whitespace inside a key"), "{stderr}");
 }
 
 #[test]

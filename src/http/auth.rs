@@ -49,6 +49,21 @@ impl ApiKeys {
     pub fn load(path: &Path) -> anyhow::Result<ApiKeys> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading the API keys file {} (FACESYNTH_API_KEYS_FILE)", path.display()))?;
+        // A key cannot hold whitespace (a bearer token has none); such a line is most
+        // likely a key with a trailing comment, which would otherwise be taken whole as the
+        // key and lock its client out without a word.
+        if let Some((number, _)) = text
+            .lines()
+            .enumerate()
+            .map(|(i, l)| (i + 1, l.trim()))
+            .find(|(_, l)| !l.starts_with('#') && l.contains(char::is_whitespace))
+        {
+            anyhow::bail!(
+                "line {number} of the API keys file {} holds whitespace inside a key: one key per line, \
+                 comments on lines of their own starting with `#`",
+                path.display()
+            );
+        }
         let keys = ApiKeys::parse(&text);
         if keys.is_empty() {
             anyhow::bail!("the API keys file {} holds no key (one key per line, `#` comments)", path.display());
