@@ -189,6 +189,19 @@ pub struct Resolved {
     resolve_seconds: f64,
 }
 
+impl Resolved {
+    /// Resolved now, having begun at `started` (the provenance's `resolve` time).
+    fn since(
+        started: Instant,
+        base: Base,
+        plans: Vec<FeaturePlan>,
+        output: OutputOptions,
+        canonical: Value,
+    ) -> Resolved {
+        Resolved { base, plans, output, canonical, resolve_seconds: started.elapsed().as_secs_f64() }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Base {
     Average,
@@ -733,13 +746,7 @@ impl Model {
         let started = Instant::now();
         request.output.check()?;
         let (base, plans) = self.compile_face(&request.face(), "")?;
-        Ok(Resolved {
-            base,
-            plans,
-            output: request.output,
-            canonical: request.canonical(),
-            resolve_seconds: started.elapsed().as_secs_f64(),
-        })
+        Ok(Resolved::since(started, base, plans, request.output, request.canonical()))
     }
 
     /// Makes the face a resolved request describes.
@@ -835,13 +842,7 @@ impl Model {
             plan.resolved["from"] = serde_json::to_value(&item.from).expect("serializes");
         }
         request.output.check()?;
-        Ok(Resolved {
-            base,
-            plans,
-            output: request.output,
-            canonical: request.canonical(),
-            resolve_seconds: started.elapsed().as_secs_f64(),
-        })
+        Ok(Resolved::since(started, base, plans, request.output, request.canonical()))
     }
 
     fn preset_row(&self, preset: &PresetInfo, kind: &str) -> DVector<f64> {
