@@ -59,6 +59,11 @@ enum Command {
         /// Height of each view in pixels.
         #[arg(long, default_value_t = 512, value_parser = clap::value_parser!(u32).range(16..=8192))]
         size: u32,
+        /// Where a PLY mesh's texture coordinates start: top-left (t down the image, as
+        /// facesynth writes PLY) or bottom-left (v up, as Blender and MeshLab write it).
+        /// OBJ is always bottom-left.
+        #[arg(long, value_enum, default_value_t = UvOrigin::TopLeft)]
+        ply_uv_origin: UvOrigin,
     },
     /// Make the generic head model (a remesh of the population's mean head) into a folder.
     Generic {
@@ -163,6 +168,14 @@ enum Command {
     Serve(facesynth::http::ServeArgs),
 }
 
+/// `--ply-uv-origin` (see `fit::PlyUvOrigin`, which a population declares in its
+/// `population.json` instead).
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+enum UvOrigin {
+    TopLeft,
+    BottomLeft,
+}
+
 fn main() -> ExitCode {
     let cli = Cli::try_parse().unwrap_or_else(|error| exit_with_env_hint(error));
     match run(cli.command) {
@@ -241,11 +254,15 @@ fn run(command: Command) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        Command::Render { mesh: mesh_path, texture, out, size } => {
+        Command::Render { mesh: mesh_path, texture, out, size, ply_uv_origin } => {
             if out.is_dir() || !out.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
                 bail!("--out {}: give the path of a .png file to write", out.display());
             }
-            let mesh = fit::read_scan(&mesh_path, fit::PlyUvOrigin::default())?;
+            let origin = match ply_uv_origin {
+                UvOrigin::TopLeft => fit::PlyUvOrigin::TopLeft,
+                UvOrigin::BottomLeft => fit::PlyUvOrigin::BottomLeft,
+            };
+            let mesh = fit::read_scan(&mesh_path, origin)?;
             if texture.is_some() && mesh.uvs.is_none() {
                 bail!("{} has no texture coordinates, so --texture cannot be applied to it", mesh_path.display());
             }

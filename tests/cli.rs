@@ -139,6 +139,45 @@ fn render_refuses_bad_arguments() {
     assert_eq!(image::image_dimensions(&png).unwrap().1, 32);
 }
 
+/// `render --ply-uv-origin` reads a PLY's texture coordinates from the named corner: a
+/// square facing the camera, whose image is red above and blue below, shows red at its
+/// top read as facesynth writes PLY (t down the image) and blue read as v up.
+#[test]
+fn render_reads_ply_texture_coordinates_from_the_named_origin() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ply, texture) = (tmp.path().join("square.ply"), tmp.path().join("square.png"));
+    let corners = [[-50.0, -50.0], [50.0, -50.0], [50.0, 50.0], [-50.0, 50.0]];
+    let mut square = facesynth::mesh::Mesh::new(
+        corners.iter().map(|&[x, y]| nalgebra::Point3::new(x, y, 0.0)).collect(),
+        vec![[0, 1, 2], [0, 2, 3]],
+    );
+    // t = 0 at the top (y = 50), as facesynth writes PLY.
+    square.uvs = Some(corners.iter().map(|&[x, y]| [(x as f32 + 50.0) / 100.0, (50.0 - y as f32) / 100.0]).collect());
+    square.write_ply(&ply).unwrap();
+    image::RgbImage::from_fn(4, 4, |_, y| if y < 2 { image::Rgb([255, 0, 0]) } else { image::Rgb([0, 0, 255]) })
+        .save(&texture)
+        .unwrap();
+    let top_colour = |origin: &str| {
+        let png = tmp.path().join(format!("{origin}.png"));
+        let out = Command::new(EXE)
+            .arg("render")
+            .arg(&ply)
+            .arg("--texture")
+            .arg(&texture)
+            .args(["--size", "200", "--ply-uv-origin", origin, "--out"])
+            .arg(&png)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let image = image::open(&png).unwrap().to_rgb8();
+        // The front view is the left half; a point a quarter of the way down its middle.
+        image.get_pixel(image.width() / 4, image.height() / 4).0
+    };
+    let (top_left, bottom_left) = (top_colour("top-left"), top_colour("bottom-left"));
+    assert!(top_left[0] > 150 && top_left[2] < 100, "top-left: {top_left:?}");
+    assert!(bottom_left[2] > 150 && bottom_left[0] < 100, "bottom-left: {bottom_left:?}");
+}
+
 /// A zero worker count names both the flag and its variable.
 #[test]
 fn a_zero_setting_names_the_flag_and_the_variable() {
