@@ -48,14 +48,14 @@ impl CylindricalMap {
     /// between the subject's own nearest coloured pixels on either side (`bridge_rows`).
     /// A face-only scan leaves the back of the head black, which would otherwise darken
     /// the mean texture and every head made from it; filled from its own colours, its cap
-    /// and skin go on round the back. Whole-head fits have no black pixel on the head and
-    /// are left as they are. Returns how many pixels were filled (none for a texture
-    /// with no colour on the head at all, which stays black).
-    pub fn fill_unscanned(&self, texture: &mut RgbImage) -> usize {
+    /// and skin go on round the back. Returns the completed copy and how many pixels were
+    /// filled, or `None` when there is nothing to fill: a whole-head fit has no black
+    /// pixel on the head (and a texture with no colour on the head at all stays as it is).
+    pub fn fill_unscanned(&self, texture: &RgbImage) -> Option<(RgbImage, usize)> {
         let unscanned = |p: usize| texture.as_raw()[3 * p..3 * p + 3] == [0, 0, 0];
         let gaps: Vec<usize> = self.covered().filter(|&p| unscanned(p)).collect();
         if gaps.is_empty() {
-            return 0;
+            return None;
         }
         let mut colors: Vec<Option<[f64; 3]>> = (0..WIDTH * HEIGHT)
             .map(|p| {
@@ -67,14 +67,15 @@ impl CylindricalMap {
             .collect();
         bridge_rows(&mut colors, &self.pixels);
         fill_holes(&mut colors, &self.pixels, usize::MAX);
+        let mut completed = texture.clone();
         let mut filled = 0;
         for &p in &gaps {
             if let Some(c) = colors[p] {
-                texture.as_mut()[3 * p..3 * p + 3].copy_from_slice(&c.map(|v| v.round().clamp(0.0, 255.0) as u8));
+                completed.as_mut()[3 * p..3 * p + 3].copy_from_slice(&c.map(|v| v.round().clamp(0.0, 255.0) as u8));
                 filled += 1;
             }
         }
-        filled
+        (filled > 0).then_some((completed, filled))
     }
 
     pub fn hit(&self, pixel: usize) -> Option<&Hit> {

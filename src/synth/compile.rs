@@ -277,9 +277,7 @@ pub fn write_bundle(
     let completed: Vec<(Example, usize)> = examples
         .par_iter()
         .filter_map(|e| {
-            let mut texture = e.texture.clone();
-            let filled = map.fill_unscanned(&mut texture);
-            (filled > 0).then(|| (Example { texture, ..e.clone() }, filled))
+            map.fill_unscanned(&e.texture).map(|(texture, filled)| (Example { texture, ..e.clone() }, filled))
         })
         .collect();
     let examples: Vec<&Example> = if completed.is_empty() {
