@@ -336,6 +336,9 @@ pub struct Quality {
     pub min_edge_mm: f64,
     pub max_edge_mm: f64,
     pub mean_edge_mm: f64,
+    /// The largest angle between the normals of two triangles that share an edge. Past
+    /// 90° the surface folds back on itself: a slit that renders as a dark crease.
+    pub max_crease_deg: f64,
 }
 
 /// Triangle quality statistics.
@@ -375,7 +378,33 @@ pub fn quality(mesh: &Mesh) -> Quality {
         min_edge_mm: min_e,
         max_edge_mm: max_e,
         mean_edge_mm: sum_e / ne.max(1) as f64,
+        max_crease_deg: edge_creases(mesh).into_iter().map(|(_, deg)| deg).fold(0.0, f64::max),
     }
+}
+
+/// Every interior edge with the angle (degrees) between the normals of its two
+/// triangles.
+fn edge_creases(mesh: &Mesh) -> Vec<([u32; 2], f64)> {
+    let normals: Vec<Vector3<f64>> = (0..mesh.triangle_count())
+        .map(|t| {
+            let [a, b, c] = mesh.corners(t);
+            (b - a).cross(&(c - a)).try_normalize(0.0).unwrap_or_else(Vector3::zeros)
+        })
+        .collect();
+    let mut edge_triangles: HashMap<[u32; 2], Vec<usize>> = HashMap::new();
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (tri[k], tri[(k + 1) % 3]);
+            edge_triangles.entry([a.min(b), a.max(b)]).or_default().push(t);
+        }
+    }
+    let mut creases: Vec<([u32; 2], f64)> = edge_triangles
+        .into_iter()
+        .filter(|(_, ts)| ts.len() == 2)
+        .map(|(e, ts)| (e, normals[ts[0]].dot(&normals[ts[1]]).clamp(-1.0, 1.0).acos().to_degrees()))
+        .collect();
+    creases.sort_unstable_by_key(|(e, _)| *e);
+    creases
 }
 
 /// Builds the mean head of the population (the average of `canonical_surface` over the
@@ -451,6 +480,7 @@ fn make_generic(opts: &GenericOptions) -> Result<(GenericModel, TruthMap, serde_
             "min_angle_deg": r3(q.min_angle_deg), "p1_min_angle_deg": r3(q.p1_min_angle_deg),
             "mean_min_angle_deg": r3(q.mean_min_angle_deg), "max_angle_deg": r3(q.max_angle_deg),
             "max_aspect": r3(q.max_aspect), "mean_aspect": r3(q.mean_aspect),
+            "max_crease_deg": r3(q.max_crease_deg),
             "edge_mm": {"min": r3(q.min_edge_mm), "mean": r3(q.mean_edge_mm), "max": r3(q.max_edge_mm)},
         },
         "max_feature_point_error_mm": r3(feature_error),
@@ -920,23 +950,23 @@ fn sizing(p: &Point3<f64>, features: &[Point3<f64>]) -> f64 {
     FEATURE_SIZE_RATIO + (1.0 - FEATURE_SIZE_RATIO) * s
 }
 
-/// Weighted farthest-point sampling of `candidates` until `total` points (including the
-/// `pins`) are chosen; returns the new points and the final covering radius (in units
-/// of the sizing field).
+/// Weighted farthest-point sampling of `count` new points from `candidates`, each as
+/// far as it can be from the `seeds` and the points chosen before it; returns the new
+/// points and the final covering radius (in units of the sizing field).
 fn farthest_points(
     candidates: &[Point3<f64>],
     weights: &[f64],
-    pins: &[Point3<f64>],
-    total: usize,
+    seeds: &[Point3<f64>],
+    count: usize,
 ) -> (Vec<Point3<f64>>, f64) {
     let mut dist: Vec<f64> = candidates
         .par_iter()
         .zip(weights)
-        .map(|(c, w)| pins.iter().map(|p| (p - c).norm()).fold(f64::MAX, f64::min) * w)
+        .map(|(c, w)| seeds.iter().map(|p| (p - c).norm()).fold(f64::MAX, f64::min) * w)
         .collect();
     let mut chosen = Vec::new();
     let mut radius = 0.0;
-    while pins.len() + chosen.len() < total {
+    while chosen.len() < count {
         let (best, &d) = dist.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).expect("candidates");
         radius = d;
         let p = candidates[best];
@@ -1025,8 +1055,17 @@ fn remesh(dense: &Mesh, landmarks: &[Point3<f64>]) -> Result<Remeshed> {
         .collect();
     let h: Vec<f64> = wrap_mesh.positions.par_iter().map(|p| sizing(p, &features)).collect();
     let w: Vec<f64> = h.iter().map(|x| 1.0 / x).collect();
+    // The samples are drawn from the wrap, but some landmarks lie inside it: the inner
+    // eye corners sit 5–6 mm deep under the bridge the closing lays over the canthus.
+    // Measured from the landmark itself, a sample can land on the wrap straight in
+    // front of it, at almost the same direction from the centre, and the triangulation
+    // then folds a slit between the two. Seeding the sampling with the landmarks'
+    // projections onto the wrap as well keeps every sample a full spacing away from
+    // where a landmark is seen from the centre.
+    let mut seeds: Vec<Point3<f64>> = landmarks.to_vec();
+    seeds.extend(landmarks.iter().map(|p| wrap_bvh.project_local_point_and_get_location(p, false).0.point));
     // Pass 1 finds the spacing for the neck rim; pass 2 samples with the rim pinned.
-    let (_, radius) = farthest_points(&wrap_mesh.positions, &w, landmarks, TARGET_VERTICES);
+    let (_, radius) = farthest_points(&wrap_mesh.positions, &w, &seeds, TARGET_VERTICES - landmarks.len());
     let rim_spacing = radius * 1.6;
     // The per-column rim of the wrap flickers by a cell or two: smooth it first.
     let n = rim.len();
@@ -1037,9 +1076,10 @@ fn remesh(dense: &Mesh, landmarks: &[Point3<f64>]) -> Result<Remeshed> {
         })
         .collect();
     let rim_pins = resample_loop(&rim, rim_spacing);
+    seeds.extend(&rim_pins);
     let mut pins: Vec<Point3<f64>> = landmarks.to_vec();
     pins.extend(&rim_pins);
-    let (samples, _) = farthest_points(&wrap_mesh.positions, &w, &pins, TARGET_VERTICES);
+    let (samples, _) = farthest_points(&wrap_mesh.positions, &w, &seeds, TARGET_VERTICES - pins.len());
     let fixed = pins.len();
     let rim_range = landmarks.len()..fixed;
     let mut positions = pins;
@@ -1783,6 +1823,34 @@ mod tests {
         let q = quality(m);
         assert!(q.min_angle_deg > 10.0, "{q:?}");
         assert!(q.mean_min_angle_deg > 40.0, "{q:?}");
+    }
+
+    /// A landmark deep inside the wrap (the inner eye corners) once had a sample on the
+    /// wrap straight in front of it; the two were joined by a slit whose walls faced each
+    /// other, a dark crease on every head. Past a right angle a crease is a fold; the
+    /// only ones left are where the shrink-wrapped ear meets the head behind it.
+    #[test]
+    fn no_fold_outside_the_ears_and_every_landmark_vertex_is_surrounded() {
+        let Built { model, landmarks, .. } = built();
+        let m = &model.mesh;
+        let at = |name: &str| landmarks[FEATURE_POINTS.iter().position(|d| d.name == name).unwrap()];
+        let tragia = [at("t_l"), at("t_r")];
+        for ([a, b], deg) in edge_creases(m) {
+            let mid = Point3::from((m.positions[a as usize].coords + m.positions[b as usize].coords) / 2.0);
+            let to_ear = tragia.iter().map(|t| (t - mid).norm()).fold(f64::MAX, f64::min);
+            assert!(deg < 90.0 || to_ear < EAR_OUTER_MM, "edge {a}-{b} at {mid} folds by {deg:.0}°");
+        }
+        let mut valence = vec![0usize; m.vertex_count()];
+        for &v in m.triangles.iter().flatten() {
+            valence[v as usize] += 1;
+        }
+        for fp in &model.feature_points {
+            let tri = m.triangles[fp.triangle as usize];
+            if let Some(k) = fp.barycentric.iter().position(|&w| w > 0.999) {
+                let v = tri[k] as usize;
+                assert!(valence[v] >= 4, "{} (vertex {v}) has only {} triangles", fp.name, valence[v]);
+            }
+        }
     }
 
     #[test]
