@@ -103,8 +103,9 @@ enum Command {
         /// Also write the mean cylindrical texture to this PNG.
         #[arg(long)]
         mean_texture: Option<PathBuf>,
-        /// Warp on the paper's 86 feature points alone, without the cranial anchors or
-        /// the sliding semilandmarks.
+        /// The paper's fit: warp on its 86 feature points alone, without the cranial
+        /// anchors or the sliding semilandmarks, and move every vertex to its closest
+        /// scan point, the feature points' too (they are otherwise held on their landmarks).
         #[arg(long)]
         paper: bool,
         /// Keep the warp on the cranial anchors; do not slide semilandmarks.
@@ -311,6 +312,7 @@ fn run(command: Command) -> Result<ExitCode> {
                 cranial_anchors: !paper,
                 semilandmarks: if paper || no_slide { 0 } else { defaults.semilandmarks },
                 neck_edge: !no_neck_edge,
+                pin_feature_points: !paper,
                 ..defaults
             };
             let started = Instant::now();

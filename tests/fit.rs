@@ -252,6 +252,38 @@ fn landmark(scan: &ScanInput, name: &str) -> Point3<f64> {
     scan.landmarks[names.iter().position(|n| *n == name).unwrap_or_else(|| panic!("no {name}"))]
 }
 
+/// A tagger marks the inner eye corner in the crease, where the scanner bridged it:
+/// the closest-point step would pull the corner 3–5 mm out onto the bridge, and every
+/// measurement that ends there (intercanthal width, the fissure's length and depth) with
+/// it. The feature-point vertices stay on their landmarks.
+#[test]
+fn the_eye_corners_stay_on_their_landmarks_where_the_scan_bridges_them() {
+    let scan = scan("S001");
+    let names = fitter().generic.feature_names();
+    let text = std::fs::read(population().join("S001/truth/landmarks.json")).unwrap();
+    let truth = facesynth::fit::parse_landmarks(&text, &names).unwrap();
+    let unpinned =
+        Fitter::new(fitter().generic.clone(), FitParams { pin_feature_points: false, ..FitParams::default() }).unwrap();
+    let error = |fitter: &Fitter, name: &str| {
+        let fit = fitter.fit(&scan).unwrap();
+        let k = names.iter().position(|n| *n == name).unwrap();
+        let fp = &fitter.generic.feature_points[k];
+        let at = fitter.generic.mesh.triangles[fp.triangle as usize]
+            .iter()
+            .zip(fp.barycentric)
+            .fold(Vector3::zeros(), |a, (&v, w)| a + fit.base[v as usize].coords * w);
+        (Point3::from(at) - fit.pose * truth[k]).norm()
+    };
+    for name in ["en_l", "en_r"] {
+        let (held, pulled) = (error(fitter(), name), error(&unpinned, name));
+        assert!(held < 1.5, "{name} is {held:.2} mm from its true place");
+        assert!(
+            pulled > held + 1.0,
+            "{name}: {pulled:.2} mm unpinned, {held:.2} mm pinned; no bridge to pull it onto?"
+        );
+    }
+}
+
 /// The face alone, as a frontal scanner sees it: what lies more than 10 mm in front of
 /// the tragia.
 fn face_only(scan: &ScanInput) -> ScanInput {

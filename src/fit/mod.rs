@@ -238,6 +238,11 @@ pub struct FitParams {
     /// neighbours, and a nearly cylindrical neck lets the fit slide up or down it. It
     /// is part of the sliding, so with `semilandmarks` 0 it does nothing.
     pub neck_edge: bool,
+    /// Each feature-point vertex of the base mesh stays on its tagged landmark instead of
+    /// moving to the closest scan point (`Fitter::landmark_pins`). A tagger marks the
+    /// skin where the scanner may have bridged it: on the default population the inner
+    /// eye corners lie 4.5 mm behind the scan surface, the outer ones 1.9 mm.
+    pub pin_feature_points: bool,
 }
 
 /// A scan's feature points may spread at most this many times more (or less) than the
@@ -273,6 +278,7 @@ impl Default for FitParams {
             semilandmarks: 300,
             slide_kernel: Kernel::Biharmonic,
             neck_edge: true,
+            pin_feature_points: true,
         }
     }
 }
@@ -314,13 +320,13 @@ pub struct Coverage {
 }
 
 impl Coverage {
-    fn of(hits: &[Option<SurfacePoint>], regions: &[Region]) -> Coverage {
+    fn of(found: &[bool], regions: &[Region]) -> Coverage {
         let fraction = |region: Region| {
-            let (found, total) = hits
+            let (found, total) = found
                 .iter()
                 .zip(regions)
                 .filter(|(_, &r)| r == region)
-                .fold((0usize, 0usize), |(f, t), (h, _)| (f + h.is_some() as usize, t + 1));
+                .fold((0usize, 0usize), |(f, t), (&h, _)| (f + h as usize, t + 1));
             found as f64 / total.max(1) as f64
         };
         Coverage {
@@ -426,7 +432,9 @@ impl Fitter {
         let (mut centres, mut targets) = self.warp_correspondences(&scan.landmarks, &pose, &surface);
         let mut warped = global_warp(self.params.kernel, &centres, &targets, &self.generic.mesh.positions)
             .with_context(|| format!("subject {id}"))?;
-        let (mut hits, mut base) = self.deform_locally(&surface, &warped, &[]);
+        let fixed_targets: Vec<Point3<f64>> = scan.landmarks.iter().map(|p| pose * p).collect();
+        let landmark_pins = self.landmark_pins(&surface, &fixed_targets);
+        let (mut hits, mut base) = self.deform_locally(&surface, &warped, &landmark_pins);
         if let Some(semis) = &self.semilandmarks {
             // The first warp and its local deformation place the cap roughly; the
             // semilandmarks slide from there to the least bending and replace the anchors
@@ -447,7 +455,6 @@ impl Fitter {
                     }
                 })
                 .collect();
-            let fixed_targets: Vec<Point3<f64>> = scan.landmarks.iter().map(|p| pose * p).collect();
             let slid = semis.slide(&fixed_targets, &start, &surface, edge.as_ref());
             centres = self.generic_points();
             centres.extend(semis.vertices.iter().map(|&v| self.generic.mesh.positions[v as usize]));
@@ -457,7 +464,7 @@ impl Fitter {
                 .with_context(|| format!("subject {id}"))?;
             // The border stays on the scan's edge: closest points there are border points,
             // which the local deformation otherwise (rightly, for holes) refuses.
-            let on_edge: Vec<(u32, SurfacePoint)> = semis
+            let mut pins: Vec<(u32, SurfacePoint)> = semis
                 .vertices
                 .iter()
                 .zip(&slid)
@@ -466,10 +473,17 @@ impl Fitter {
                     _ => None,
                 })
                 .collect();
-            (hits, base) = self.deform_locally(&surface, &warped, &on_edge);
+            pins.extend(landmark_pins.iter().copied());
+            (hits, base) = self.deform_locally(&surface, &warped, &pins);
         }
-        let attached_base = hits.iter().filter(|h| h.is_some()).count();
-        let coverage = Coverage::of(&hits, &self.generic.regions);
+        // A held landmark counts as found only where the scan is near it: one tagged over
+        // a hole says nothing of how much of its feature the scan covers.
+        let mut found: Vec<bool> = hits.iter().map(Option::is_some).collect();
+        for (v, _) in &landmark_pins {
+            found[*v as usize] = self.near_skin(&surface, &base[*v as usize]);
+        }
+        let attached_base = found.iter().filter(|&&f| f).count();
+        let coverage = Coverage::of(&found, &self.generic.regions);
         coverage.check_features(id, self.params.max_attach_mm)?;
 
         // §5.3: normal meshes, one level at a time.
@@ -585,6 +599,28 @@ impl Fitter {
         Ok(())
     }
 
+    /// The feature-point vertices held on their landmarks (`targets`, standard posture)
+    /// through the local deformation, each with the scan point closest to it for its
+    /// texture. The warp interpolates the landmarks exactly (eq. 1), so this only stops
+    /// the closest-point step from pulling them off again, onto the scanner's bridge over
+    /// a crease the tagger saw into. A feature point inside a triangle of the generic
+    /// (not at one of its vertices) has no vertex to hold.
+    fn landmark_pins(&self, surface: &ScanSurface, targets: &[Point3<f64>]) -> Vec<(u32, SurfacePoint)> {
+        if !self.params.pin_feature_points {
+            return Vec::new();
+        }
+        self.generic
+            .feature_points
+            .iter()
+            .zip(targets)
+            .filter_map(|(fp, target)| {
+                let k = fp.barycentric.iter().position(|&w| w > 1.0 - 1e-9)?;
+                let vertex = self.generic.mesh.triangles[fp.triangle as usize][k];
+                Some((vertex, SurfacePoint { position: *target, ..surface.closest(target) }))
+            })
+            .collect()
+    }
+
     /// §5.2: each vertex of the warped mesh to its closest scan point, where that point is
     /// real skin; the others follow their neighbours (`fill_unattached`).
     /// `pinned` vertices take the given scan point instead.
@@ -634,6 +670,12 @@ impl Fitter {
             }
         }
         (centres, targets)
+    }
+
+    /// Whether real skin (not a hole's rim) lies within the attachment distance of `p`.
+    fn near_skin(&self, surface: &ScanSurface, p: &Point3<f64>) -> bool {
+        let q = surface.closest(p);
+        !q.on_border && (q.position - p).norm() <= self.params.max_attach_mm
     }
 
     /// The closest scan point to `p` if it is a trustworthy correspondence: near, on
