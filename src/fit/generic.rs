@@ -950,35 +950,69 @@ fn sizing(p: &Point3<f64>, features: &[Point3<f64>]) -> f64 {
     FEATURE_SIZE_RATIO + (1.0 - FEATURE_SIZE_RATIO) * s
 }
 
-/// Weighted farthest-point sampling of `count` new points from `candidates`, each as
-/// far as it can be from the `seeds` and the points chosen before it; returns the new
-/// points and the final covering radius (in units of the sizing field).
+/// A sample's mirror image across the head's midplane (x = 0).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Mirror {
+    /// A pin (a landmark or the neck rim): held where it is.
+    Pinned,
+    /// On the midplane: its own image.
+    Midline,
+    /// The sample (index into the mesh's vertices) that is its image.
+    Partner(u32),
+}
+
+fn mirrored(p: &Point3<f64>) -> Point3<f64> {
+    Point3::new(-p.x, p.y, p.z)
+}
+
+/// Weighted farthest-point sampling of about `count` new points from `candidates` (each
+/// as far as it can be from the `seeds` and the points chosen before it), made
+/// mirror-symmetric: each chosen point comes with its image across the midplane,
+/// projected onto `wrap`, or, when that image would lie within half the current spacing
+/// of it, is moved onto the midplane alone. Unmirrored sampling put the two sides'
+/// samples in unrelated places, so one inner eye corner got a fold and the other none,
+/// and the nose region came within one edge of the left eye but not of the right.
+/// Returns the points, each one's `Mirror` (partners as indices into the returned
+/// points) and the final covering radius (in units of the sizing field).
 fn farthest_points(
     candidates: &[Point3<f64>],
     weights: &[f64],
     seeds: &[Point3<f64>],
     count: usize,
-) -> (Vec<Point3<f64>>, f64) {
+    wrap: &TriMesh,
+) -> (Vec<Point3<f64>>, Vec<Mirror>, f64) {
     let mut dist: Vec<f64> = candidates
         .par_iter()
         .zip(weights)
         .map(|(c, w)| seeds.iter().map(|p| (p - c).norm()).fold(f64::MAX, f64::min) * w)
         .collect();
+    let onto_wrap = |p: &Point3<f64>| wrap.project_local_point_and_get_location(p, false).0.point;
     let mut chosen = Vec::new();
+    let mut mirrors = Vec::new();
     let mut radius = 0.0;
     while chosen.len() < count {
         let (best, &d) = dist.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).expect("candidates");
         radius = d;
         let p = candidates[best];
-        chosen.push(p);
-        dist.par_iter_mut().zip(candidates.par_iter().zip(weights)).for_each(|(di, (c, w))| {
-            let x = (c - p).norm() * w;
-            if x < *di {
-                *di = x;
-            }
-        });
+        let new = if 2.0 * p.x.abs() * weights[best] < d / 2.0 {
+            mirrors.push(Mirror::Midline);
+            vec![onto_wrap(&Point3::new(0.0, p.y, p.z))]
+        } else {
+            let k = chosen.len() as u32;
+            mirrors.extend([Mirror::Partner(k + 1), Mirror::Partner(k)]);
+            vec![p, onto_wrap(&mirrored(&p))]
+        };
+        for q in new {
+            chosen.push(q);
+            dist.par_iter_mut().zip(candidates.par_iter().zip(weights)).for_each(|(di, (c, w))| {
+                let x = (c - q).norm() * w;
+                if x < *di {
+                    *di = x;
+                }
+            });
+        }
     }
-    (chosen, radius)
+    (chosen, mirrors, radius)
 }
 
 /// Resamples a closed polyline at roughly `spacing`.
@@ -1065,7 +1099,8 @@ fn remesh(dense: &Mesh, landmarks: &[Point3<f64>]) -> Result<Remeshed> {
     let mut seeds: Vec<Point3<f64>> = landmarks.to_vec();
     seeds.extend(landmarks.iter().map(|p| wrap_bvh.project_local_point_and_get_location(p, false).0.point));
     // Pass 1 finds the spacing for the neck rim; pass 2 samples with the rim pinned.
-    let (_, radius) = farthest_points(&wrap_mesh.positions, &w, &seeds, TARGET_VERTICES - landmarks.len());
+    let (_, _, radius) =
+        farthest_points(&wrap_mesh.positions, &w, &seeds, TARGET_VERTICES - landmarks.len(), &wrap_bvh);
     let rim_spacing = radius * 1.6;
     // The per-column rim of the wrap flickers by a cell or two: smooth it first.
     let n = rim.len();
@@ -1079,9 +1114,15 @@ fn remesh(dense: &Mesh, landmarks: &[Point3<f64>]) -> Result<Remeshed> {
     seeds.extend(&rim_pins);
     let mut pins: Vec<Point3<f64>> = landmarks.to_vec();
     pins.extend(&rim_pins);
-    let (samples, _) = farthest_points(&wrap_mesh.positions, &w, &seeds, TARGET_VERTICES - pins.len());
+    let (samples, sample_mirrors, _) =
+        farthest_points(&wrap_mesh.positions, &w, &seeds, TARGET_VERTICES - pins.len(), &wrap_bvh);
     let fixed = pins.len();
     let rim_range = landmarks.len()..fixed;
+    let mut mirror = vec![Mirror::Pinned; fixed];
+    mirror.extend(sample_mirrors.into_iter().map(|m| match m {
+        Mirror::Partner(k) => Mirror::Partner(k + fixed as u32),
+        other => other,
+    }));
     let mut positions = pins;
     positions.extend(samples);
 
@@ -1095,7 +1136,7 @@ fn remesh(dense: &Mesh, landmarks: &[Point3<f64>]) -> Result<Remeshed> {
     // the wrap, and edge flips that raise the minimum angle.
     let h_at = |p: &Point3<f64>| sizing(p, &features);
     for round in 0..RELAX_ROUNDS {
-        relax(&mut mesh, fixed, &h_at, &wrap_bvh);
+        relax(&mut mesh, &mirror, &h_at, &wrap_bvh);
         flip_edges(&mut mesh);
         if round == RELAX_ROUNDS - 1 {
             break;
@@ -1187,8 +1228,10 @@ fn neighbours(mesh: &Mesh) -> Vec<Vec<u32>> {
 }
 
 /// One round of spring relaxation (DistMesh-like) of the free vertices, tangential to
-/// the surface, then projection onto the wrap.
-fn relax(mesh: &mut Mesh, fixed: usize, h_at: &dyn Fn(&Point3<f64>) -> f64, wrap: &TriMesh) {
+/// the surface, then projection onto the wrap; the moved samples are then made
+/// symmetric again (`mirror`): each pair meets halfway between one and the other's
+/// image, and a midline sample returns to the midplane.
+fn relax(mesh: &mut Mesh, mirror: &[Mirror], h_at: &dyn Fn(&Point3<f64>) -> f64, wrap: &TriMesh) {
     let nb = neighbours(mesh);
     let normals = mesh.vertex_normals();
     let h: Vec<f64> = mesh.positions.iter().map(h_at).collect();
@@ -1205,7 +1248,7 @@ fn relax(mesh: &mut Mesh, fixed: usize, h_at: &dyn Fn(&Point3<f64>) -> f64, wrap
         .into_par_iter()
         .map(|i| {
             let p = mesh.positions[i];
-            if i < fixed || nb[i].is_empty() {
+            if mirror[i] == Mirror::Pinned || nb[i].is_empty() {
                 return p;
             }
             let mut force = Vector3::zeros();
@@ -1226,7 +1269,15 @@ fn relax(mesh: &mut Mesh, fixed: usize, h_at: &dyn Fn(&Point3<f64>) -> f64, wrap
             proj.point
         })
         .collect();
-    mesh.positions = moved;
+    let onto_wrap = |p: Point3<f64>| wrap.project_local_point_and_get_location(&p, false).0.point;
+    mesh.positions = (0..moved.len())
+        .into_par_iter()
+        .map(|i| match mirror[i] {
+            Mirror::Pinned => moved[i],
+            Mirror::Midline => onto_wrap(Point3::new(0.0, moved[i].y, moved[i].z)),
+            Mirror::Partner(j) => onto_wrap(nalgebra::center(&moved[i], &mirrored(&moved[j as usize]))),
+        })
+        .collect();
 }
 
 fn triangle_angles(p: &[Point3<f64>; 3]) -> [f64; 3] {
@@ -1823,6 +1874,31 @@ mod tests {
         let q = quality(m);
         assert!(q.min_angle_deg > 10.0, "{q:?}");
         assert!(q.mean_min_angle_deg > 40.0, "{q:?}");
+    }
+
+    /// The head is sampled mirror-symmetrically: every vertex off the neck border has an
+    /// image across the midplane within the mean head's own asymmetry (about 0.1 mm),
+    /// in the same region.
+    #[test]
+    fn the_generic_is_mirror_symmetric_in_vertices_and_regions() {
+        let Built { model, .. } = built();
+        let m = &model.mesh;
+        let border: HashSet<u32> = crate::mesh::boundary_vertices(&m.triangles).into_iter().collect();
+        for (v, p) in m.positions.iter().enumerate() {
+            if border.contains(&(v as u32)) {
+                continue;
+            }
+            let image = mirrored(p);
+            let (w, d) = m
+                .positions
+                .iter()
+                .enumerate()
+                .map(|(w, q)| (w, (q - image).norm()))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .expect("vertices");
+            assert!(d < 0.5, "vertex {v} at {p}: the nearest to its mirror image is {d:.2} mm away");
+            assert_eq!(model.regions[v], model.regions[w], "vertex {v} at {p} and its image {w}");
+        }
     }
 
     /// A landmark deep inside the wrap (the inner eye corners) once had a sample on the
