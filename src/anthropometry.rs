@@ -884,11 +884,22 @@ impl<'m> Surface<'m> {
         if tp == tq {
             return Ok((straight, true));
         }
-        let mean_normal = self.normal_at(tp, wp) + self.normal_at(tq, wq);
-        let plane = (q - p).cross(&mean_normal);
-        if let Some(plane) = plane.try_normalize(1e-9 * straight) {
-            if let Some(len) = self.section_length(p, tp, q, tq, plane) {
-                return Ok((len, true));
+        // The section's plane contains p, q and the mean of their normals. A landmark is
+        // usually a vertex, so it lies on that plane, and `section_length` counts a vertex
+        // on the plane as on its positive side: which side that is flips with the plane's
+        // orientation, i.e. between the left and the right landmark of a pair, so both
+        // orientations are walked and the shorter kept. At the bottom of a crease (the
+        // inner eye corner, where the skin folds into the fissure) the normal points into
+        // a wall, and the plane can cut a closed loop round the crease that never reaches
+        // q: then the normal at the other end, and at this end, are tried before the edge
+        // graph.
+        let (np, nq) = (self.normal_at(tp, wp), self.normal_at(tq, wq));
+        for normal in [np + nq, nq, np] {
+            if let Some(plane) = (q - p).cross(&normal).try_normalize(1e-9 * straight) {
+                let lengths = [plane, -plane].map(|plane| self.section_length(p, tp, q, tq, plane));
+                if let Some(len) = lengths.into_iter().flatten().reduce(f64::min) {
+                    return Ok((len, true));
+                }
             }
         }
         let len = self

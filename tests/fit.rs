@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
 
+use facesynth::anthropometry;
 use facesynth::fit::generic::{GenericModel, TruthMap};
 use facesynth::fit::{report, Fit, FitParams, Fitter, ScanInput, LEVELS};
 use facesynth::mesh::Mesh;
@@ -280,6 +281,57 @@ fn the_eye_corners_stay_on_their_landmarks_where_the_scan_bridges_them() {
         assert!(
             pulled > held + 1.0,
             "{name}: {pulled:.2} mm unpinned, {held:.2} mm pinned; no bridge to pull it onto?"
+        );
+    }
+}
+
+/// A head and its mirror image have the same 52 measurements: each one of a left and a
+/// right landmark is their mean, and the rest lie on the midline. The nasal root's slope
+/// once broke this: its section plane passes through the inner eye corner, a vertex at the
+/// bottom of a crease, and which side of the plane that vertex counted as flipped between
+/// the left and the right, so one side was walked and the other fell back to the longer
+/// path on the edge graph (on 155 of the 186 fitted heads).
+#[test]
+fn a_fitted_head_and_its_mirror_image_measure_the_same() {
+    for id in ["S001", "S002"] {
+        a_head_and_its_mirror_image_measure_the_same(&fitter().fit(&scan(id)).unwrap());
+    }
+}
+
+fn a_head_and_its_mirror_image_measure_the_same(fit: &Fit) {
+    let fitter = fitter();
+    let names = fitter.generic.feature_names();
+    let measure = |positions: &[Point3<f64>], triangles: &[[u32; 3]], landmarks: &[Point3<f64>]| {
+        anthropometry::measure_all(&names, landmarks, &Mesh::new(positions.to_vec(), triangles.to_vec())).unwrap()
+    };
+    let triangles = &fitter.hierarchy.triangles[LEVELS];
+    let on = |positions: &[Point3<f64>]| {
+        anthropometry::landmarks_on_level(&fitter.generic, &fitter.hierarchy, LEVELS, positions)
+    };
+    let original = measure(&fit.fine, triangles, &on(&fit.fine));
+    // The image: x negated, every triangle wound the other way so that it faces out, and
+    // each left landmark the image of the right one (the landmarks are found on the
+    // original winding, which they are recorded in).
+    let image: Vec<Point3<f64>> = fit.fine.iter().map(|p| Point3::new(-p.x, p.y, p.z)).collect();
+    let rewound: Vec<[u32; 3]> = triangles.iter().map(|&[a, b, c]| [a, c, b]).collect();
+    let found = on(&image);
+    let partner = |name: &str| {
+        let other = match name.rsplit_once('_') {
+            Some((stem, "l")) => format!("{stem}_r"),
+            Some((stem, "r")) => format!("{stem}_l"),
+            _ => name.to_string(),
+        };
+        names.iter().position(|n| *n == other).unwrap_or_else(|| panic!("no {other}"))
+    };
+    let swapped: Vec<Point3<f64>> = names.iter().map(|n| found[partner(n)]).collect();
+    let mirrored = measure(&image, &rewound, &swapped);
+    for (k, d) in anthropometry::MEASUREMENTS.iter().enumerate() {
+        let (a, b) = (original[k], mirrored[k]);
+        assert!(
+            (a - b).abs() < 1e-6 * a.abs().max(1.0),
+            "{} of {}: {a} on the head, {b} on its mirror image",
+            d.id,
+            fit.id
         );
     }
 }
