@@ -957,6 +957,9 @@ enum Mirror {
     Pinned,
     /// On the midplane: its own image.
     Midline,
+    /// Without an image: the image would have come too near a pin or an earlier sample
+    /// (the neck rim's pins are not symmetric, nor is the mean of a few heads).
+    Unpaired,
     /// The sample (index into the mesh's vertices) that is its image.
     Partner(u32),
 }
@@ -994,13 +997,20 @@ fn farthest_points(
         let (best, &d) = dist.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).expect("candidates");
         radius = d;
         let p = candidates[best];
+        let image = onto_wrap(&mirrored(&p));
+        let crowded = |q: &Point3<f64>| {
+            seeds.iter().chain(&chosen).map(|x| (x - q).norm()).fold(f64::MAX, f64::min) * weights[best] < d / 2.0
+        };
         let new = if 2.0 * p.x.abs() * weights[best] < d / 2.0 {
             mirrors.push(Mirror::Midline);
             vec![onto_wrap(&Point3::new(0.0, p.y, p.z))]
+        } else if crowded(&image) {
+            mirrors.push(Mirror::Unpaired);
+            vec![p]
         } else {
             let k = chosen.len() as u32;
             mirrors.extend([Mirror::Partner(k + 1), Mirror::Partner(k)]);
-            vec![p, onto_wrap(&mirrored(&p))]
+            vec![p, image]
         };
         for q in new {
             chosen.push(q);
@@ -1273,7 +1283,7 @@ fn relax(mesh: &mut Mesh, mirror: &[Mirror], h_at: &dyn Fn(&Point3<f64>) -> f64,
     mesh.positions = (0..moved.len())
         .into_par_iter()
         .map(|i| match mirror[i] {
-            Mirror::Pinned => moved[i],
+            Mirror::Pinned | Mirror::Unpaired => moved[i],
             Mirror::Midline => onto_wrap(Point3::new(0.0, moved[i].y, moved[i].z)),
             Mirror::Partner(j) => onto_wrap(nalgebra::center(&moved[i], &mirrored(&moved[j as usize]))),
         })
@@ -1311,6 +1321,10 @@ fn flip_edges(mesh: &mut Mesh) {
         let mut edges: Vec<(u32, u32)> = edge_tris.iter().filter(|(_, v)| v.len() == 2).map(|(e, _)| *e).collect();
         edges.sort_unstable();
         let mut touched = vec![false; mesh.triangle_count()];
+        // Edges made by this pass's flips: two quads may share a diagonal-to-be (on a
+        // mirror-symmetric head, across the midline), and flipping both would give that
+        // edge four triangles.
+        let mut made: HashSet<(u32, u32)> = HashSet::new();
         let mut flips = 0;
         for e in edges {
             let ts = &edge_tris[&e];
@@ -1330,7 +1344,7 @@ fn flip_edges(mesh: &mut Mesh) {
             let Some(&d) = tri2.iter().find(|&&v| v != a && v != b) else {
                 continue;
             };
-            if c == d || edge_tris.contains_key(&(c.min(d), c.max(d))) {
+            if c == d || edge_tris.contains_key(&(c.min(d), c.max(d))) || made.contains(&(c.min(d), c.max(d))) {
                 continue;
             }
             let p = |v: u32| mesh.positions[v as usize];
@@ -1351,6 +1365,7 @@ fn flip_edges(mesh: &mut Mesh) {
             }
             mesh.triangles[t1] = [a, d, c];
             mesh.triangles[t2] = [d, b, c];
+            made.insert((c.min(d), c.max(d)));
             touched[t1] = true;
             touched[t2] = true;
             flips += 1;
