@@ -6,9 +6,10 @@
 //! It is a *remesh* of the population's mean head, never the MakeHuman topology: the
 //! mean refined head is wrapped by a radial height field seen from a head centre (which
 //! shrink-wraps the ears, closes the lips and bridges the eye fissures), sampled by
-//! weighted farthest-point sampling (denser around the eyes, nose and mouth), triangulated
-//! as a spherical Delaunay triangulation (planar Delaunay of the stereographic projection
-//! from the neck), and relaxed (spring smoothing, re-projection onto the wrap, edge flips).
+//! weighted farthest-point sampling (denser around the eyes, nose and mouth;
+//! mirror-symmetric about the midplane), triangulated as a spherical Delaunay
+//! triangulation (planar Delaunay of the stereographic projection from the neck), and
+//! relaxed (spring smoothing kept symmetric, re-projection onto the wrap, edge flips).
 //! The 86 mean landmarks are vertices of the mesh, so every feature point lies exactly on
 //! its mean landmark.
 //!
