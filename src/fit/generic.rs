@@ -383,6 +383,18 @@ pub fn quality(mesh: &Mesh) -> Quality {
     }
 }
 
+/// The triangles on each edge (smaller vertex first).
+fn edge_triangles(triangles: &[[u32; 3]]) -> HashMap<(u32, u32), Vec<usize>> {
+    let mut edges: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
+    for (t, tri) in triangles.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (tri[k], tri[(k + 1) % 3]);
+            edges.entry((a.min(b), a.max(b))).or_default().push(t);
+        }
+    }
+    edges
+}
+
 /// Every interior edge with the angle (degrees) between the normals of its two
 /// triangles.
 fn edge_creases(mesh: &Mesh) -> Vec<([u32; 2], f64)> {
@@ -392,17 +404,10 @@ fn edge_creases(mesh: &Mesh) -> Vec<([u32; 2], f64)> {
             (b - a).cross(&(c - a)).try_normalize(0.0).unwrap_or_else(Vector3::zeros)
         })
         .collect();
-    let mut edge_triangles: HashMap<[u32; 2], Vec<usize>> = HashMap::new();
-    for (t, tri) in mesh.triangles.iter().enumerate() {
-        for k in 0..3 {
-            let (a, b) = (tri[k], tri[(k + 1) % 3]);
-            edge_triangles.entry([a.min(b), a.max(b)]).or_default().push(t);
-        }
-    }
-    let mut creases: Vec<([u32; 2], f64)> = edge_triangles
+    let mut creases: Vec<([u32; 2], f64)> = edge_triangles(&mesh.triangles)
         .into_iter()
         .filter(|(_, ts)| ts.len() == 2)
-        .map(|(e, ts)| (e, normals[ts[0]].dot(&normals[ts[1]]).clamp(-1.0, 1.0).acos().to_degrees()))
+        .map(|((a, b), ts)| ([a, b], normals[ts[0]].dot(&normals[ts[1]]).clamp(-1.0, 1.0).acos().to_degrees()))
         .collect();
     creases.sort_unstable_by_key(|(e, _)| *e);
     creases
@@ -998,20 +1003,22 @@ fn farthest_points(
         let (best, &d) = dist.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).expect("candidates");
         radius = d;
         let p = candidates[best];
-        let image = onto_wrap(&mirrored(&p));
         let crowded = |q: &Point3<f64>| {
             seeds.iter().chain(&chosen).map(|x| (x - q).norm()).fold(f64::MAX, f64::min) * weights[best] < d / 2.0
         };
         let new = if 2.0 * p.x.abs() * weights[best] < d / 2.0 {
             mirrors.push(Mirror::Midline);
             vec![onto_wrap(&Point3::new(0.0, p.y, p.z))]
-        } else if crowded(&image) {
-            mirrors.push(Mirror::Unpaired);
-            vec![p]
         } else {
-            let k = chosen.len() as u32;
-            mirrors.extend([Mirror::Partner(k + 1), Mirror::Partner(k)]);
-            vec![p, image]
+            let image = onto_wrap(&mirrored(&p));
+            if crowded(&image) {
+                mirrors.push(Mirror::Unpaired);
+                vec![p]
+            } else {
+                let k = chosen.len() as u32;
+                mirrors.extend([Mirror::Partner(k + 1), Mirror::Partner(k)]);
+                vec![p, image]
+            }
         };
         for q in new {
             chosen.push(q);
@@ -1312,13 +1319,7 @@ fn min_angle(a: &Point3<f64>, b: &Point3<f64>, c: &Point3<f64>) -> f64 {
 /// triangles, without folding the surface. Repeats until nothing changes.
 fn flip_edges(mesh: &mut Mesh) {
     for _ in 0..10 {
-        let mut edge_tris: HashMap<(u32, u32), Vec<usize>> = HashMap::new();
-        for (t, tri) in mesh.triangles.iter().enumerate() {
-            for k in 0..3 {
-                let (a, b) = (tri[k], tri[(k + 1) % 3]);
-                edge_tris.entry((a.min(b), a.max(b))).or_default().push(t);
-            }
-        }
+        let edge_tris = edge_triangles(&mesh.triangles);
         let mut edges: Vec<(u32, u32)> = edge_tris.iter().filter(|(_, v)| v.len() == 2).map(|(e, _)| *e).collect();
         edges.sort_unstable();
         let mut touched = vec![false; mesh.triangle_count()];

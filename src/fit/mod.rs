@@ -674,8 +674,7 @@ impl Fitter {
 
     /// Whether real skin (not a hole's rim) lies within the attachment distance of `p`.
     fn near_skin(&self, surface: &ScanSurface, p: &Point3<f64>) -> bool {
-        let q = surface.closest(p);
-        !q.on_border && (q.position - p).norm() <= self.params.max_attach_mm
+        skin_within(&surface.closest(p), p, self.params.max_attach_mm)
     }
 
     /// The closest scan point to `p` if it is a trustworthy correspondence: near, on
@@ -688,9 +687,7 @@ impl Fitter {
         max_distance: f64,
     ) -> Option<SurfacePoint> {
         let q = surface.closest(p);
-        let ok = !q.on_border
-            && (q.position - p).norm() <= max_distance
-            && q.normal.dot(n) >= self.params.min_normal_agreement;
+        let ok = skin_within(&q, p, max_distance) && q.normal.dot(n) >= self.params.min_normal_agreement;
         ok.then_some(q)
     }
 
@@ -743,6 +740,12 @@ const CRANIAL_DIRECTIONS: [(f64, f64); 22] = [
 /// (25 mm above its tragions' midpoint), so the centre moves and scales with each head
 /// and its anchors with it; the centroid of 86 points is steadier than any one of them
 /// (the ears, say, which MakeHuman moves on their own).
+/// Whether `q`, the scan point closest to `p`, is skin (not a hole's rim) within
+/// `max_distance` of it.
+fn skin_within(q: &SurfacePoint, p: &Point3<f64>, max_distance: f64) -> bool {
+    !q.on_border && (q.position - p).norm() <= max_distance
+}
+
 fn braincase_centre(points: &[Point3<f64>], offset: &Vector3<f64>) -> Point3<f64> {
     let (centroid, spread) = centroid_and_spread(points);
     centroid + offset * spread
