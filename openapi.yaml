@@ -1,7 +1,7 @@
 openapi: 3.1.0
 info:
   title: facesynth
-  version: 0.5.1
+  version: 0.6.0
   summary: Textured 3D heads from statistical local feature models (after Zhang & Badler).
   license:
     name: MIT OR Apache-2.0
@@ -227,7 +227,8 @@ paths:
           description: |
             The body is JSON but not an acceptable request: an unknown member, feature,
             measurement or attribute; a wrong type (`null` included: leave a member out
-            for its default); a number that is not finite or outside its accepted range; a
+            for its default); a number that is not finite or outside its accepted range;
+            measurements of one feature that are each in range but contradict each other; a
             measurement given twice; a caricature factor outside (0, 4]. `type` is
             `invalid-field` or `out-of-range`, `pointer` names the member.
           content:
@@ -268,8 +269,15 @@ paths:
                     type: https://facesynth.invalid/problems/out-of-range
                     title: Value out of the accepted range
                     status: 422
-                    detail: nose_width = 90 mm is outside the accepted range 17.7859–51.8699 mm
+                    detail: nose_width = 90 mm is outside the accepted range 17.6341–51.7155 mm
                     pointer: /features/nose/measurements/nose_width
+                contradicting:
+                  value:
+                    type: https://facesynth.invalid/problems/out-of-range
+                    title: Value out of the accepted range
+                    status: 422
+                    detail: "the chin measurements given (mandible_half_length, mandibular_arc) contradict each other: together they are 74.7 SD from the population (Mahalanobis distance), where 4.4 SD is accepted for 2 measurements, the tail of ±4 SD for one; mandible_half_length = 102.8 mm is the most at odds with the rest (either alone is accepted); give fewer, or values nearer each other's proportions"
+                    pointer: /features/chin/measurements/mandible_half_length
                 twice:
                   value:
                     type: https://facesynth.invalid/problems/invalid-field
@@ -981,14 +989,20 @@ components:
         measurements:
           description: |
             Measurement id → value in its unit (mm or degrees), within the measurement's
-            `accepted` range. Unspecified measurements are completed by their conditional
-            mean given the specified ones (or drawn, when the feature is random; random faces are shapes, their textures stay the base's unless attributes are given).
+            `accepted` range; several together must also be a plausible set (within the
+            Mahalanobis distance whose tail is that of ±4 SD for one: 422 names the one
+            most at odds otherwise). Unspecified measurements are completed by their
+            conditional mean given the specified ones; on an example base, from that
+            example's own values, carried along by the same regression, and the feature is
+            the example's own changed by as much as the control map says the change asked
+            changes a face. A random feature's are drawn (random faces are shapes, their
+            textures stay the base's unless attributes are given).
           $ref: '#/components/schemas/Controls'
         normalized:
           description: Measurement id → value divided by the population maximum (eq. 4). A measurement may appear in only one of `measurements` and `normalized`.
           $ref: '#/components/schemas/Controls'
         texture:
-          description: Texture attribute id → value in its accepted range within (0, 1]. The region's texture is re-synthesized only when this is given.
+          description: Texture attribute id → value in its accepted range within (0, 1]. The region's texture is re-synthesized only when this is given. Unspecified attributes are completed by their conditional mean on the average head; on an example base they keep the example's own values, and the region is the example's own texture changed by what the texture map says the change asked changes.
           $ref: '#/components/schemas/Controls'
         caricature:
           description: The caricature factor η on the feature's shape coefficients (§6.3). Alone, it exaggerates the base's own feature.
@@ -1341,9 +1355,10 @@ components:
         resolved:
           description: |
             The values the synthesis used, per feature: all its measurements and attributes,
-            whether drawn (`random`), completed (conditional mean) or given, with `specified`
+            whether drawn (`random`), completed or given, with `specified`
             and `specified_attributes` listing the given ones. They lie within the accepted
-            ranges, so posting them back as `measurements` is accepted, but that specifies
+            ranges (a completion beyond one is held to it), so posting them back as
+            `measurements` is accepted, but that specifies
             all of them: the correction step, which pulls only specified measurements onto
             their targets, then pulls the drawn and completed ones too, and the face comes out
             near the original, not identical (by several mm). To regenerate a face exactly,

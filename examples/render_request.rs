@@ -1,9 +1,11 @@
-//! Renders the faces of `POST /v1/synthesize` requests, front and profile, to one PNG:
+//! Renders the faces of `POST /v1/synthesize` and `POST /v1/transfer` requests (a body
+//! whose `features` is an array is a transfer), front and profile, to one PNG:
 //! one row per request, textured on the left and shaded without texture on the right, so
 //! that a line on a face can be told to be in the texture or in the geometry.
 //!
 //! ```text
-//! cargo run --release --example render_request -- --out /tmp/faces.png '{"random": {"seed": 2}}' '{}'
+//! cargo run --release --example render_request -- --out /tmp/faces.png '{"random": {"seed": 2}}' '{}' \
+//!     '{"features": [{"feature": "nose", "from": {"example": "S002"}, "mode": "exact"}]}'
 //! ```
 
 use std::path::PathBuf;
@@ -11,7 +13,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 use facesynth::render::{contact_sheet, render_front_and_profile, RenderOptions};
-use facesynth::synth::{Model, SynthesizeRequest, DEFAULT_BUNDLE};
+use facesynth::synth::{Model, SynthesizeRequest, TransferRequest, DEFAULT_BUNDLE};
 
 #[derive(Parser)]
 struct Args {
@@ -34,9 +36,18 @@ fn main() -> Result<()> {
     let model = Model::open(&args.bundle)?;
     let mut tiles = Vec::new();
     for (i, body) in args.requests.iter().enumerate() {
-        let request: SynthesizeRequest =
-            serde_json::from_str(body).with_context(|| format!("request {} is not a synthesize request", i + 1))?;
-        let face = model.synthesize(&request).map_err(|e| anyhow::anyhow!("request {}: {e}", i + 1))?;
+        let value: serde_json::Value =
+            serde_json::from_str(body).with_context(|| format!("request {} is not JSON", i + 1))?;
+        let face = if value["features"].is_array() {
+            let request: TransferRequest = serde_json::from_value(value)
+                .with_context(|| format!("request {} is not a transfer request", i + 1))?;
+            model.transfer(&request)
+        } else {
+            let request: SynthesizeRequest = serde_json::from_value(value)
+                .with_context(|| format!("request {} is not a synthesize request", i + 1))?;
+            model.synthesize(&request)
+        }
+        .map_err(|e| anyhow::anyhow!("request {}: {e}", i + 1))?;
         let mesh = model.mesh(&face);
         for textured in [true, false] {
             let opts = RenderOptions { height: args.size, textured, ..Default::default() };

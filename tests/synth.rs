@@ -390,6 +390,169 @@ fn texture_attributes_caricature_and_transfer() {
 }
 
 #[test]
+fn editing_an_example_keeps_what_was_not_asked_of_that_person() {
+    let model = model();
+    // The example with the darkest nose: the population's completion would lighten it.
+    let ids: Vec<String> = model.example_ids().iter().map(|s| s.to_string()).collect();
+    let attribute = |id: &str, a: &str| model.example(id).unwrap()["attributes"][a].as_f64().unwrap();
+    let id =
+        ids.iter().max_by(|a, b| attribute(a, "nose_skin_dark").total_cmp(&attribute(b, "nose_skin_dark"))).unwrap();
+    let own = model.synthesize(&request(json!({"base": id}))).unwrap();
+    let pixels = model.texture_pixels("nose").unwrap();
+    let mean_rgb = |face: &facesynth::synth::Face| {
+        let raw = face.texture.as_raw();
+        let mut sum = [0.0; 3];
+        for &p in pixels {
+            for (c, s) in sum.iter_mut().enumerate() {
+                *s += raw[3 * p as usize + c] as f64;
+            }
+        }
+        sum.map(|s| s / pixels.len() as f64)
+    };
+
+    // Its own value asked back changes nothing, shape or texture.
+    let redness = attribute(id, "nose_redness");
+    let same =
+        model.synthesize(&request(json!({"base": id, "features": {"nose": {"texture": {"nose_redness": redness}}}})));
+    let same = same.unwrap();
+    assert_eq!(same.texture, own.texture, "asking an example's own nose redness repainted its nose");
+    let resolved = &same.provenance["resolved"]["features"]["nose"]["attributes"];
+    for a in ["nose_skin_dark", "nose_skin_white", "nose_shine"] {
+        assert_eq!(resolved[a].as_f64().unwrap(), attribute(id, a), "{a} was not kept");
+    }
+    let width = model.example(id).unwrap()["measurements"]["nose_width"].as_f64().unwrap();
+    let same =
+        model.synthesize(&request(json!({"base": id, "features": {"nose": {"measurements": {"nose_width": width}}}})));
+    let same = same.unwrap();
+    let moved = same.positions.iter().zip(&own.positions).map(|(a, b)| distance(*a, *b)).fold(0.0, f64::max);
+    assert!(moved < 0.01, "asking an example's own nose width moved its head by up to {moved:.3} mm");
+
+    // A redder nose stays that person's nose. The population's nose with that redness
+    // (what completing the other attributes by their conditional mean would paint) is far
+    // lighter than this one; the edit keeps the example's skin, changing it by what the
+    // texture map says redness changes.
+    let redder = json!({"nose": {"texture": {"nose_redness": (redness + 0.4).min(1.0)}}});
+    let red = model.synthesize(&request(json!({"base": id, "features": redder}))).unwrap();
+    let population = model.synthesize(&request(json!({"features": redder}))).unwrap();
+    assert_ne!(red.texture, own.texture, "the edit changed nothing");
+    let luminance = |f: &facesynth::synth::Face| {
+        let c = mean_rgb(f);
+        0.3 * c[0] + 0.59 * c[1] + 0.11 * c[2]
+    };
+    let (before, after, replaced) = (luminance(&own), luminance(&red), luminance(&population));
+    assert!(
+        (after - before).abs() < 0.5 * (replaced - before).abs(),
+        "the nose's luminance went from {before:.1} to {after:.1}; the population's nose is {replaced:.1}"
+    );
+
+    // A wider nose: the width is met, and the nose is the example's, widened.
+    let range = stat(&model, "nose", "nose_width", "max") - stat(&model, "nose", "nose_width", "min");
+    let wider = model
+        .synthesize(&request(json!({"base": id, "features": {"nose": {"measurements": {"nose_width": width + 3.0}}}})));
+    let wider = wider.unwrap();
+    let measured = model.measure_positions(&wider.positions).unwrap();
+    let index = MEASUREMENTS.iter().position(|m| m.id == "nose_width").unwrap();
+    assert!(
+        (measured[index] - (width + 3.0)).abs() < 0.05 * range,
+        "asked {:.1}, measured {:.1}",
+        width + 3.0,
+        measured[index]
+    );
+    let nose = model.region_vertices(2, "nose").unwrap();
+    let mean_moved =
+        nose.iter().map(|&v| distance(wider.positions[v as usize], own.positions[v as usize])).sum::<f64>()
+            / nose.len() as f64;
+    let average_nose =
+        model.synthesize(&request(json!({"features": {"nose": {"measurements": {"nose_width": width + 3.0}}}})));
+    let replaced = average_nose.unwrap();
+    let mean_replaced =
+        nose.iter().map(|&v| distance(replaced.positions[v as usize], own.positions[v as usize])).sum::<f64>()
+            / nose.len() as f64;
+    // (Completing from the population, as the average head does, makes the two the same
+    // nose: a ratio of 1. On the fixture it is about 0.7: the width's regression carries
+    // the correlated measurements along by the same amounts on either head.)
+    assert!(
+        mean_moved < 0.8 * mean_replaced,
+        "the widened nose moved {mean_moved:.2} mm on average from the example's, the average head's nose of that \
+         width is {mean_replaced:.2} mm from it"
+    );
+}
+
+#[test]
+fn measurements_that_contradict_each_other_are_refused_and_what_is_served_can_be_posted_back() {
+    let model = model();
+    let ids = model.example_ids();
+    for feature in ["eyes", "nose", "mouth", "chin"] {
+        let names: Vec<&str> = MEASUREMENTS.iter().filter(|m| m.feature.name() == feature).map(|m| m.id).collect();
+        let column = |id: &str| -> Vec<f64> {
+            ids.iter().map(|e| model.example(e).unwrap()["measurements"][id].as_f64().unwrap()).collect()
+        };
+        let columns: Vec<Vec<f64>> = names.iter().map(|n| column(n)).collect();
+        let correlation = |a: &[f64], b: &[f64]| {
+            let n = a.len() as f64;
+            let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+            let cov: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+            let (va, vb): (f64, f64) =
+                (a.iter().map(|x| (x - ma).powi(2)).sum(), b.iter().map(|y| (y - mb).powi(2)).sum());
+            cov / (va * vb).sqrt()
+        };
+        // The feature's most strongly correlated pair.
+        let (mut best, mut rho) = ((0, 1), 0.0f64);
+        for i in 0..names.len() {
+            for j in i + 1..names.len() {
+                let r = correlation(&columns[i], &columns[j]);
+                if r.abs() > rho.abs() {
+                    (best, rho) = ((i, j), r);
+                }
+            }
+        }
+        let (a, b) = (names[best.0], names[best.1]);
+        let accepted = |id: &str| {
+            let f = model.description()["features"].as_array().unwrap().iter().find(|f| f["id"] == feature).unwrap();
+            let m = &f["measurements"].as_array().unwrap().iter().find(|m| m["id"] == id).unwrap()["accepted"];
+            (m["min"].as_f64().unwrap(), m["max"].as_f64().unwrap())
+        };
+        let at = |id: &str, sds: f64| {
+            let (mean, sd) = (stat(&model, feature, id, "mean"), stat(&model, feature, id, "sd"));
+            let (lo, hi) = accepted(id);
+            (mean + sds * sd).clamp(lo, hi)
+        };
+        // Each 3 SD out, against their correlation: each is within its range, the pair is
+        // not a face (18 / (1 − |ρ|) squared SDs, beyond the 19.3 accepted for two).
+        let against = json!({"features": {feature: {"measurements": {a: at(a, 3.0), b: at(b, -3.0 * rho.signum())}}}});
+        let err = model
+            .synthesize(&request(against.clone()))
+            .err()
+            .unwrap_or_else(|| panic!("{against} (ρ = {rho:.2}) was accepted"));
+        assert_eq!(err.kind, RequestErrorKind::OutOfRange, "{}", err.detail);
+        assert!(
+            [a, b].iter().any(|id| err.pointer == format!("/features/{feature}/measurements/{id}")),
+            "{}: {}",
+            err.pointer,
+            err.detail
+        );
+        assert!(
+            err.detail.contains(a) && err.detail.contains(b) && err.detail.contains("contradict"),
+            "{}",
+            err.detail
+        );
+        // With their correlation, the same distances are a face.
+        let along = json!({"features": {feature: {"measurements": {a: at(a, 3.0), b: at(b, 3.0 * rho.signum())}}}});
+        let face = model.synthesize(&request(along.clone())).unwrap_or_else(|e| panic!("{along}: {}", e.detail));
+        // Everything served can be posted back: every completed value is in its range,
+        // and all of them together are accepted.
+        let resolved = face.provenance["resolved"]["features"][feature]["measurements"].clone();
+        for (id, v) in resolved.as_object().unwrap() {
+            let v = v.as_f64().unwrap();
+            let (lo, hi) = accepted(id);
+            assert!((lo..=hi).contains(&v), "{along}: {id} completed to {v}, outside its accepted range");
+        }
+        let back = json!({"features": {feature: {"measurements": resolved}}});
+        model.synthesize(&request(back)).unwrap_or_else(|e| panic!("{along} posted back: {}", e.detail));
+    }
+}
+
+#[test]
 fn bad_input_is_refused_with_the_field_named() {
     let model = model();
     let mean = stat(&model, "nose", "nose_width", "mean");

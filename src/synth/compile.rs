@@ -31,6 +31,25 @@ pub const LEVELS: usize = crate::fit::LEVELS;
 /// not extrapolated into nonsense.
 pub const ACCEPTED_SDS: f64 = 4.0;
 
+/// The largest squared Mahalanobis distance from the population mean
+/// ([`crate::stats::Gaussian::mahalanobis_squared`]) accepted for `k` measurements of one
+/// feature given together: the χ²_k quantile with the tail of ±[`ACCEPTED_SDS`] in one
+/// dimension (16 for k = 1, so one measurement is held to its range and nothing more).
+/// Each value within its own range is not enough: values that contradict each other make
+/// the conditional mean and the control map extrapolate, a chin 100 mm tall from a
+/// mandible half-length and arc that no face has together.
+pub fn joint_limit(k: usize) -> f64 {
+    use statrs::distribution::{ChiSquared, ContinuousCDF, Normal};
+    static LIMITS: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
+    let limits = LIMITS.get_or_init(|| {
+        let tail = 2.0 * Normal::new(0.0, 1.0).expect("standard normal").sf(ACCEPTED_SDS);
+        (0..=crate::anthropometry::MEASUREMENTS.len())
+            .map(|k| if k == 0 { 0.0 } else { ChiSquared::new(k as f64).expect("k > 0").inverse_cdf(1.0 - tail) })
+            .collect()
+    });
+    limits[k]
+}
+
 /// One fitted example: who it is, its level-2 mesh in standard posture, its cylindrical
 /// texture and its 30 texture attributes (`ATTRIBUTES` order).
 #[derive(Clone)]
@@ -670,4 +689,19 @@ pub fn summary(bundle: &crate::bundle::Bundle, open_seconds: f64) -> String {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_joint_limit_is_the_one_dimensional_range_for_one_and_grows_with_the_count() {
+        assert!((joint_limit(1) - ACCEPTED_SDS * ACCEPTED_SDS).abs() < 1e-6, "{}", joint_limit(1));
+        // χ²₂'s tail is e^{−x/2}: the limit is where it equals ±4 SD's tail, 6.334e-5.
+        assert!((joint_limit(2) - (-2.0 * 6.334248366623996e-5f64.ln())).abs() < 1e-6, "{}", joint_limit(2));
+        let limits: Vec<f64> = (1..=20).map(joint_limit).collect();
+        assert!(limits.windows(2).all(|w| w[1] > w[0]));
+        assert_eq!(joint_limit(0), 0.0);
+    }
 }

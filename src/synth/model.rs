@@ -32,6 +32,7 @@ use crate::population::paint::ATTRIBUTES;
 use crate::rbf::{Kernel, Rbf};
 use crate::stats::Gaussian;
 use crate::synth::build::PRIOR_WEIGHT;
+use crate::synth::compile::{joint_limit, ACCEPTED_SDS};
 use crate::synth::request::{
     feature_index, pointer_token, short_number, FaceRequest, FeatureRequest, OutputOptions, RequestError,
     SynthesizeRequest, TransferMode, TransferRequest, AVERAGE,
@@ -144,11 +145,16 @@ struct Statistics {
 enum ShapePlan {
     Base,
     /// Eigen-coefficients (eq. 3), then the correction step towards the specified
-    /// (local index, value) measurements, then the caricature factor.
+    /// (local index, value) measurements, then the caricature factor. `about` is set when
+    /// an example's own feature is edited: the coefficients the control map gives for the
+    /// example's own measurements. The feature is then the example's own plus the change
+    /// from `about` to `a` (see [`Model::shape_origin`]), not the map's answer alone, so
+    /// what the PCA and the map miss of that person is kept.
     Coefficients {
         a: DVector<f64>,
         specified: Vec<(usize, f64)>,
         eta: f64,
+        about: Option<DVector<f64>>,
     },
     /// The base's own feature, exaggerated about the mean: mean + η (x − mean).
     Caricature(f64),
@@ -159,17 +165,24 @@ enum ShapePlan {
 #[derive(Debug, Clone, PartialEq)]
 enum TexturePlan {
     Base,
-    Coefficients(DVector<f64>),
+    /// Eigen-coefficients (eq. 3); `about`, as for [`ShapePlan::Coefficients`], when an
+    /// example's own texture is edited: its pixels plus the change from `about` to `b`.
+    Coefficients {
+        b: DVector<f64>,
+        about: Option<DVector<f64>>,
+    },
     Exact(usize),
 }
 
 /// A feature the correction step solves for (`Model::correct`): its control map's answer
-/// a₀, the (local index, value) measurements asked of it and its caricature factor.
+/// a₀, the (local index, value) measurements asked of it, its caricature factor and the
+/// origin its coefficients are added to ([`Model::shape_origin`]).
 struct Unknown<'p> {
     fi: usize,
     anchor: &'p DVector<f64>,
     specified: &'p [(usize, f64)],
     eta: f64,
+    origin: Vec<f32>,
 }
 
 #[derive(Debug, Clone)]
@@ -458,11 +471,19 @@ impl Model {
                 if vertices.iter().any(|&v| v as usize >= n) {
                     return Err(bad(format!("{name} region vertex out of range")));
                 }
+                // Eq. 4 divides each measurement by its maximum before the map sees it.
+                let maxima = f64s(&format!("{sp}/maxima"))?.1;
+                if maxima.len() != indices.len() || maxima.iter().any(|m| !(m.is_finite() && *m > 0.0)) {
+                    return Err(bad(format!(
+                        "{sp}/maxima must be {} positive numbers, one per measurement",
+                        indices.len()
+                    )));
+                }
                 shape.push(ShapeFeature {
                     region,
                     measurements: indices,
                     controls,
-                    maxima: f64s(&format!("{sp}/maxima"))?.1,
+                    maxima,
                     gaussian,
                     map,
                     jacobian,
@@ -502,11 +523,26 @@ impl Model {
                 if bshape != [tmodes, pixels.len() * 3] || map.weights().ncols() != tmodes {
                     return Err(bad(format!("{tp}/basis has shape {bshape:?}")));
                 }
+                if map.dimension() != attr_indices.len() {
+                    return Err(bad(format!(
+                        "{name} texture control map takes {} inputs, the feature has {} attributes",
+                        map.dimension(),
+                        attr_indices.len()
+                    )));
+                }
                 if pixels.iter().any(|&p| p as usize >= WIDTH * HEIGHT) {
                     return Err(bad(format!("{name} texture pixel out of range")));
                 }
-                let rings = manifest["texture"]["rings"].as_u64().unwrap_or(0) as usize;
-                let kappa = manifest["texture"]["kappa"].as_f64().unwrap_or(0.0);
+                // Eq. 13's profile is 1 at the boundary and 0 at ring N only for N ≥ 1 and
+                // κ > 0; anything else would blend with NaN and paint the rings black.
+                let rings = manifest["texture"]["rings"].as_u64().filter(|&r| r >= 1).map(|r| r as usize);
+                let kappa = manifest["texture"]["kappa"].as_f64().filter(|k| k.is_finite() && *k > 0.0);
+                let (Some(rings), Some(kappa)) = (rings, kappa) else {
+                    return Err(bad(format!(
+                        "the manifest's texture blending needs rings ≥ 1 and a finite kappa > 0, it has {} and {}",
+                        manifest["texture"]["rings"], manifest["texture"]["kappa"]
+                    )));
+                };
                 let blend = TextureBlend::from_arrays(
                     region,
                     WIDTH,
@@ -809,14 +845,17 @@ impl Model {
             if item.shape {
                 plan.shape = match (item.mode, &source) {
                     (TransferMode::Exact, Source::Example(e)) => ShapePlan::Exact(*e),
-                    (TransferMode::Exact, Source::Preset(p)) => {
-                        ShapePlan::Coefficients { a: self.preset_row(p, "shape"), specified: Vec::new(), eta: 1.0 }
-                    }
+                    (TransferMode::Exact, Source::Preset(p)) => ShapePlan::Coefficients {
+                        a: self.preset_row(p, "shape"),
+                        specified: Vec::new(),
+                        eta: 1.0,
+                        about: None,
+                    },
                     (TransferMode::Measurements, _) => {
                         let values = source.measurements(self, fi);
                         let specified: Vec<(usize, f64)> = values.iter().copied().enumerate().collect();
                         let a = self.shape_coefficients(sf, &DVector::from_vec(values));
-                        ShapePlan::Coefficients { a, specified, eta: 1.0 }
+                        ShapePlan::Coefficients { a, specified, eta: 1.0, about: None }
                     }
                 };
                 plan.resolved["shape"] = json!(item.mode);
@@ -828,10 +867,10 @@ impl Model {
                 plan.texture = match (item.mode, &source) {
                     (TransferMode::Exact, Source::Example(e)) => TexturePlan::Exact(*e),
                     (TransferMode::Exact, Source::Preset(p)) => {
-                        TexturePlan::Coefficients(self.preset_row(p, "texture"))
+                        TexturePlan::Coefficients { b: self.preset_row(p, "texture"), about: None }
                     }
                     (TransferMode::Measurements, _) => {
-                        TexturePlan::Coefficients(tf.map.eval(&source.attributes(self, fi)))
+                        TexturePlan::Coefficients { b: tf.map.eval(&source.attributes(self, fi)), about: None }
                     }
                 };
                 plan.resolved["texture"] = json!(item.mode);
@@ -921,7 +960,7 @@ impl Model {
         let mut residual_at = |a: &DVector<f64>| -> Option<DVector<f64>> {
             scratch.positions.copy_from_slice(fixed);
             for (u, coefficients) in unknowns.iter().zip(split(a)) {
-                self.place(u.fi, rest, &mut scratch.positions, &self.reconstruct_shape(u.fi, &coefficients));
+                self.place(u.fi, rest, &mut scratch.positions, &self.shape_at(u.fi, &u.origin, &coefficients, 1.0));
             }
             let now = self.measurer.measure(&scratch, &indices).ok()?;
             Some(DVector::from_iterator(rows.len(), rows.iter().zip(now).map(|(&(_, target, w), v)| (target - v) * w)))
@@ -1051,6 +1090,14 @@ impl Model {
             let sa = &specified_attributes[fi];
             let eta = fr.and_then(|f| f.caricature).unwrap_or(1.0);
             let mut resolved = json!({"random": random[fi]});
+            // An example's feature that is edited (not drawn) starts from the example: its
+            // unspecified controls from its own values, its shape and texture from its own
+            // (`about`). The average head has no person to keep: its completion is the
+            // conditional mean, its feature the map's answer.
+            let person = match base {
+                Base::Example(_) if !random[fi] => Some(base),
+                _ => None,
+            };
             // Shape.
             let (shape_plan, measured) = if !sm.is_empty() || random[fi] {
                 let values = if random[fi] {
@@ -1070,14 +1117,27 @@ impl Model {
                             }),
                     )
                 } else {
-                    sf.gaussian
-                        .complete(sm)
-                        .map_err(|e| RequestError::invalid(format!("{at}/measurements"), format!("{e}")))?
+                    let origin = match person {
+                        Some(b) => DVector::from_vec(self.base_measurements(b, fi)),
+                        None => sf.gaussian.mean.clone(),
+                    };
+                    let completed = sf
+                        .gaussian
+                        .complete_from(&origin, sm)
+                        .map_err(|e| RequestError::invalid(format!("{at}/measurements"), format!("{e}")))?;
+                    // Held to the accepted range, as the draws are: a large change on an
+                    // example near the edge of it could carry a correlated control beyond.
+                    DVector::from_iterator(
+                        completed.len(),
+                        completed.iter().zip(&sf.controls).map(|(v, c)| v.clamp(c.min, c.max)),
+                    )
                 };
                 let a = self.shape_coefficients(sf, &values);
+                let about =
+                    person.map(|b| self.shape_coefficients(sf, &DVector::from_vec(self.base_measurements(b, fi))));
                 resolved["shape"] = json!(if random[fi] { "random" } else { "synthesized" });
                 (
-                    ShapePlan::Coefficients { a, specified: sm.clone(), eta },
+                    ShapePlan::Coefficients { a, specified: sm.clone(), eta, about },
                     values.iter().copied().collect::<Vec<f64>>(),
                 )
             } else if eta != 1.0 {
@@ -1094,14 +1154,34 @@ impl Model {
             // Random faces draw shapes only (issue: "measurements drawn from the
             // Gaussian"): random skin colours in the features alone would show as patches
             // against the base's skin around them. Attributes are synthesized when given.
+            //
+            // On an example, the attributes not given keep the example's own values, and
+            // are not carried along by the population's regression as its measurements
+            // are: the attributes' correlations are mostly those of skin colour with
+            // ancestry, so the regression would turn a dark-skinned nose pale to make it
+            // redder. On the average head they are completed by their conditional mean.
             let (texture_plan, attrs) = if !sa.is_empty() {
-                let c = tf
-                    .gaussian
-                    .complete(sa)
-                    .map_err(|e| RequestError::invalid(format!("{at}/texture"), format!("{e}")))?;
+                let own = match base {
+                    Base::Example(_) => Some(self.base_attributes(base, fi)),
+                    Base::Average => None,
+                };
+                let c = match &own {
+                    Some(own) => {
+                        let mut c = DVector::from_vec(own.clone());
+                        for &(q, v) in sa {
+                            c[q] = v;
+                        }
+                        c
+                    }
+                    None => tf
+                        .gaussian
+                        .complete(sa)
+                        .map_err(|e| RequestError::invalid(format!("{at}/texture"), format!("{e}")))?,
+                };
                 let values: Vec<f64> = c.iter().map(|v| v.clamp(ATTRIBUTE_FLOOR, 1.0)).collect();
                 resolved["texture"] = json!("synthesized");
-                (TexturePlan::Coefficients(tf.map.eval(&values)), values)
+                let about = own.map(|o| tf.map.eval(&o));
+                (TexturePlan::Coefficients { b: tf.map.eval(&values), about }, values)
             } else {
                 resolved["texture"] = json!("base");
                 (TexturePlan::Base, self.base_attributes(base, fi))
@@ -1111,6 +1191,61 @@ impl Model {
             plans.push(FeaturePlan { shape: shape_plan, texture: texture_plan, resolved });
         }
         Ok((base, plans))
+    }
+
+    /// Refuses a feature's specified measurements (local index, real units; `pointers`
+    /// their places in the request) that are each within range but together further from
+    /// the population than [`joint_limit`] allows, naming the one most at odds with the
+    /// rest: the one whose leaving out brings the others nearest the population.
+    fn check_together(
+        &self,
+        fi: usize,
+        measurements: &[(usize, f64)],
+        pointers: &[(usize, String)],
+        at: &str,
+    ) -> Result<(), RequestError> {
+        let sf = &self.shape[fi];
+        let distance = |known: &[(usize, f64)]| {
+            sf.gaussian
+                .mahalanobis_squared(known)
+                .map_err(|e| RequestError::invalid(format!("{at}/measurements"), format!("{e}")))
+        };
+        let k = measurements.len();
+        let d2 = distance(measurements)?;
+        if k < 2 || d2 <= joint_limit(k) {
+            return Ok(());
+        }
+        let mut without = Vec::with_capacity(k);
+        for skip in 0..k {
+            let rest: Vec<(usize, f64)> =
+                measurements.iter().enumerate().filter(|&(i, _)| i != skip).map(|(_, &m)| m).collect();
+            without.push((skip, distance(&rest)?));
+        }
+        let (worst, rest_d2) = without.into_iter().min_by(|a, b| a.1.total_cmp(&b.1)).expect("k ≥ 2");
+        let q = measurements[worst].0;
+        let id = sf.controls[q].id;
+        let here = pointers.iter().find(|p| p.0 == q).map_or_else(|| format!("{at}/measurements"), |p| p.1.clone());
+        let given: Vec<&str> = measurements.iter().map(|&(q, _)| sf.controls[q].id).collect();
+        let rest_note = match (k, rest_d2 <= joint_limit(k - 1)) {
+            (2, _) => "either alone is accepted".to_string(),
+            (_, true) => format!("the other {} are accepted without it", k - 1),
+            (_, false) => format!("without it the other {} are still {:.1} SD away", k - 1, rest_d2.sqrt()),
+        };
+        Err(RequestError::out_of_range(
+            here,
+            format!(
+                "the {} measurements given ({}) contradict each other: together they are {:.1} SD from the \
+                 population (Mahalanobis distance), where {:.1} SD is accepted for {k} measurements, the tail of \
+                 ±{ACCEPTED_SDS} SD for one; {id} = {} {} is the most at odds with the rest ({rest_note}); \
+                 give fewer, or values nearer each other's proportions",
+                sf.region.name(),
+                given.join(", "),
+                d2.sqrt(),
+                joint_limit(k).sqrt(),
+                shown(measurements[worst].1),
+                sf.controls[q].unit,
+            ),
+        ))
     }
 
     /// The specified measurements (local index, real units) and attributes of one
@@ -1125,6 +1260,7 @@ impl Model {
         let (sf, tf) = (&self.shape[fi], &self.texture[fi]);
         let feature = sf.region.name();
         let mut measurements = Vec::new();
+        let mut pointers: Vec<(usize, String)> = Vec::new();
         for (key, map, normalized) in [("measurements", &fr.measurements, false), ("normalized", &fr.normalized, true)]
         {
             for (id, &value) in map {
@@ -1164,9 +1300,11 @@ impl Model {
                     ));
                 }
                 measurements.push((q, real));
+                pointers.push((q, here));
             }
         }
         measurements.sort_by_key(|m| m.0);
+        self.check_together(fi, &measurements, &pointers, at)?;
         let mut attributes = Vec::new();
         for (id, &value) in &fr.texture {
             let here = format!("{at}/texture/{}", pointer_token(id));
@@ -1267,11 +1405,14 @@ impl Model {
             let f = &self.shape[fi];
             let region: Vec<Point3<f64>> = match &plan.shape {
                 ShapePlan::Base => continue,
-                ShapePlan::Coefficients { a, specified, eta } if !specified.is_empty() => {
-                    unknowns.push(Unknown { fi, anchor: a, specified, eta: *eta });
+                ShapePlan::Coefficients { a, specified, eta, about } if !specified.is_empty() => {
+                    let origin = self.shape_origin(fi, &rest, about.as_ref());
+                    unknowns.push(Unknown { fi, anchor: a, specified, eta: *eta, origin });
                     continue;
                 }
-                ShapePlan::Coefficients { a, eta, .. } => self.reconstruct_shape(fi, &(a * *eta)),
+                ShapePlan::Coefficients { a, eta, about, .. } => {
+                    self.shape_at(fi, &self.shape_origin(fi, &rest, about.as_ref()), a, *eta)
+                }
                 ShapePlan::Caricature(eta) => {
                     let mean = self.f32_array(&format!("shape/{}/mean", f.region.name()));
                     f.vertices
@@ -1303,11 +1444,11 @@ impl Model {
         let (alone, together): (Vec<Unknown>, Vec<Unknown>) = unknowns.into_iter().partition(|u| u.eta != 1.0);
         for u in &alone {
             let solved = self.correct(&rest, &head, std::slice::from_ref(u));
-            self.place(u.fi, &rest, &mut head, &self.reconstruct_shape(u.fi, &(&solved[0] * u.eta)));
+            self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &solved[0], u.eta));
         }
         if !together.is_empty() {
             for (u, c) in together.iter().zip(self.correct(&rest, &head, &together)) {
-                self.place(u.fi, &rest, &mut head, &self.reconstruct_shape(u.fi, &c));
+                self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &c, 1.0));
             }
         }
         let t1 = Instant::now();
@@ -1331,8 +1472,8 @@ impl Model {
                 let pixels = self.bundle.u32(&format!("texture/{}/pixels", f.region.name())).expect("checked").1;
                 match &plans[fi].texture {
                     TexturePlan::Base => unreachable!("filtered"),
-                    TexturePlan::Coefficients(a) => {
-                        let colours = self.reconstruct_texture(fi, a);
+                    TexturePlan::Coefficients { b, about } => {
+                        let colours = self.texture_at(fi, base, pixels, b, about.as_ref());
                         for (q, &p) in pixels.iter().enumerate() {
                             let p = p as usize;
                             for c in 0..3 {
@@ -1402,25 +1543,70 @@ impl Model {
         })
     }
 
-    /// Eq. 3 for a feature's shape: mean + Σ a_k e_k over its region's vertices.
-    fn reconstruct_shape(&self, fi: usize, a: &DVector<f64>) -> Vec<Point3<f64>> {
+    /// The shape zero coefficients give a feature (x, y, z per region vertex). For the
+    /// average head it is the PCA mean of eq. 3. For an example whose feature is edited it
+    /// is o = x_e − U·a(q_e): the example's own feature x_e (its `rest` positions) less the
+    /// change that the coefficients `about` = a(q_e), its own measurements' answer, make.
+    /// Then o + U·a(q_e) is the example exactly, and o + U·a(q) is the example changed by
+    /// as much as the map says the measurements' change changes a face: what the PCA and
+    /// the map miss of that person (their detail beyond the kept modes, their distance from
+    /// the map's answer) stays theirs.
+    fn shape_origin(&self, fi: usize, rest: &[Point3<f64>], about: Option<&DVector<f64>>) -> Vec<f32> {
         let f = &self.shape[fi];
         let name = f.region.name();
-        let x = reconstruct(
-            self.f32_array(&format!("shape/{name}/mean")),
-            self.f32_array(&format!("shape/{name}/basis")),
-            a,
-        );
-        x.chunks_exact(3).map(|c| Point3::new(c[0] as f64, c[1] as f64, c[2] as f64)).collect()
+        let mean = self.f32_array(&format!("shape/{name}/mean"));
+        let Some(about) = about else { return mean.to_vec() };
+        let fitted = reconstruct(mean, self.f32_array(&format!("shape/{name}/basis")), about);
+        f.vertices
+            .iter()
+            .enumerate()
+            .flat_map(|(q, &v)| {
+                let p = rest[v as usize];
+                let (fitted, mean) = (&fitted, mean);
+                (0..3).map(move |c| p[c] as f32 - (fitted[3 * q + c] - mean[3 * q + c]))
+            })
+            .collect()
     }
 
-    fn reconstruct_texture(&self, fi: usize, a: &DVector<f64>) -> Vec<f32> {
+    /// Eq. 3 from `origin` ([`Model::shape_origin`]): o + Σ a_k e_k over the feature's
+    /// region vertices, exaggerated about the mean by the caricature factor η (§6.3):
+    /// mean + η (o + U a − mean).
+    fn shape_at(&self, fi: usize, origin: &[f32], a: &DVector<f64>, eta: f64) -> Vec<Point3<f64>> {
+        let name = self.shape[fi].region.name();
+        let x = reconstruct(origin, self.f32_array(&format!("shape/{name}/basis")), a);
+        let point = |c: &[f32]| Point3::new(c[0] as f64, c[1] as f64, c[2] as f64);
+        if eta == 1.0 {
+            return x.chunks_exact(3).map(point).collect();
+        }
+        let mean = self.f32_array(&format!("shape/{name}/mean"));
+        x.chunks_exact(3).zip(mean.chunks_exact(3)).map(|(x, m)| point(m) + (point(x) - point(m)) * eta).collect()
+    }
+
+    /// Eq. 3 for a feature's texture over its region `pixels`: mean + Σ b_k e_k; for an
+    /// example whose texture is edited (`about` = the map's answer for its own
+    /// attributes) its own pixels + Σ (b − about)_k e_k, as [`Model::shape_origin`] says
+    /// of shapes: raising one attribute of a dark-skinned example's nose keeps the nose
+    /// theirs and dark, rather than painting the population's nose on their face.
+    fn texture_at(
+        &self,
+        fi: usize,
+        base: Base,
+        pixels: &[u32],
+        b: &DVector<f64>,
+        about: Option<&DVector<f64>>,
+    ) -> Vec<f32> {
         let name = self.texture[fi].region.name();
-        reconstruct(
-            self.f32_array(&format!("texture/{name}/mean")),
-            self.f32_array(&format!("texture/{name}/basis")),
-            a,
-        )
+        let (mean, basis) =
+            (self.f32_array(&format!("texture/{name}/mean")), self.f32_array(&format!("texture/{name}/basis")));
+        let Some(about) = about else { return reconstruct(mean, basis, b) };
+        let own = &self.base_colour(base);
+        let change = reconstruct(&vec![0.0; mean.len()], basis, &(b - about));
+        pixels
+            .iter()
+            .flat_map(|&p| (0..3).map(move |c| own(3 * p as usize + c)))
+            .zip(change)
+            .map(|(own, change)| own + change)
+            .collect()
     }
 
     /// Number of (shape, texture) eigenmodes per feature.
