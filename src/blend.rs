@@ -658,7 +658,7 @@ fn blend_rings(blends: &[&TextureBlend], delta: &mut [[f32; 3]]) {
     // Dense slots instead of a hash map: this runs on the request path, over some
     // 10⁵ ring pixels. The slot table (one entry per texel, 1.6 MB) is kept per thread
     // and only its touched entries are reset, so a request neither allocates nor
-    // page-faults it afresh.
+    // page-faults it afresh; stale entries are recognized, not trusted.
     thread_local! {
         static SLOTS: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
     }
@@ -690,7 +690,11 @@ fn blend_rings_with(blends: &[&TextureBlend], propagated: &[Vec<[f32; 3]>], slot
             let omega = 1.0 / j as f64 - 1.0 / n as f64;
             let (a, b) = (blend.ring_starts[j] as usize, blend.ring_starts[j + 1] as usize);
             for (&p, v) in blend.pixels[a..b].iter().zip(&values[a..b]) {
-                if slot[p as usize] == u32::MAX {
+                // A slot is this call's only if it points at an entry for this pixel: a
+                // panic that unwound out of an earlier call on this thread (the pool
+                // catches it and keeps the thread) can have left others set.
+                let s = slot[p as usize] as usize;
+                if acc.get(s).is_none_or(|entry| entry.0 != p) {
                     slot[p as usize] = acc.len() as u32;
                     acc.push((p, empty));
                 }
@@ -1083,6 +1087,15 @@ mod tests {
                 assert_eq!(both[p], single[p]);
             }
         }
+        // A slot table left dirty by a call that unwound (every entry pointing somewhere)
+        // gives the same blend as a clean one.
+        let propagated: Vec<Vec<[f32; 3]>> = [&nose, &eyes].iter().map(|b| b.propagate(&delta)).collect();
+        let mut dirty_slots: Vec<u32> = (0..w * h).map(|p| (p % 7) as u32).collect();
+        let mut dirty = delta.clone();
+        blend_rings_with(&[&nose, &eyes], &propagated, &mut dirty_slots, &mut dirty);
+        let mut clean = delta.clone();
+        blend_rings_with(&[&nose, &eyes], &propagated, &mut vec![u32::MAX; w * h], &mut clean);
+        assert_eq!(dirty, clean);
         // Next to the edited-but-unchanged eyes block the nose's change is pulled down to
         // well under half of what eq. 12 alone leaves there (30 · f(8)).
         let beside_eyes = 12 * w + 10;
