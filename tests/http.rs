@@ -722,7 +722,7 @@ fn every_error_names_its_status_type_and_pointer() {
         ("/v1/synthesize", Some("application/json"), "{".into(), 400, "malformed-json", None),
         ("/v1/synthesize", Some("application/json"), "".into(), 400, "malformed-json", None),
         ("/v1/synthesize", Some("application/json"), "{} {}".into(), 400, "malformed-json", None),
-        ("/v1/synthesize", Some("application/json"), deep, 400, "malformed-json", None),
+        ("/v1/synthesize", Some("application/json"), deep, 422, "invalid-field", Some("")),
         ("/v1/synthesize", Some("application/json"), big, 413, "body-too-large", None),
         ("/v1/synthesize", None, "{}".into(), 415, "unsupported-media-type", None),
         ("/v1/synthesize", Some("text/plain"), "{}".into(), 415, "unsupported-media-type", None),
@@ -894,6 +894,28 @@ fn every_error_names_its_status_type_and_pointer() {
         assert_eq!(problem_type(&problem), kind, "{path} {shown}: {problem}");
         assert_eq!(problem["pointer"].as_str(), pointer, "{path} {shown}: {problem}");
     }
+    // A body refused before it is read leaves the connection unusable, and says so.
+    let r = client()
+        .post(server.url("/v1/synthesize"))
+        .header("content-type", "application/json")
+        .body("x".repeat(70 * 1024))
+        .send()
+        .unwrap();
+    assert_eq!((r.status().as_u16(), header(&r, "connection").as_deref()), (413, Some("close")));
+    // Contradicting measurements, each within its range: a long mandible half-length
+    // with a short mandibular arc.
+    let description: Value = server.get("/v1/model").json().unwrap();
+    let at = |id: &str, sds: f64| {
+        let m = measurement_stats(&description, id);
+        m["mean"].as_f64().unwrap() + sds * m["sd"].as_f64().unwrap()
+    };
+    let (long, short) = (at("mandible_half_length", 3.0), at("mandibular_arc", -3.0));
+    let (status, body) = problem(server.post(
+        "/v1/synthesize",
+        &json!({"features": {"chin": {"measurements": {"mandible_half_length": long, "mandibular_arc": short}}}}),
+    ));
+    assert_eq!((status, problem_type(&body)), (422, "out-of-range"), "{body}");
+    assert!(body["detail"].as_str().unwrap().contains("contradict"), "{body}");
     let (status, body) = problem(server.get("/v1/examples/S999"));
     assert_eq!((status, problem_type(&body)), (404, "not-found"));
     let (status, body) = problem(server.get("/nope"));
@@ -992,6 +1014,10 @@ fn etags_are_computed_without_synthesizing_and_304_carries_no_body() {
     assert_eq!(header(&r, "cache-control").as_deref(), Some("no-cache"));
     let r = client().get(server.url("/v1/examples/S001")).header("if-none-match", &tag).send().unwrap();
     assert_eq!(r.status(), 304);
+    // A 304 to HEAD carries no Content-Length: it would have to be the 200's (RFC 9110 §8.6).
+    let r = client().head(server.url("/v1/model")).header("if-none-match", "*").send().unwrap();
+    assert_eq!(r.status(), 304);
+    assert_eq!(header(&r, "content-length"), None);
 }
 
 #[test]

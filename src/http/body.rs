@@ -30,7 +30,7 @@ use axum::body::Bytes;
 use axum::body::HttpBody;
 use axum::extract::rejection::BytesRejection;
 use axum::extract::Request;
-use axum::http::header::{CONTENT_ENCODING, CONTENT_TYPE};
+use axum::http::header::{CONNECTION, CONTENT_ENCODING, CONTENT_TYPE, TRANSFER_ENCODING};
 use axum::http::{HeaderMap, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
@@ -85,6 +85,11 @@ pub async fn refuse_before_reading(request: Request, next: Next) -> Response {
         });
     match early {
         Ok(()) => next.run(request).await,
+        // The body is left unread, so what follows it on the connection is not a request:
+        // say so (RFC 9112 §9.6), as the 408 does, rather than just closing.
+        Err(problem) if declared.is_some() || request.headers().contains_key(TRANSFER_ENCODING) => {
+            problem.with_header(CONNECTION, "close").into_response()
+        }
         Err(problem) => problem.into_response(),
     }
 }
@@ -612,6 +617,20 @@ fn scan(bytes: &[u8]) -> Result<bool, Problem> {
     if msg == "number out of range" {
         return Err(Problem::out_of_range(pointer, "the number is too large for a 64-bit float"));
     }
+    // serde_json stops at 128 levels of nesting; no request is more than 5 deep, so such
+    // a body is well-formed JSON but no request, and saying "malformed" would mislead.
+    if msg == "recursion limit exceeded" {
+        // The pointer to where the limit was hit is 128 tokens long; the top-level member
+        // that holds it is what the caller has to change.
+        let top = match bytes.iter().find(|b| !b.is_ascii_whitespace()) {
+            Some(b'{') => pointer.split('/').take(2).collect::<Vec<_>>().join("/"),
+            _ => String::new(),
+        };
+        return Err(Problem::invalid_field(
+            top,
+            "the JSON is nested more than 128 levels deep; no request of this API is nested more than 5",
+        ));
+    }
     Err(Problem::malformed_json(if e.line() > 0 {
         format!("{msg} at line {} column {}", e.line(), e.column())
     } else {
@@ -650,6 +669,18 @@ mod tests {
         }
         let p = synth("{\n  \"base\": x}").unwrap_err();
         assert!(p.detail.contains("line 2 column 11"), "{}", p.detail);
+    }
+
+    #[test]
+    fn deep_nesting_is_named_as_such_not_as_malformed() {
+        let deep = format!("{{\"base\": {}1{}}}", "[".repeat(200), "]".repeat(200));
+        let p = synth(&deep).unwrap_err();
+        assert_eq!((p.status, p.kind), (StatusCode::UNPROCESSABLE_ENTITY, "invalid-field"), "{}", p.detail);
+        assert!(p.detail.contains("nested more than 128 levels"), "{}", p.detail);
+        assert_eq!(p.pointer.as_deref(), Some("/base"));
+        assert_eq!(synth(&"[".repeat(300)).unwrap_err().pointer.as_deref(), Some(""));
+        // Unbalanced, it is still malformed.
+        assert_eq!(synth(&format!("{{\"base\": {}", "[".repeat(5))).unwrap_err().kind, "malformed-json");
     }
 
     #[test]

@@ -33,9 +33,9 @@ use anyhow::Context;
 use axum::body::{Body, Bytes, HttpBody};
 use axum::extract::{DefaultBodyLimit, Request, State};
 use axum::http::header::{
-    AUTHORIZATION, CONNECTION, CONTENT_DISPOSITION, CONTENT_TYPE, ETAG, IF_NONE_MATCH, RETRY_AFTER,
+    AUTHORIZATION, CONNECTION, CONTENT_DISPOSITION, CONTENT_LENGTH, CONTENT_TYPE, ETAG, IF_NONE_MATCH, RETRY_AFTER,
 };
-use axum::http::{HeaderName, HeaderValue, Method};
+use axum::http::{HeaderName, HeaderValue, Method, StatusCode};
 use axum::middleware::{from_fn, from_fn_with_state, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
@@ -280,6 +280,11 @@ async fn observe(State(state): State<AppState>, mut request: Request, next: Next
     let seconds = started.elapsed().as_secs_f64();
     let status = response.status().as_u16();
     response.headers_mut().insert(REQUEST_ID, id);
+    if response.status() == StatusCode::NOT_MODIFIED {
+        // axum gives a HEAD answer the Content-Length of its (empty) body; a 304 may carry
+        // only the length of the 200 it stands for (RFC 9110 §8.6), so none at all.
+        response.headers_mut().remove(CONTENT_LENGTH);
+    }
     if state.draining() {
         // hyper closes the connection after this answer, so a client or proxy holding it
         // open reconnects, and the load balancer sends it elsewhere.
