@@ -228,7 +228,8 @@ paths:
             The body is JSON but not an acceptable request: an unknown member, feature,
             measurement or attribute; a wrong type (`null` included: leave a member out
             for its default); a number that is not finite or outside its accepted range;
-            measurements of one feature that are each in range but contradict each other; a
+            measurements of one feature that are each in range but ask together for an
+            implausible shape; a
             measurement given twice; a caricature factor outside (0, 4]. `type` is
             `invalid-field` or `out-of-range`, `pointer` names the member.
           content:
@@ -276,8 +277,8 @@ paths:
                     type: https://facesynth.invalid/problems/out-of-range
                     title: Value out of the accepted range
                     status: 422
-                    detail: "the chin measurements given (mandible_half_length, mandibular_arc) contradict each other: together they are 74.7 SD from the population (Mahalanobis distance), where 4.4 SD is accepted for 2 measurements, the tail of ±4 SD for one; mandible_half_length = 102.8 mm is the most at odds with the rest (either alone is accepted); give fewer, or values nearer each other's proportions"
-                    pointer: /features/chin/measurements/mandible_half_length
+                    detail: "the chin measurements given (mandible_half_length, mandibular_arc) ask for a shape 55.57 SD from the examples' mean (Mahalanobis distance over the feature's 7 eigenmeshes), where 5.56 SD is accepted (the χ² tail of ±4 SD for one): they contradict each other; mandibular_arc = 131 mm is the most at odds with the rest (without it the shape is accepted); give fewer, or values nearer each other's proportions"
+                    pointer: /features/chin/measurements/mandibular_arc
                 twice:
                   value:
                     type: https://facesynth.invalid/problems/invalid-field
@@ -989,9 +990,9 @@ components:
         measurements:
           description: |
             Measurement id → value in its unit (mm or degrees), within the measurement's
-            `accepted` range; several together must also be a plausible set (within the
-            Mahalanobis distance whose tail is that of ±4 SD for one: 422 names the one
-            most at odds otherwise). Unspecified measurements are completed by their
+            `accepted` range; together they must also ask for a plausible shape (the control
+            map's answer within the Mahalanobis distance over the feature's eigenmeshes whose
+            χ² tail is that of ±4 SD for one: 422 names the measurement most at odds otherwise). Unspecified measurements are completed by their
             conditional mean given the specified ones; on an example base, from that
             example's own values, carried along by the same regression, and the feature is
             the example's own changed by as much as the control map says the change asked

@@ -172,31 +172,6 @@ impl Gaussian {
 }
 
 impl Gaussian {
-    /// The squared Mahalanobis distance of the values of `known` (index, value) from the
-    /// mean in their own marginal: δᵀ Σ_KK⁻¹ δ, δ = x_K − μ_K, with the ridge of
-    /// [`Gaussian::complete`]. For one dimension it is the squared number of SDs from the
-    /// mean; values that are each ordinary but contradict a strong correlation (a large
-    /// mandible half-length with a small mandibular arc) make it large, which is what the
-    /// conditional mean would extrapolate from.
-    pub fn mahalanobis_squared(&self, known: &[(usize, f64)]) -> Result<f64> {
-        let n = self.mean.len();
-        if let Some(&(i, _)) = known.iter().find(|(i, _)| *i >= n) {
-            bail!("dimension {i} does not exist (there are {n})");
-        }
-        if known.is_empty() {
-            return Ok(0.0);
-        }
-        let k = known.len();
-        let ridge = 1e-9 * (0..n).map(|i| self.covariance[(i, i)]).fold(0.0, f64::max).max(1e-300);
-        let s_kk =
-            DMatrix::from_fn(k, k, |a, b| self.covariance[(known[a].0, known[b].0)] + if a == b { ridge } else { 0.0 });
-        let delta = DVector::from_fn(k, |a, _| known[a].1 - self.mean[known[a].0]);
-        let Some(chol) = s_kk.cholesky() else {
-            bail!("the covariance of these dimensions is singular");
-        };
-        Ok(delta.dot(&chol.solve(&delta)))
-    }
-
     /// A draw from the conditional distribution of the dimensions `unknown` given the
     /// values of `known`: mean μ_U + Σ_UK Σ_KK⁻¹ (x_K − μ_K), covariance
     /// Σ_UU − Σ_UK Σ_KK⁻¹ Σ_KU, sampled as μ + L z with L its Cholesky factor and z the
@@ -386,29 +361,6 @@ mod tests {
         // About the mean it is the conditional mean.
         assert!((g.complete_from(&g.mean, &[(0, 1.5)]).unwrap() - g.complete(&[(0, 1.5)]).unwrap()).amax() < 1e-12);
         assert!(g.complete_from(&DVector::zeros(2), &[]).is_err(), "an origin of the wrong size");
-    }
-
-    #[test]
-    fn mahalanobis_distance_counts_standard_deviations_and_contradictions() {
-        // x1 = x0 + noise (ρ ≈ 0.9), both SD about 1 and 1.05.
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        let normal = Normal::new(0.0, 1.0).unwrap();
-        let rows: Vec<[f64; 2]> = (0..4000)
-            .map(|_| {
-                let a: f64 = normal.sample(&mut rng);
-                [a, a + 0.45 * normal.sample(&mut rng)]
-            })
-            .collect();
-        let g = Gaussian::fit(&DMatrix::from_fn(4000, 2, |i, j| rows[i][j])).unwrap();
-        let sds = |v: f64, i: usize| g.mean[i] + v * g.sd(i);
-        assert!((g.mahalanobis_squared(&[(0, sds(3.0, 0))]).unwrap() - 9.0).abs() < 1e-6);
-        assert_eq!(g.mahalanobis_squared(&[]).unwrap(), 0.0);
-        let along = g.mahalanobis_squared(&[(0, sds(3.0, 0)), (1, sds(3.0, 1))]).unwrap();
-        let against = g.mahalanobis_squared(&[(0, sds(3.0, 0)), (1, sds(-3.0, 1))]).unwrap();
-        // 18 / (1 ± ρ): about 9.5 along the correlation, about 180 against it.
-        assert!((8.0..11.0).contains(&along), "{along}");
-        assert!(against > 100.0, "{against}");
-        assert!(g.mahalanobis_squared(&[(2, 0.0)]).is_err());
     }
 
     #[test]

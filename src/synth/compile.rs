@@ -31,23 +31,20 @@ pub const LEVELS: usize = crate::fit::LEVELS;
 /// not extrapolated into nonsense.
 pub const ACCEPTED_SDS: f64 = 4.0;
 
-/// The largest squared Mahalanobis distance from the population mean
-/// ([`crate::stats::Gaussian::mahalanobis_squared`]) accepted for `k` measurements of one
-/// feature given together: the χ²_k quantile with the tail of ±[`ACCEPTED_SDS`] in one
-/// dimension (16 for k = 1, so one measurement is held to its range and nothing more).
-/// Each value within its own range is not enough: values that contradict each other make
-/// the conditional mean and the control map extrapolate, a chin 100 mm tall from a
-/// mandible half-length and arc that no face has together.
+/// The largest squared Mahalanobis distance from the examples' mean accepted in `k`
+/// dimensions (a feature's eigen-coefficients, `Model::check_plausible`): the χ²_k
+/// quantile with the tail of ±[`ACCEPTED_SDS`] SD in one dimension, 16 for k = 1.
+///
+/// Not Hotelling's predictive limit, which counts the error of a covariance estimated
+/// from m examples (F(k, m − k)): with the 24 examples of a small database it lets the
+/// eyes of a contradicting request move by 32 mm, and with 186 it is only 10–20 % wider.
 pub fn joint_limit(k: usize) -> f64 {
     use statrs::distribution::{ChiSquared, ContinuousCDF, Normal};
-    static LIMITS: std::sync::OnceLock<Vec<f64>> = std::sync::OnceLock::new();
-    let limits = LIMITS.get_or_init(|| {
-        let tail = 2.0 * Normal::new(0.0, 1.0).expect("standard normal").sf(ACCEPTED_SDS);
-        (0..=crate::anthropometry::MEASUREMENTS.len())
-            .map(|k| if k == 0 { 0.0 } else { ChiSquared::new(k as f64).expect("k > 0").inverse_cdf(1.0 - tail) })
-            .collect()
-    });
-    limits[k]
+    if k == 0 {
+        return 0.0;
+    }
+    let tail = 2.0 * Normal::new(0.0, 1.0).expect("standard normal").sf(ACCEPTED_SDS);
+    ChiSquared::new(k as f64).expect("k > 0").inverse_cdf(1.0 - tail)
 }
 
 /// One fitted example: who it is, its level-2 mesh in standard posture, its cylindrical
@@ -699,9 +696,8 @@ mod tests {
     fn the_joint_limit_is_the_one_dimensional_range_for_one_and_grows_with_the_count() {
         assert!((joint_limit(1) - ACCEPTED_SDS * ACCEPTED_SDS).abs() < 1e-6, "{}", joint_limit(1));
         // χ²₂'s tail is e^{−x/2}: the limit is where it equals ±4 SD's tail, 6.334e-5.
-        assert!((joint_limit(2) - (-2.0 * 6.334248366623996e-5f64.ln())).abs() < 1e-6, "{}", joint_limit(2));
-        let limits: Vec<f64> = (1..=20).map(joint_limit).collect();
-        assert!(limits.windows(2).all(|w| w[1] > w[0]));
+        assert!((joint_limit(2) + 2.0 * 6.334248366623996e-5f64.ln()).abs() < 1e-6, "{}", joint_limit(2));
+        assert!((1..20).all(|k| joint_limit(k + 1) > joint_limit(k)));
         assert_eq!(joint_limit(0), 0.0);
     }
 }

@@ -185,6 +185,20 @@ struct Unknown<'p> {
     origin: Vec<f32>,
 }
 
+/// What was asked of a feature's shape, for [`Model::check_plausible`]'s answer: the
+/// specified (local index, value) measurements, the request they came in and its pointer,
+/// and an example base's id with its own measurements' coefficients.
+#[derive(Clone, Copy)]
+struct Asked<'a> {
+    specified: &'a [(usize, f64)],
+    request: Option<&'a FeatureRequest>,
+    at: &'a str,
+    person: Option<(&'a str, &'a DVector<f64>)>,
+}
+
+/// A feature's measurements completed from some of them (local index, value).
+type Completion<'a> = dyn Fn(&[(usize, f64)]) -> Result<DVector<f64>, RequestError> + 'a;
+
 #[derive(Debug, Clone)]
 struct FeaturePlan {
     shape: ShapePlan,
@@ -1100,6 +1114,22 @@ impl Model {
             };
             // Shape.
             let (shape_plan, measured) = if !sm.is_empty() || random[fi] {
+                let origin = match person {
+                    Some(b) => DVector::from_vec(self.base_measurements(b, fi)),
+                    None => sf.gaussian.mean.clone(),
+                };
+                let complete = |known: &[(usize, f64)]| -> Result<DVector<f64>, RequestError> {
+                    let completed = sf
+                        .gaussian
+                        .complete_from(&origin, known)
+                        .map_err(|e| RequestError::invalid(format!("{at}/measurements"), format!("{e}")))?;
+                    // Held to the accepted range, as the draws are: a large change on an
+                    // example near the edge of it could carry a correlated control beyond.
+                    Ok(DVector::from_iterator(
+                        completed.len(),
+                        completed.iter().zip(&sf.controls).map(|(v, c)| v.clamp(c.min, c.max)),
+                    ))
+                };
                 let values = if random[fi] {
                     DVector::from_iterator(
                         sf.measurements.len(),
@@ -1117,24 +1147,17 @@ impl Model {
                             }),
                     )
                 } else {
-                    let origin = match person {
-                        Some(b) => DVector::from_vec(self.base_measurements(b, fi)),
-                        None => sf.gaussian.mean.clone(),
-                    };
-                    let completed = sf
-                        .gaussian
-                        .complete_from(&origin, sm)
-                        .map_err(|e| RequestError::invalid(format!("{at}/measurements"), format!("{e}")))?;
-                    // Held to the accepted range, as the draws are: a large change on an
-                    // example near the edge of it could carry a correlated control beyond.
-                    DVector::from_iterator(
-                        completed.len(),
-                        completed.iter().zip(&sf.controls).map(|(v, c)| v.clamp(c.min, c.max)),
-                    )
+                    complete(sm)?
                 };
                 let a = self.shape_coefficients(sf, &values);
                 let about =
                     person.map(|b| self.shape_coefficients(sf, &DVector::from_vec(self.base_measurements(b, fi))));
+                let own = match (base, &about) {
+                    (Base::Example(i), Some(about)) => Some((self.examples[i]["id"].as_str().unwrap_or("?"), about)),
+                    _ => None,
+                };
+                let asked = Asked { specified: sm, request: fr, at: &at, person: own };
+                self.check_plausible(fi, &a, &asked, &complete)?;
                 resolved["shape"] = json!(if random[fi] { "random" } else { "synthesized" });
                 (
                     ShapePlan::Coefficients { a, specified: sm.clone(), eta, about },
@@ -1193,59 +1216,91 @@ impl Model {
         Ok((base, plans))
     }
 
-    /// Refuses a feature's specified measurements (local index, real units; `pointers`
-    /// their places in the request) that are each within range but together further from
-    /// the population than [`joint_limit`] allows, naming the one most at odds with the
-    /// rest: the one whose leaving out brings the others nearest the population.
-    fn check_together(
+    /// Squared Mahalanobis distance of a feature's shape coefficients from the examples'
+    /// mean: Σ (a_k / sd_k)² over its eigenmeshes, which PCA makes uncorrelated.
+    fn shape_distance_squared(&self, fi: usize, a: &DVector<f64>) -> f64 {
+        a.iter().zip(&self.shape[fi].mode_sd).map(|(a, sd)| (a / sd.max(1e-12)).powi(2)).sum()
+    }
+
+    /// Refuses the shape a feature's specified measurements ask for (its control map's
+    /// coefficients `a`) when it lies further from the examples' mean than [`joint_limit`]
+    /// lets a new face lie. Each measurement within its range is not enough: values that
+    /// contradict each other (a long mandible half-length with a short mandibular arc)
+    /// make the completion and the map extrapolate, to a chin 100 mm tall. The check is
+    /// on the shape, not on the measurements' own Mahalanobis distance: measurements are
+    /// far from Gaussian (left out of the 186 examples one at a time, 7 of their 744 full
+    /// sets of a feature's measurements were beyond the same limit), the shape's
+    /// eigen-coefficients much less, and the map's answer for a real face is nearer the
+    /// mean than the face itself. The error names the measurement whose leaving out
+    /// brings the shape nearest the examples, and an example base's own distance.
+    fn check_plausible(
         &self,
         fi: usize,
-        measurements: &[(usize, f64)],
-        pointers: &[(usize, String)],
-        at: &str,
+        a: &DVector<f64>,
+        asked: &Asked,
+        complete: &Completion,
     ) -> Result<(), RequestError> {
+        let Asked { specified, request, at, person } = *asked;
         let sf = &self.shape[fi];
-        let distance = |known: &[(usize, f64)]| {
-            sf.gaussian
-                .mahalanobis_squared(known)
-                .map_err(|e| RequestError::invalid(format!("{at}/measurements"), format!("{e}")))
-        };
-        let k = measurements.len();
-        let d2 = distance(measurements)?;
-        if k < 2 || d2 <= joint_limit(k) {
+        let limit = joint_limit(sf.modes);
+        let d2 = self.shape_distance_squared(fi, a);
+        if d2 <= limit {
             return Ok(());
         }
-        let mut without = Vec::with_capacity(k);
-        for skip in 0..k {
-            let rest: Vec<(usize, f64)> =
-                measurements.iter().enumerate().filter(|&(i, _)| i != skip).map(|(_, &m)| m).collect();
-            without.push((skip, distance(&rest)?));
+        let given: Vec<&str> = specified.iter().map(|&(q, _)| sf.controls[q].id).collect();
+        let mut detail = format!(
+            "the {} measurements given ({}) ask for a shape {:.2} SD from the examples' mean (Mahalanobis \
+             distance over the feature's {} eigenmeshes), where {:.2} SD is accepted (the χ² tail of ±{ACCEPTED_SDS} \
+             SD for one)",
+            sf.region.name(),
+            given.join(", "),
+            d2.sqrt(),
+            sf.modes,
+            limit.sqrt()
+        );
+        if let Some((id, own)) = person {
+            let own = self.shape_distance_squared(fi, own).sqrt();
+            detail += &format!(", and {id}'s own {} is {own:.1} SD away", sf.region.name());
         }
-        let (worst, rest_d2) = without.into_iter().min_by(|a, b| a.1.total_cmp(&b.1)).expect("k ≥ 2");
-        let q = measurements[worst].0;
-        let id = sf.controls[q].id;
-        let here = pointers.iter().find(|p| p.0 == q).map_or_else(|| format!("{at}/measurements"), |p| p.1.clone());
-        let given: Vec<&str> = measurements.iter().map(|&(q, _)| sf.controls[q].id).collect();
-        let rest_note = match (k, rest_d2 <= joint_limit(k - 1)) {
-            (2, _) => "either alone is accepted".to_string(),
-            (_, true) => format!("the other {} are accepted without it", k - 1),
-            (_, false) => format!("without it the other {} are still {:.1} SD away", k - 1, rest_d2.sqrt()),
+        let pointer_of = |q: usize| {
+            let id = sf.controls[q].id;
+            let key = match request {
+                Some(r) if r.normalized.contains_key(id) => "normalized",
+                _ => "measurements",
+            };
+            format!("{at}/{key}/{}", pointer_token(id))
         };
-        Err(RequestError::out_of_range(
-            here,
-            format!(
-                "the {} measurements given ({}) contradict each other: together they are {:.1} SD from the \
-                 population (Mahalanobis distance), where {:.1} SD is accepted for {k} measurements, the tail of \
-                 ±{ACCEPTED_SDS} SD for one; {id} = {} {} is the most at odds with the rest ({rest_note}); \
-                 give fewer, or values nearer each other's proportions",
-                sf.region.name(),
-                given.join(", "),
-                d2.sqrt(),
-                joint_limit(k).sqrt(),
-                shown(measurements[worst].1),
-                sf.controls[q].unit,
-            ),
-        ))
+        let mut pointer = match specified {
+            [(q, _)] => pointer_of(*q),
+            _ => format!("{at}/measurements"),
+        };
+        if specified.len() >= 2 {
+            let mut best: Option<(usize, f64)> = None;
+            for skip in 0..specified.len() {
+                let rest: Vec<(usize, f64)> =
+                    specified.iter().enumerate().filter(|&(i, _)| i != skip).map(|(_, &m)| m).collect();
+                let d2_rest = self.shape_distance_squared(fi, &self.shape_coefficients(sf, &complete(&rest)?));
+                if best.is_none_or(|(_, b)| d2_rest < b) {
+                    best = Some((skip, d2_rest));
+                }
+            }
+            let (worst, d2_rest) = best.expect("two or more");
+            let (q, value) = specified[worst];
+            let id = sf.controls[q].id;
+            pointer = pointer_of(q);
+            let without = if d2_rest <= limit {
+                "without it the shape is accepted".to_string()
+            } else {
+                format!("without it the shape is still {:.1} SD away", d2_rest.sqrt())
+            };
+            detail += &format!(
+                ": they contradict each other; {id} = {} {} is the most at odds with the rest ({without}); give \
+                 fewer, or values nearer each other's proportions",
+                shown(value),
+                sf.controls[q].unit
+            );
+        }
+        Err(RequestError::out_of_range(pointer, detail))
     }
 
     /// The specified measurements (local index, real units) and attributes of one
@@ -1260,7 +1315,6 @@ impl Model {
         let (sf, tf) = (&self.shape[fi], &self.texture[fi]);
         let feature = sf.region.name();
         let mut measurements = Vec::new();
-        let mut pointers: Vec<(usize, String)> = Vec::new();
         for (key, map, normalized) in [("measurements", &fr.measurements, false), ("normalized", &fr.normalized, true)]
         {
             for (id, &value) in map {
@@ -1300,11 +1354,9 @@ impl Model {
                     ));
                 }
                 measurements.push((q, real));
-                pointers.push((q, here));
             }
         }
         measurements.sort_by_key(|m| m.0);
-        self.check_together(fi, &measurements, &pointers, at)?;
         let mut attributes = Vec::new();
         for (id, &value) in &fr.texture {
             let here = format!("{at}/texture/{}", pointer_token(id));
