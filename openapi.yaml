@@ -666,15 +666,24 @@ paths:
       operationId: openapi
       summary: This document
       security: []
+      parameters:
+        - $ref: '#/components/parameters/IfNoneMatch'
       responses:
         '200':
           description: The OpenAPI document (this file, byte for byte).
+          headers:
+            ETag:
+              $ref: '#/components/headers/ETag'
+            Cache-Control:
+              $ref: '#/components/headers/CacheControlRevalidate'
           content:
             application/yaml:
               schema:
                 description: An OpenAPI 3.1 document, in YAML.
                 type: object
                 required: [openapi, info, paths]
+        '304':
+          $ref: '#/components/responses/NotModified'
   /:
     get:
       tags: [operations]

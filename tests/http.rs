@@ -1014,6 +1014,11 @@ fn etags_are_computed_without_synthesizing_and_304_carries_no_body() {
     assert_eq!(header(&r, "cache-control").as_deref(), Some("no-cache"));
     let r = client().get(server.url("/v1/examples/S001")).header("if-none-match", &tag).send().unwrap();
     assert_eq!(r.status(), 304);
+    // The contract revalidates too.
+    let r = server.get("/openapi.yaml");
+    let tag = header(&r, "etag").unwrap();
+    let r = client().get(server.url("/openapi.yaml")).header("if-none-match", &tag).send().unwrap();
+    assert_eq!(r.status(), 304);
     // A 304 to HEAD carries no Content-Length: it would have to be the 200's (RFC 9110 §8.6).
     let r = client().head(server.url("/v1/model")).header("if-none-match", "*").send().unwrap();
     assert_eq!(r.status(), 304);

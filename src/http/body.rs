@@ -47,6 +47,11 @@ pub const MAX_BODY_BYTES: usize = 64 * 1024;
 /// `Content-Type` must be `application/json`; parameters are allowed, but a charset other
 /// than UTF-8 is not (JSON is UTF-8, RFC 8259 §8.1).
 pub fn check_content_type(headers: &HeaderMap) -> Result<(), Problem> {
+    // Content-Type takes one value (RFC 9110 §8.3): two of them are ambiguous, and which
+    // one a proxy on the way believed is anyone's guess.
+    if headers.get_all(CONTENT_TYPE).iter().nth(1).is_some() {
+        return Err(Problem::unsupported_media_type("the request has more than one Content-Type; send one"));
+    }
     let Some(value) = headers.get(CONTENT_TYPE) else {
         return Err(Problem::unsupported_media_type("the request has no Content-Type; send `application/json`"));
     };
@@ -788,6 +793,14 @@ mod tests {
         {
             h.insert(CONTENT_TYPE, HeaderValue::from_static(bad));
             assert_eq!(check_content_type(&h).unwrap_err().status, StatusCode::UNSUPPORTED_MEDIA_TYPE, "{bad}");
+        }
+        // Two, in either order, even if one is right.
+        for (first, second) in [("application/json", "text/plain"), ("text/plain", "application/json")] {
+            let mut h = HeaderMap::new();
+            h.append(CONTENT_TYPE, HeaderValue::from_static(first));
+            h.append(CONTENT_TYPE, HeaderValue::from_static(second));
+            let p = check_content_type(&h).unwrap_err();
+            assert!(p.detail.contains("more than one"), "{}", p.detail);
         }
     }
 

@@ -237,8 +237,24 @@ pub async fn metrics_text(State(state): State<AppState>) -> Response {
     ([(CONTENT_TYPE, metrics::CONTENT_TYPE)], state.metrics().encode()).into_response()
 }
 
-pub async fn openapi() -> Response {
-    ([(CONTENT_TYPE, "application/yaml"), (CACHE_CONTROL, REVALIDATE)], OPENAPI_YAML).into_response()
+/// The contract, with a validator: a client revalidating it (it is `no-cache`, since a
+/// new release changes it) gets a 304 instead of its 50 KB again.
+pub async fn openapi(headers: HeaderMap) -> Response {
+    static TAG: std::sync::OnceLock<HeaderValue> = std::sync::OnceLock::new();
+    let etag = TAG.get_or_init(|| entity_tag(&blake3::hash(OPENAPI_YAML.as_bytes()).to_hex())).clone();
+    if not_modified(&headers, &etag) {
+        return (StatusCode::NOT_MODIFIED, [(ETAG, etag), (CACHE_CONTROL, HeaderValue::from_static(REVALIDATE))])
+            .into_response();
+    }
+    (
+        [
+            (CONTENT_TYPE, HeaderValue::from_static("application/yaml")),
+            (ETAG, etag),
+            (CACHE_CONTROL, HeaderValue::from_static(REVALIDATE)),
+        ],
+        OPENAPI_YAML,
+    )
+        .into_response()
 }
 
 pub async fn not_found(uri: Uri) -> Response {
