@@ -19,7 +19,9 @@ info:
     when one member of the request body is at fault, `pointer` (a JSON pointer, RFC 6901,
     into the body). Unknown routes answer `404` and known routes with the wrong method
     `405` (with `Allow`), both as problems; with API keys configured, every path under
-    `/v1/` without a valid key is `401` first, so the routes do not show.
+    `/v1/` without a valid key is `401` first, so the routes do not show. On every path,
+    an HTTP/1.1 request without a `Host` header, or any request with two, is `400`
+    (`bad-host`, RFC 9112 §3.2).
 
     **Determinism and caching.** The same request to the same bundle gives a
     byte-identical `.glb`. Its `ETag` is a strong validator computed from the program
@@ -961,6 +963,7 @@ components:
           type: string
           enum:
             - https://facesynth.invalid/problems/malformed-json
+            - https://facesynth.invalid/problems/bad-host
             - https://facesynth.invalid/problems/unauthorized
             - https://facesynth.invalid/problems/not-found
             - https://facesynth.invalid/problems/method-not-allowed

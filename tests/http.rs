@@ -1614,6 +1614,30 @@ fn a_stalled_or_dripped_request_head_is_disconnected_after_the_header_timeout() 
 }
 
 #[test]
+fn a_request_without_one_host_header_is_refused() {
+    let server = Server::start(&[]);
+    let send = |head: &str| {
+        let mut stream = std::net::TcpStream::connect(server.addr()).unwrap();
+        stream.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+        stream.write_all(head.as_bytes()).unwrap();
+        String::from_utf8_lossy(&read_until_closed(&mut stream).expect("answered and closed")).into_owned()
+    };
+    let missing = send("GET /healthz HTTP/1.1\r\nConnection: close\r\n\r\n");
+    assert!(missing.starts_with("HTTP/1.1 400"), "{missing}");
+    assert!(missing.contains("problems/bad-host") && missing.contains("needs a Host header"), "{missing}");
+    let twice = send("GET /healthz HTTP/1.1\r\nHost: a\r\nHost: b\r\nConnection: close\r\n\r\n");
+    assert!(twice.starts_with("HTTP/1.1 400") && twice.contains("2 Host headers"), "{twice}");
+    // Before the key check and the router: no route or key is looked at.
+    let routed = send("POST /v1/nope HTTP/1.1\r\nConnection: close\r\nContent-Length: 0\r\n\r\n");
+    assert!(routed.contains("problems/bad-host"), "{routed}");
+    // HTTP/1.0 had no Host requirement; one Host is served.
+    let old = send("GET /healthz HTTP/1.0\r\n\r\n");
+    assert!(old.starts_with("HTTP/1.0 200") || old.starts_with("HTTP/1.1 200"), "{old}");
+    let one = send("GET /healthz HTTP/1.1\r\nHost: a\r\nConnection: close\r\n\r\n");
+    assert!(one.starts_with("HTTP/1.1 200"), "{one}");
+}
+
+#[test]
 fn with_api_keys_unknown_v1_paths_and_wrong_methods_are_401_too() {
     let dir = tempfile::tempdir().unwrap();
     let keys = dir.path().join("keys");

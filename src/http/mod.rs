@@ -33,7 +33,8 @@ use anyhow::Context;
 use axum::body::{Body, Bytes, HttpBody};
 use axum::extract::{DefaultBodyLimit, Request, State};
 use axum::http::header::{
-    AUTHORIZATION, CONNECTION, CONTENT_DISPOSITION, CONTENT_LENGTH, CONTENT_TYPE, ETAG, IF_NONE_MATCH, RETRY_AFTER,
+    AUTHORIZATION, CONNECTION, CONTENT_DISPOSITION, CONTENT_LENGTH, CONTENT_TYPE, ETAG, HOST, IF_NONE_MATCH,
+    RETRY_AFTER,
 };
 use axum::http::{HeaderName, HeaderValue, Method, StatusCode};
 use axum::middleware::{from_fn, from_fn_with_state, Next};
@@ -252,6 +253,17 @@ fn request_id(request: &Request) -> HeaderValue {
     HeaderValue::from_str(&hex[..20]).unwrap_or_else(|_| HeaderValue::from_static("0"))
 }
 
+/// RFC 9112 §3.2: a server must refuse, with a 400, an HTTP/1.1 request without a `Host`
+/// and any request with more than one (hyper passes both through).
+fn host_problem(request: &Request) -> Option<Problem> {
+    let hosts = request.headers().get_all(HOST).iter().count();
+    if hosts > 1 {
+        return Some(Problem::bad_host(format!("the request has {hosts} Host headers; send one")));
+    }
+    (hosts == 0 && request.version() == axum::http::Version::HTTP_11)
+        .then(|| Problem::bad_host("an HTTP/1.1 request needs a Host header (RFC 9112 §3.2)"))
+}
+
 /// Decrements a gauge when dropped (a request whose client went away included).
 struct InFlight<'a>(&'a prometheus_client::metrics::gauge::Gauge);
 
@@ -276,7 +288,10 @@ async fn observe(State(state): State<AppState>, mut request: Request, next: Next
     let metrics = state.metrics();
     metrics.in_flight.inc();
     let _in_flight = InFlight(&metrics.in_flight);
-    let mut response = next.run(request).instrument(span.clone()).await;
+    let mut response = match host_problem(&request) {
+        Some(problem) => problem.into_response(),
+        None => next.run(request).instrument(span.clone()).await,
+    };
     let seconds = started.elapsed().as_secs_f64();
     let status = response.status().as_u16();
     response.headers_mut().insert(REQUEST_ID, id);

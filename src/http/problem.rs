@@ -82,6 +82,13 @@ impl Problem {
         .with_header(WWW_AUTHENTICATE, "Bearer")
     }
 
+    /// HTTP/1.1 needs exactly one `Host` (RFC 9112 §3.2): without it, or with two, which
+    /// site the request is for is unknown, and a proxy in front may have routed it by the
+    /// other one.
+    pub fn bad_host(detail: impl Into<String>) -> Problem {
+        Problem::new(StatusCode::BAD_REQUEST, "bad-host", "Missing or repeated Host header", detail)
+    }
+
     pub fn not_found(detail: impl Into<String>) -> Problem {
         Problem::new(StatusCode::NOT_FOUND, "not-found", "Not found", detail)
     }
