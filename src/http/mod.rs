@@ -676,7 +676,8 @@ mod tests {
     use tower::ServiceExt;
 
     async fn status(app: &Router, method: &str, uri: &str, key: Option<&str>) -> u16 {
-        let mut request = Request::builder().method(method).uri(uri);
+        // As a client sends it: without a Host, HTTP/1.1 is refused (RFC 9112 §3.2).
+        let mut request = Request::builder().method(method).uri(uri).header("host", "localhost");
         if let Some(key) = key {
             request = request.header("x-api-key", key);
         }

@@ -882,7 +882,8 @@ mod tests {
         uri: &str,
         headers: &[(&str, &str)],
     ) -> (StatusCode, HeaderMap, Vec<u8>) {
-        let mut request = Request::builder().method(method).uri(uri);
+        // As a client sends it: without a Host, HTTP/1.1 is refused (RFC 9112 §3.2).
+        let mut request = Request::builder().method(method).uri(uri).header("host", "localhost");
         for (k, v) in headers {
             request = request.header(*k, *v);
         }
