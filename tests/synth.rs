@@ -295,6 +295,43 @@ fn random_faces_are_seeded_plausible_and_differ_by_seed() {
 }
 
 #[test]
+fn random_faces_stay_plausible_whatever_attributes_they_are_given() {
+    // The draw is conditioned on every control given, through the joint Gaussian; a
+    // feature's attributes all at the population's maximum (dark and pale skin at once)
+    // pull the drawn measurements of every feature beyond anything seen. The draw must
+    // still give a face, and one whose resolved measurements can be posted back.
+    let model = model();
+    let features = model.description()["features"].as_array().unwrap().clone();
+    let mut pulled_in = 0;
+    for f in &features {
+        let feature = f["id"].as_str().unwrap();
+        let texture: serde_json::Map<String, serde_json::Value> = f["attributes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| (a["id"].as_str().unwrap().to_string(), a["max"].clone()))
+            .collect();
+        for seed in 0..8 {
+            let asked = json!({"random": {"seed": seed}, "features": {feature: {"texture": texture}}});
+            let face = model.synthesize(&request(asked.clone())).unwrap_or_else(|e| panic!("{asked}: {}", e.detail));
+            let resolved = &face.provenance["resolved"]["features"];
+            let mut back = serde_json::Map::new();
+            for g in &features {
+                let id = g["id"].as_str().unwrap();
+                assert_eq!(resolved[id]["shape"], "random", "{asked}");
+                let drawn_at = resolved[id]["drawn_at"].as_f64().unwrap_or_else(|| panic!("{asked}: no drawn_at"));
+                assert!((0.0..=1.0).contains(&drawn_at), "{asked}: drawn_at {drawn_at}");
+                pulled_in += usize::from(drawn_at < 1.0);
+                back.insert(id.to_string(), json!({"measurements": resolved[id]["measurements"]}));
+            }
+            let back = json!({"features": back});
+            model.synthesize(&request(back.clone())).unwrap_or_else(|e| panic!("{asked} posted back: {}", e.detail));
+        }
+    }
+    assert!(pulled_in > 0, "no draw needed pulling in: the case is not exercised");
+}
+
+#[test]
 fn texture_attributes_caricature_and_transfer() {
     let model = model();
     let average = model.synthesize(&SynthesizeRequest::default()).unwrap();
@@ -603,6 +640,27 @@ fn bad_input_is_refused_with_the_field_named() {
         let err = model.synthesize(&request(body.clone())).err().unwrap_or_else(|| panic!("{body} was accepted"));
         assert_eq!((err.kind, err.pointer.as_str()), (kind, pointer), "{body}: {}", err.detail);
         assert!(!err.detail.is_empty());
+    }
+    // A name in the wrong place is named for what it is, and where it belongs.
+    for (body, says) in [
+        (json!({"features": {"eyes": {"measurements": {"nose_width": 30.0}}}}), "a measurement of the nose"),
+        (json!({"features": {"nose": {"texture": {"eyes_wrinkles": 0.5}}}}), "a texture attribute of the eyes"),
+        (
+            json!({"features": {"nose": {"measurements": {"nose_redness": 0.5}}}}),
+            "a texture attribute (of the nose), given under `texture`, not `measurements`",
+        ),
+        (
+            json!({"features": {"nose": {"normalized": {"nose_redness": 0.5}}}}),
+            "given under `texture`, not `normalized`",
+        ),
+        (
+            json!({"features": {"nose": {"texture": {"nose_width": 30.0}}}}),
+            "a measurement (of the nose), given under `measurements`, not `texture`",
+        ),
+    ] {
+        let err = model.synthesize(&request(body.clone())).err().unwrap_or_else(|| panic!("{body} was accepted"));
+        assert_eq!(err.kind, RequestErrorKind::InvalidField, "{body}");
+        assert!(err.detail.contains(says), "{body}: {}", err.detail);
     }
     // Non-finite numbers cannot come through JSON but can through the library.
     let mut r = SynthesizeRequest::default();
