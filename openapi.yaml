@@ -1,7 +1,7 @@
 openapi: 3.1.0
 info:
   title: facesynth
-  version: 0.6.0
+  version: 0.6.1
   summary: Textured 3D heads from statistical local feature models (after Zhang & Badler).
   license:
     name: MIT OR Apache-2.0
@@ -720,6 +720,11 @@ components:
         matches, the answer is `304` without a body. `*` matches on the GET routes; on
         `POST /v1/synthesize` and `POST /v1/transfer` it does not (whether a request has a
         representation at all is known only once it is resolved), so the request is served.
+        On the POST routes this departs from RFC 9110 §13.1.2, which answers a match on a
+        method other than GET or HEAD with `412`: the POST routes are safe (the same
+        request names the same file, like a GET of a versioned URL), and a client
+        revalidating a face it holds wants the `304`. `If-Match`, `If-Modified-Since`
+        and `If-Unmodified-Since` are not used and are ignored.
       schema:
         type: string
     RequestId:
@@ -1369,7 +1374,10 @@ components:
           description: |
             The values the synthesis used, per feature: all its measurements and attributes,
             whether drawn (`random`), completed or given, with `specified`
-            and `specified_attributes` listing the given ones. They lie within the accepted
+            and `specified_attributes` listing the given ones; a random feature's
+            `drawn_at` is the fraction of its draw kept (1 as drawn, less when the draw
+            was pulled towards the completion of what was specified to pass the
+            plausibility check). They lie within the accepted
             ranges (a completion beyond one is held to it), so posting them back as
             `measurements` is accepted, but that specifies
             all of them: the correction step, which pulls only specified measurements onto

@@ -415,7 +415,17 @@ fn api_detail(msg: &str, pointer: &str, found: Option<&Value>) -> (bool, String)
                     .and_then(|r| r.strip_suffix('`'))
                     .and_then(|x| x.parse::<f64>().ok())
                     .filter(|x| x.fract() == 0.0 && (*x < 0.0 || *x >= max as f64 + 1.0))
-                    .map(short_number)
+                    .map(|x| match x >= 1.8e19 && max == u64::MAX {
+                        // 18446744073709551615.0 is read as 2^64: say why the largest
+                        // seed, so written, is refused.
+                        true => format!(
+                            "{} as read (numbers are read as doubles, which from 2^53 on are rounded: \
+                             18446744073709551615.0 is read as 2^64, and the largest seeds must be \
+                             written as digits only)",
+                            short_number(x)
+                        ),
+                        false => short_number(x),
+                    })
             };
             if let Some(got) = got {
                 let detail = match integer_member(pointer) {
@@ -636,6 +646,14 @@ fn scan(bytes: &[u8]) -> Result<bool, Problem> {
             "the JSON is nested more than 128 levels deep; no request of this API is nested more than 5",
         ));
     }
+    // Some editors and Windows tools write one; RFC 8259 §8.1 says a JSON text must not
+    // start with it, and "expected value at line 1 column 1" does not say what is there.
+    if bytes.starts_with(b"\xEF\xBB\xBF") {
+        return Err(Problem::malformed_json(
+            "the body starts with a UTF-8 byte order mark (EF BB BF), which JSON does not allow (RFC 8259 §8.1); \
+             send the JSON without it",
+        ));
+    }
     Err(Problem::malformed_json(if e.line() > 0 {
         format!("{msg} at line {} column {}", e.line(), e.column())
     } else {
@@ -674,6 +692,7 @@ mod tests {
         }
         let p = synth("{\n  \"base\": x}").unwrap_err();
         assert!(p.detail.contains("line 2 column 11"), "{}", p.detail);
+        assert!(synth("\u{feff}{}").unwrap_err().detail.contains("byte order mark"));
     }
 
     #[test]
@@ -904,7 +923,9 @@ mod tests {
             (
                 "invalid type: floating point `1.8446744073709552e+19`, expected u64",
                 "/source/random/seed",
-                "the seed must be an integer from 0 to 18446744073709551615, got 1.84467e19",
+                "the seed must be an integer from 0 to 18446744073709551615, got 1.84467e19 as read (numbers are \
+                 read as doubles, which from 2^53 on are rounded: 18446744073709551615.0 is read as 2^64, and \
+                 the largest seeds must be written as digits only)",
             ),
             (
                 "invalid value: integer `-1`, expected u64",
@@ -957,7 +978,9 @@ mod tests {
                 r#"{"random": {"seed": 18446744073709551616}}"#,
                 "out-of-range",
                 "/random/seed",
-                "the seed must be an integer from 0 to 18446744073709551615, got 1.84467e19",
+                "the seed must be an integer from 0 to 18446744073709551615, got 1.84467e19 as read (numbers are \
+                 read as doubles, which from 2^53 on are rounded: 18446744073709551615.0 is read as 2^64, and \
+                 the largest seeds must be written as digits only)",
             ),
             (
                 r#"{"output": {"texture": {"format": "jpeg", "quality": 50.5}}}"#,
