@@ -721,8 +721,8 @@ components:
         `POST /v1/synthesize` and `POST /v1/transfer` it does not (whether a request has a
         representation at all is known only once it is resolved), so the request is served.
         On the POST routes this departs from RFC 9110 §13.1.2, which answers a match on a
-        method other than GET or HEAD with `412`: the POST routes are safe (the same
-        request names the same file, like a GET of a versioned URL), and a client
+        method other than GET or HEAD with `412`: the POST routes are free of side effects
+        (the same request names the same file, like a GET of a versioned URL), and a client
         revalidating a face it holds wants the `304`. `If-Match`, `If-Modified-Since`
         and `If-Unmodified-Since` are not used and are ignored.
       schema:

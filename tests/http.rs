@@ -1794,8 +1794,8 @@ fn shape_errors_speak_the_api_and_point_at_the_member() {
             "out-of-range",
             "/random/seed",
             "the seed must be an integer from 0 to 18446744073709551615, got 1.84467e19 as read (numbers are read \
-             as doubles, which from 2^53 on are rounded: 18446744073709551615.0 is read as 2^64, and the largest \
-             seeds must be written as digits only)",
+             as doubles: a seed near 2^64 written with a fraction or an exponent, 18446744073709551615.0, is \
+             rounded to 2^64 and must be written as digits only; 18446744073709551616 and above are out of range)",
         ),
         (
             "/v1/synthesize",

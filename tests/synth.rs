@@ -295,14 +295,15 @@ fn random_faces_are_seeded_plausible_and_differ_by_seed() {
 }
 
 #[test]
-fn random_faces_stay_plausible_whatever_attributes_they_are_given() {
+fn random_faces_stay_plausible_beside_attributes_far_from_the_examples() {
     // The draw is conditioned on every control given, through the joint Gaussian; a
     // feature's attributes all at the population's maximum (dark and pale skin at once)
     // pull the drawn measurements of every feature beyond anything seen. The draw must
-    // still give a face, and one whose resolved measurements can be posted back.
+    // still give a face, keep what was specified exactly, and give resolved
+    // measurements that can be posted back.
     let model = model();
     let features = model.description()["features"].as_array().unwrap().clone();
-    let mut pulled_in = 0;
+    let (mut pulled_in, mut pulled_in_beside_a_given_one) = (0, 0);
     for f in &features {
         let feature = f["id"].as_str().unwrap();
         let texture: serde_json::Map<String, serde_json::Value> = f["attributes"]
@@ -311,10 +312,21 @@ fn random_faces_stay_plausible_whatever_attributes_they_are_given() {
             .iter()
             .map(|a| (a["id"].as_str().unwrap().to_string(), a["max"].clone()))
             .collect();
+        // On odd seeds, one measurement of the feature is given too (its mean).
+        let given = f["measurements"][0]["id"].as_str().unwrap();
+        let given_value = stat(&model, feature, given, "mean");
         for seed in 0..8 {
-            let asked = json!({"random": {"seed": seed}, "features": {feature: {"texture": texture}}});
+            let mut asked = json!({"random": {"seed": seed}, "features": {feature: {"texture": texture}}});
+            if seed % 2 == 1 {
+                asked["features"][feature]["measurements"] = json!({given: given_value});
+            }
             let face = model.synthesize(&request(asked.clone())).unwrap_or_else(|e| panic!("{asked}: {}", e.detail));
             let resolved = &face.provenance["resolved"]["features"];
+            if seed % 2 == 1 {
+                assert_eq!(resolved[feature]["measurements"][given].as_f64(), Some(given_value), "{asked}");
+                pulled_in_beside_a_given_one +=
+                    usize::from(resolved[feature]["drawn_at"].as_f64().is_some_and(|t| t < 1.0));
+            }
             let mut back = serde_json::Map::new();
             for g in &features {
                 let id = g["id"].as_str().unwrap();
@@ -329,6 +341,7 @@ fn random_faces_stay_plausible_whatever_attributes_they_are_given() {
         }
     }
     assert!(pulled_in > 0, "no draw needed pulling in: the case is not exercised");
+    assert!(pulled_in_beside_a_given_one > 0, "no draw beside a given measurement needed pulling in");
 }
 
 #[test]
@@ -647,15 +660,15 @@ fn bad_input_is_refused_with_the_field_named() {
         (json!({"features": {"nose": {"texture": {"eyes_wrinkles": 0.5}}}}), "a texture attribute of the eyes"),
         (
             json!({"features": {"nose": {"measurements": {"nose_redness": 0.5}}}}),
-            "a texture attribute (of the nose), given under `texture`, not `measurements`",
+            "a texture attribute of the nose: give it under /features/nose/texture, not `measurements`",
         ),
         (
             json!({"features": {"nose": {"normalized": {"nose_redness": 0.5}}}}),
-            "given under `texture`, not `normalized`",
+            "under /features/nose/texture, not `normalized`",
         ),
         (
             json!({"features": {"nose": {"texture": {"nose_width": 30.0}}}}),
-            "a measurement (of the nose), given under `measurements`, not `texture`",
+            "a measurement of the nose: give it under /features/nose/measurements (or normalized), not `texture`",
         ),
     ] {
         let err = model.synthesize(&request(body.clone())).err().unwrap_or_else(|| panic!("{body} was accepted"));

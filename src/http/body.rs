@@ -415,13 +415,13 @@ fn api_detail(msg: &str, pointer: &str, found: Option<&Value>) -> (bool, String)
                     .and_then(|r| r.strip_suffix('`'))
                     .and_then(|x| x.parse::<f64>().ok())
                     .filter(|x| x.fract() == 0.0 && (*x < 0.0 || *x >= max as f64 + 1.0))
-                    .map(|x| match x >= 1.8e19 && max == u64::MAX {
-                        // 18446744073709551615.0 is read as 2^64: say why the largest
-                        // seed, so written, is refused.
+                    .map(|x| match x == 18_446_744_073_709_551_616.0 && max == u64::MAX {
+                        // The largest seeds, written with a fraction or an exponent, are
+                        // read as 2^64: say why they are refused.
                         true => format!(
-                            "{} as read (numbers are read as doubles, which from 2^53 on are rounded: \
-                             18446744073709551615.0 is read as 2^64, and the largest seeds must be \
-                             written as digits only)",
+                            "{} as read (numbers are read as doubles: a seed near 2^64 written with a \
+                             fraction or an exponent, 18446744073709551615.0, is rounded to 2^64 and must be \
+                             written as digits only; 18446744073709551616 and above are out of range)",
                             short_number(x)
                         ),
                         false => short_number(x),
@@ -519,6 +519,44 @@ fn non_finite_token(bytes: &[u8], offset: usize) -> Option<&str> {
     ["NaN", "-NaN", "Infinity", "-Infinity", "+Infinity"].contains(&token).then_some(token)
 }
 
+/// The first of the numbers read as zero (`zeros`: place among the body's numbers,
+/// pointer) whose literal has a non-zero digit before its exponent: one that underflowed.
+fn underflow<'b>(bytes: &'b [u8], zeros: &[(usize, String)]) -> Option<(String, &'b str)> {
+    if zeros.is_empty() {
+        return None;
+    }
+    // The body is well-formed JSON here: outside strings, a token that starts with `-`
+    // or a digit is a number, and the numbers come in the order serde_json read them.
+    let mut literals = Vec::new();
+    let (mut i, mut in_string) = (0, false);
+    while i < bytes.len() {
+        let b = bytes[i];
+        if in_string {
+            match b {
+                b'\\' => i += 1,
+                b'"' => in_string = false,
+                _ => {}
+            }
+        } else if b == b'"' {
+            in_string = true;
+        } else if b == b'-' || b.is_ascii_digit() {
+            let end = bytes[i..].iter().position(|c| !b"0123456789+-.eE".contains(c)).map_or(bytes.len(), |n| i + n);
+            literals.push(&bytes[i..end]);
+            i = end;
+            continue;
+        }
+        i += 1;
+    }
+    zeros.iter().find_map(|(place, pointer)| {
+        let literal = *literals.get(*place)?;
+        let mantissa = literal.split(|&c| c == b'e' || c == b'E').next().unwrap_or(literal);
+        mantissa
+            .iter()
+            .any(|c| (b'1'..=b'9').contains(c))
+            .then(|| (pointer.clone(), std::str::from_utf8(literal).unwrap_or("?")))
+    })
+}
+
 /// Where the syntax scan failed, and why, when it was not plain bad syntax.
 #[derive(Default)]
 struct ScanState {
@@ -531,6 +569,12 @@ struct ScanState {
     /// Pointer of the first `null`: no member takes one (serde would read it as "absent"
     /// for an optional member but refuse it for others).
     null: Option<String>,
+    /// How many numbers have been read, in the body's order.
+    numbers: usize,
+    /// The numbers read as a float zero: (their place in that order, pointer). A literal
+    /// too small for a double (`1e-400`) is read as 0 without a word from serde_json,
+    /// and the caller would be told of a 0 they never wrote.
+    zeros: Vec<(usize, String)>,
 }
 
 struct Scan<'s> {
@@ -562,12 +606,20 @@ impl<'de> Visitor<'de> for Scan<'_> {
         Ok(())
     }
     fn visit_i64<E>(self, _: i64) -> Result<(), E> {
+        self.state.borrow_mut().numbers += 1;
         Ok(())
     }
     fn visit_u64<E>(self, _: u64) -> Result<(), E> {
+        self.state.borrow_mut().numbers += 1;
         Ok(())
     }
-    fn visit_f64<E>(self, _: f64) -> Result<(), E> {
+    fn visit_f64<E>(self, v: f64) -> Result<(), E> {
+        let mut state = self.state.borrow_mut();
+        if v == 0.0 {
+            let place = state.numbers;
+            state.zeros.push((place, self.pointer));
+        }
+        state.numbers += 1;
         Ok(())
     }
     fn visit_str<E>(self, _: &str) -> Result<(), E> {
@@ -616,6 +668,14 @@ fn scan(bytes: &[u8]) -> Result<bool, Problem> {
             return Err(Problem::invalid_field(
                 pointer,
                 "`null` is not accepted: leave the member out for its default",
+            ));
+        }
+        if let Some((pointer, token)) = underflow(bytes, &state.zeros) {
+            return Err(Problem::out_of_range(
+                pointer,
+                format!(
+                    "`{token}` is too small for a 64-bit float (the smallest is about 5e-324) and would be read as 0"
+                ),
             ));
         }
         return Ok(state.arrays);
@@ -693,6 +753,18 @@ mod tests {
         let p = synth("{\n  \"base\": x}").unwrap_err();
         assert!(p.detail.contains("line 2 column 11"), "{}", p.detail);
         assert!(synth("\u{feff}{}").unwrap_err().detail.contains("byte order mark"));
+    }
+
+    #[test]
+    fn a_number_too_small_for_a_double_is_named_not_read_as_zero() {
+        let body = r#"{"features": {"nose": {"measurements": {"nose_width": 0.0, "nose_height": 0e5},
+            "texture": {"nose_redness": 2.5e-400}}, "eyes": {"caricature": 1}}, "base": "-1e-9 \" 3e-999"}"#;
+        let p = synth(body).unwrap_err();
+        assert_eq!(p.kind, "out-of-range", "{p:?}");
+        assert_eq!(p.pointer.as_deref(), Some("/features/nose/texture/nose_redness"));
+        assert!(p.detail.contains("`2.5e-400` is too small"), "{}", p.detail);
+        // Zeros written as zeros, and the digits of strings, are not numbers that underflowed.
+        assert!(synth(r#"{"features": {"nose": {"caricature": -0.0e-400}}, "base": "1e-400"}"#).is_ok());
     }
 
     #[test]
@@ -924,8 +996,9 @@ mod tests {
                 "invalid type: floating point `1.8446744073709552e+19`, expected u64",
                 "/source/random/seed",
                 "the seed must be an integer from 0 to 18446744073709551615, got 1.84467e19 as read (numbers are \
-                 read as doubles, which from 2^53 on are rounded: 18446744073709551615.0 is read as 2^64, and \
-                 the largest seeds must be written as digits only)",
+                 read as doubles: a seed near 2^64 written with a fraction or an exponent, 18446744073709551615.0, \
+                 is rounded to 2^64 and must be written as digits only; 18446744073709551616 and above are out of \
+                 range)",
             ),
             (
                 "invalid value: integer `-1`, expected u64",
@@ -979,8 +1052,9 @@ mod tests {
                 "out-of-range",
                 "/random/seed",
                 "the seed must be an integer from 0 to 18446744073709551615, got 1.84467e19 as read (numbers are \
-                 read as doubles, which from 2^53 on are rounded: 18446744073709551615.0 is read as 2^64, and \
-                 the largest seeds must be written as digits only)",
+                 read as doubles: a seed near 2^64 written with a fraction or an exponent, 18446744073709551615.0, \
+                 is rounded to 2^64 and must be written as digits only; 18446744073709551616 and above are out of \
+                 range)",
             ),
             (
                 r#"{"output": {"texture": {"format": "jpeg", "quality": 50.5}}}"#,

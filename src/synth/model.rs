@@ -1146,7 +1146,7 @@ impl Model {
                                     .unwrap_or_else(|| drawn[&j].clamp(c.min, c.max))
                             }),
                     );
-                    let (values, drawn_at) = self.pull_in_draw(fi, draw, complete(sm)?);
+                    let (values, drawn_at) = self.pull_in_draw(fi, draw, || complete(sm))?;
                     resolved["drawn_at"] = json!(drawn_at);
                     values
                 } else {
@@ -1222,26 +1222,41 @@ impl Model {
     /// A random feature's drawn measurements, pulled towards `end` (the feature's own
     /// completion of what was specified, about the examples' mean) until the map's shape
     /// for them is one [`check_plausible`](Self::check_plausible) accepts; with the
-    /// fraction of the way from `end` to the draw kept (1 when the draw is accepted as
-    /// it is). The draw is conditioned on every control given, through the joint
-    /// Gaussian: attributes far from the examples' (a feature's all at their maximum,
-    /// dark and pale skin at once) pull the measurements of every feature with them,
-    /// to values each within range whose shape lies beyond anything seen, and the face
-    /// would be refused for measurements its client never gave. Specified values are
-    /// the same at both ends and stay exact. When even `end` is refused, it is returned,
-    /// and the check blames the client's own measurements, as without `random`.
-    fn pull_in_draw(&self, fi: usize, draw: DVector<f64>, end: DVector<f64>) -> (DVector<f64>, f64) {
+    /// fraction of the way from `end` to the draw kept (1: the draw, unchanged). The draw
+    /// is conditioned on every control given, through the joint Gaussian: attributes far
+    /// from the examples' (a feature's all at their maximum, dark and pale skin at once)
+    /// pull the measurements of every feature with them, to values each within range
+    /// whose shape lies beyond anything seen, and the face would be refused for
+    /// measurements its client never gave. Specified values are the same at both ends
+    /// and stay exact; the steps between are held to the accepted ranges against
+    /// rounding, so that they can be posted back. When even `end` is refused, it is
+    /// returned, and the check blames the client's own measurements, as without `random`.
+    fn pull_in_draw(
+        &self,
+        fi: usize,
+        draw: DVector<f64>,
+        end: impl FnOnce() -> Result<DVector<f64>, RequestError>,
+    ) -> Result<(DVector<f64>, f64), RequestError> {
         const STEPS: u32 = 8;
         let sf = &self.shape[fi];
         let limit = joint_limit(sf.modes);
-        for step in (1..=STEPS).rev() {
+        let accepted =
+            |values: &DVector<f64>| self.shape_distance_squared(fi, &self.shape_coefficients(sf, values)) <= limit;
+        if accepted(&draw) {
+            return Ok((draw, 1.0));
+        }
+        let end = end()?;
+        for step in (1..STEPS).rev() {
             let t = f64::from(step) / f64::from(STEPS);
-            let values = &end + (&draw - &end) * t;
-            if self.shape_distance_squared(fi, &self.shape_coefficients(sf, &values)) <= limit {
-                return (values, t);
+            let values = DVector::from_iterator(
+                draw.len(),
+                draw.iter().zip(&end).zip(&sf.controls).map(|((d, e), c)| (e + (d - e) * t).clamp(c.min, c.max)),
+            );
+            if accepted(&values) {
+                return Ok((values, t));
             }
         }
-        (end, 0.0)
+        Ok((end, 0.0))
     }
 
     /// Squared Mahalanobis distance of a feature's shape coefficients from the examples'
@@ -1355,8 +1370,9 @@ impl Model {
                             Some(o) => format!("{id} is a measurement of the {o}, not of the {feature}"),
                             None => match ATTRIBUTES.iter().find(|a| a.id == id) {
                                 Some(a) => format!(
-                                    "{id} is a texture attribute (of the {}), given under `texture`, not `{key}`",
-                                    a.feature.name()
+                                    "{id} is a texture attribute of the {f}: give it under /features/{f}/texture, \
+                                     not `{key}`",
+                                    f = a.feature.name()
                                 ),
                                 None => format!("unknown measurement {id:?}; /v1/model lists the {feature}'s"),
                             },
@@ -1402,8 +1418,9 @@ impl Model {
                         Some(o) => format!("{id} is a texture attribute of the {o}, not of the {feature}"),
                         None => match crate::anthropometry::by_id(id) {
                             Some(d) => format!(
-                                "{id} is a measurement (of the {}), given under `measurements`, not `texture`",
-                                d.feature.name()
+                                "{id} is a measurement of the {f}: give it under /features/{f}/measurements (or \
+                                 normalized), not `texture`",
+                                f = d.feature.name()
                             ),
                             None => format!("unknown texture attribute {id:?}; /v1/model lists the {feature}'s"),
                         },
