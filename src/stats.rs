@@ -312,18 +312,26 @@ mod tests {
         x
     }
 
-    #[test]
-    fn conditional_draws_honour_the_known_values_and_the_covariance() {
-        // x1 = 2 x0 + small noise: knowing x0 pins x1 down; x2 independent stays spread.
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    /// The Gaussian of `n` draws of (x0, 2 x0 + `noise`·e, 5 + 3 e'), e and e' standard
+    /// normal: x1 tied to x0, x2 independent of both with mean 5 and SD 3.
+    fn two_tied_and_one_free(seed: u64, n: usize, noise: f64) -> Gaussian {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let normal = Normal::new(0.0, 1.0).unwrap();
-        let rows: Vec<[f64; 3]> = (0..400)
+        let rows: Vec<[f64; 3]> = (0..n)
             .map(|_| {
                 let a: f64 = normal.sample(&mut rng);
-                [a, 2.0 * a + 0.01 * normal.sample(&mut rng), 5.0 + 3.0 * normal.sample(&mut rng)]
+                [a, 2.0 * a + noise * normal.sample(&mut rng), 5.0 + 3.0 * normal.sample(&mut rng)]
             })
             .collect();
-        let g = Gaussian::fit(&DMatrix::from_fn(400, 3, |i, j| rows[i][j])).unwrap();
+        Gaussian::fit(&DMatrix::from_fn(n, 3, |i, j| rows[i][j])).unwrap()
+    }
+
+    #[test]
+    fn conditional_draws_honour_the_known_values_and_the_covariance() {
+        // Knowing x0 pins x1 down; x2, independent, stays spread.
+        let g = two_tied_and_one_free(3, 400, 0.01);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(13);
+        let normal = Normal::new(0.0, 1.0).unwrap();
         let draws: Vec<Vec<f64>> =
             (0..300).map(|_| g.sample_conditional(&[(0, 1.5)], &[1, 2], || normal.sample(&mut rng)).unwrap()).collect();
         let mean = |j: usize| draws.iter().map(|d| d[j]).sum::<f64>() / draws.len() as f64;
@@ -337,16 +345,7 @@ mod tests {
 
     #[test]
     fn completing_about_a_person_moves_only_what_the_change_asked_carries_along() {
-        // x1 = 2 x0 + noise, x2 independent of both.
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-        let normal = Normal::new(0.0, 1.0).unwrap();
-        let rows: Vec<[f64; 3]> = (0..2000)
-            .map(|_| {
-                let a: f64 = normal.sample(&mut rng);
-                [a, 2.0 * a + 0.1 * normal.sample(&mut rng), 5.0 + 3.0 * normal.sample(&mut rng)]
-            })
-            .collect();
-        let g = Gaussian::fit(&DMatrix::from_fn(2000, 3, |i, j| rows[i][j])).unwrap();
+        let g = two_tied_and_one_free(4, 2000, 0.1);
         let person = DVector::from_vec(vec![1.0, 2.5, 11.0]);
         // Nothing asked, or the person's own value asked: the person, unchanged.
         assert_eq!(g.complete_from(&person, &[]).unwrap(), person);
