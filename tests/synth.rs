@@ -334,6 +334,15 @@ fn random_faces_stay_plausible_beside_attributes_far_from_the_examples() {
                 let drawn_at = resolved[id]["drawn_at"].as_f64().unwrap_or_else(|| panic!("{asked}: no drawn_at"));
                 assert!((0.0..=1.0).contains(&drawn_at), "{asked}: drawn_at {drawn_at}");
                 pulled_in += usize::from(drawn_at < 1.0);
+                // Pulled in towards the mean (nothing of the feature given), a draw ends
+                // where examples lie, measurement by measurement.
+                if drawn_at < 1.0 && (seed % 2 == 0 || id != feature) {
+                    for m in g["measurements"].as_array().unwrap() {
+                        let v = resolved[id]["measurements"][m["id"].as_str().unwrap()].as_f64().unwrap();
+                        let (lo, hi) = (m["min"].as_f64().unwrap(), m["max"].as_f64().unwrap());
+                        assert!((lo..=hi).contains(&v), "{asked}: {} = {v}, examples {lo}..{hi}", m["id"]);
+                    }
+                }
                 back.insert(id.to_string(), json!({"measurements": resolved[id]["measurements"]}));
             }
             let back = json!({"features": back});

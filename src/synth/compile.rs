@@ -39,11 +39,28 @@ pub const ACCEPTED_SDS: f64 = 4.0;
 /// from m examples (F(k, m − k)): with the 24 examples of a small database it lets the
 /// eyes of a contradicting request move by 32 mm, and with 186 it is only 10–20 % wider.
 pub fn joint_limit(k: usize) -> f64 {
+    chi_squared_with_the_tail_of(k, ACCEPTED_SDS)
+}
+
+/// How far from the mean, in standard deviations in one dimension, a typical draw lies.
+pub const TYPICAL_SDS: f64 = 2.0;
+
+/// The squared Mahalanobis distance in `k` dimensions within which a typical draw of the
+/// examples' Gaussian lies: the χ²_k quantile with the tail of ±[`TYPICAL_SDS`] SD in one
+/// dimension (95.4 %), 4 for k = 1. A random draw pulled in from beyond
+/// [`joint_limit`] is brought within it (`Model::pull_in_draw`), so that it looks like a
+/// face of the population, not one at the edge of what a request may ask.
+pub fn typical_limit(k: usize) -> f64 {
+    chi_squared_with_the_tail_of(k, TYPICAL_SDS)
+}
+
+/// The χ²_k quantile whose upper tail is that of ±`sds` SD of one standard normal.
+fn chi_squared_with_the_tail_of(k: usize, sds: f64) -> f64 {
     use statrs::distribution::{ChiSquared, ContinuousCDF, Normal};
     if k == 0 {
         return 0.0;
     }
-    let tail = 2.0 * Normal::new(0.0, 1.0).expect("standard normal").sf(ACCEPTED_SDS);
+    let tail = 2.0 * Normal::new(0.0, 1.0).expect("standard normal").sf(sds);
     ChiSquared::new(k as f64).expect("k > 0").inverse_cdf(1.0 - tail)
 }
 

@@ -32,7 +32,7 @@ use crate::population::paint::ATTRIBUTES;
 use crate::rbf::{Kernel, Rbf};
 use crate::stats::Gaussian;
 use crate::synth::build::PRIOR_WEIGHT;
-use crate::synth::compile::{joint_limit, ACCEPTED_SDS};
+use crate::synth::compile::{joint_limit, typical_limit, ACCEPTED_SDS};
 use crate::synth::request::{
     feature_index, pointer_token, short_number, FaceRequest, FeatureRequest, OutputOptions, RequestError,
     SynthesizeRequest, TransferMode, TransferRequest, AVERAGE,
@@ -107,6 +107,9 @@ struct ShapeFeature {
     blend: ShapeBlend,
     /// Sorted vertices the blend may move.
     blend_zone: Vec<u32>,
+    /// The examples' lowest and highest value of each measurement: where the control
+    /// map interpolates rather than extrapolates.
+    seen: Vec<(f64, f64)>,
 }
 
 struct TextureFeature {
@@ -507,6 +510,7 @@ impl Model {
                     vertices,
                     blend,
                     blend_zone,
+                    seen: raw.column_iter().map(|c| (c.min(), c.max())).collect(),
                 });
 
                 let tp = format!("texture/{name}");
@@ -1219,18 +1223,26 @@ impl Model {
         Ok((base, plans))
     }
 
-    /// A random feature's drawn measurements, pulled towards `end` (the feature's own
-    /// completion of what was specified, about the examples' mean) until the map's shape
-    /// for them is one [`check_plausible`](Self::check_plausible) accepts; with the
-    /// fraction of the way from `end` to the draw kept (1: the draw, unchanged). The draw
-    /// is conditioned on every control given, through the joint Gaussian: attributes far
-    /// from the examples' (a feature's all at their maximum, dark and pale skin at once)
-    /// pull the measurements of every feature with them, to values each within range
-    /// whose shape lies beyond anything seen, and the face would be refused for
-    /// measurements its client never gave. Specified values are the same at both ends
-    /// and stay exact; the steps between are held to the accepted ranges against
-    /// rounding, so that they can be posted back. When even `end` is refused, it is
-    /// returned, and the check blames the client's own measurements, as without `random`.
+    /// A random feature's drawn measurements; when the map's shape for them is one
+    /// [`check_plausible`](Self::check_plausible) refuses, pulled towards `end` (the
+    /// feature's own completion of what was specified, about the examples' mean) until
+    /// the shape is as near the mean as a typical draw's ([`typical_limit`]) and every
+    /// measurement lies within the examples' range (where the control map interpolates),
+    /// or as `end`'s when that is further. Returned with the fraction of the way from
+    /// `end` to the draw kept (1: the draw, unchanged).
+    ///
+    /// The draw is conditioned on every control given, through the joint Gaussian:
+    /// attributes far from the examples' (a feature's all at their maximum, dark and
+    /// pale skin at once) pull the measurements of every feature with them, to values
+    /// each within range whose shape lies beyond anything seen, and the face would be
+    /// refused for measurements its client never gave. Pulled in only to the accepted
+    /// limit, such a face sat at the edge of what a request may ask, with measurements
+    /// beyond every example's (in the tests' bundle, a mandible 121 mm wide, the widest
+    /// example's 116 mm), where the map extrapolates: it is a random face, and should
+    /// look like one of the population. Specified values are the same at both ends and stay exact; the steps
+    /// between are held to the accepted ranges against rounding, so that they can be
+    /// posted back. When even `end` is refused, it is returned, and the check blames the
+    /// client's own measurements, as without `random`.
     fn pull_in_draw(
         &self,
         fi: usize,
@@ -1240,19 +1252,26 @@ impl Model {
         const STEPS: u32 = 8;
         let sf = &self.shape[fi];
         let limit = joint_limit(sf.modes);
-        let accepted =
-            |values: &DVector<f64>| self.shape_distance_squared(fi, &self.shape_coefficients(sf, values)) <= limit;
-        if accepted(&draw) {
+        let distance = |values: &DVector<f64>| self.shape_distance_squared(fi, &self.shape_coefficients(sf, values));
+        if distance(&draw) <= limit {
             return Ok((draw, 1.0));
         }
         let end = end()?;
+        let from_end = distance(&end);
+        if from_end > limit {
+            return Ok((end, 0.0));
+        }
+        let target = typical_limit(sf.modes).max(from_end);
+        let seen = |values: &DVector<f64>| {
+            values.iter().zip(&end).zip(&sf.seen).all(|((v, e), &(lo, hi))| (lo.min(*e)..=hi.max(*e)).contains(v))
+        };
         for step in (1..STEPS).rev() {
             let t = f64::from(step) / f64::from(STEPS);
             let values = DVector::from_iterator(
                 draw.len(),
                 draw.iter().zip(&end).zip(&sf.controls).map(|((d, e), c)| (e + (d - e) * t).clamp(c.min, c.max)),
             );
-            if accepted(&values) {
+            if seen(&values) && distance(&values) <= target {
                 return Ok((values, t));
             }
         }
