@@ -1377,7 +1377,8 @@ components:
             and `specified_attributes` listing the given ones; a random feature's
             `drawn_at` is the fraction of its draw kept (1 as drawn, less when the draw
             failed the plausibility check and was pulled towards the completion of what
-            was specified, to a typical shape within the examples' range). They lie within the accepted
+            was specified, to a typical shape with each measurement within the examples'
+            range, or no further out than that completion). They lie within the accepted
             ranges (a completion beyond one is held to it), so posting them back as
             `measurements` is accepted, but that specifies
             all of them: the correction step, which pulls only specified measurements onto

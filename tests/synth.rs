@@ -588,6 +588,21 @@ fn measurements_that_contradict_each_other_are_refused_and_what_is_served_can_be
                         );
                         assert!(err.detail.contains(a) && err.detail.contains(b), "{}", err.detail);
                         assert!(err.detail.contains("contradict"), "{}", err.detail);
+                        // Drawn at random around them, the feature is served only as drawn
+                        // (the draw's own shape passed); a draw that fails cannot be pulled
+                        // in towards a completion that is itself refused, and the request is
+                        // refused the same way.
+                        let mut random = against.clone();
+                        random["random"] = json!({"seed": 1});
+                        match model.synthesize(&request(random.clone())) {
+                            Ok(face) => assert_eq!(
+                                face.provenance["resolved"]["features"][feature]["drawn_at"], 1.0,
+                                "{random}"
+                            ),
+                            Err(again) => {
+                                assert_eq!((&again.pointer, &again.detail), (&err.pointer, &err.detail), "{random}")
+                            }
+                        }
                     }
                     Ok(_) => served += 1,
                 }

@@ -48,8 +48,9 @@ pub const TYPICAL_SDS: f64 = 2.0;
 /// The squared Mahalanobis distance in `k` dimensions within which a typical draw of the
 /// examples' Gaussian lies: the χ²_k quantile with the tail of ±[`TYPICAL_SDS`] SD in one
 /// dimension (95.4 %), 4 for k = 1. A random draw pulled in from beyond
-/// [`joint_limit`] is brought within it (`Model::pull_in_draw`), so that it looks like a
-/// face of the population, not one at the edge of what a request may ask.
+/// [`joint_limit`] is brought within it, or within the distance of the completion of
+/// what was specified when that is further (`Model::pull_in_draw`), so that it looks
+/// like a face of the population, not one at the edge of what a request may ask.
 pub fn typical_limit(k: usize) -> f64 {
     chi_squared_with_the_tail_of(k, TYPICAL_SDS)
 }

@@ -107,8 +107,8 @@ struct ShapeFeature {
     blend: ShapeBlend,
     /// Sorted vertices the blend may move.
     blend_zone: Vec<u32>,
-    /// The examples' lowest and highest value of each measurement: where the control
-    /// map interpolates rather than extrapolates.
+    /// The examples' lowest and highest value of each measurement: a box around the
+    /// examples, beyond which the control map surely extrapolates.
     seen: Vec<(f64, f64)>,
 }
 
@@ -1227,8 +1227,8 @@ impl Model {
     /// [`check_plausible`](Self::check_plausible) refuses, pulled towards `end` (the
     /// feature's own completion of what was specified, about the examples' mean) until
     /// the shape is as near the mean as a typical draw's ([`typical_limit`]) and every
-    /// measurement lies within the examples' range (where the control map interpolates),
-    /// or as `end`'s when that is further. Returned with the fraction of the way from
+    /// measurement lies within its range over the examples (beyond it the control map
+    /// surely extrapolates), or as near as `end` when that is further out. Returned with the fraction of the way from
     /// `end` to the draw kept (1: the draw, unchanged).
     ///
     /// The draw is conditioned on every control given, through the joint Gaussian:
