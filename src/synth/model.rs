@@ -1228,8 +1228,8 @@ impl Model {
     /// feature's own completion of what was specified, about the examples' mean) until
     /// the shape is as near the mean as a typical draw's ([`typical_limit`]) and every
     /// measurement lies within its range over the examples (beyond it the control map
-    /// surely extrapolates), or as near as `end` when that is further out. Returned with the fraction of the way from
-    /// `end` to the draw kept (1: the draw, unchanged).
+    /// surely extrapolates), or as near as `end` when that is further out. Returned with
+    /// the fraction of the way from `end` to the draw kept (1: the draw, unchanged).
     ///
     /// The draw is conditioned on every control given, through the joint Gaussian:
     /// attributes far from the examples' (a feature's all at their maximum, dark and
@@ -1239,10 +1239,10 @@ impl Model {
     /// limit, such a face sat at the edge of what a request may ask, with measurements
     /// beyond every example's (in the tests' bundle, a mandible 121 mm wide, the widest
     /// example's 116 mm), where the map extrapolates: it is a random face, and should
-    /// look like one of the population. Specified values are the same at both ends and stay exact; the steps
-    /// between are held to the accepted ranges against rounding, so that they can be
-    /// posted back. When even `end` is refused, it is returned, and the check blames the
-    /// client's own measurements, as without `random`.
+    /// look like one of the population. Specified values are the same at both ends and
+    /// stay exact; the steps between are held to the accepted ranges against rounding,
+    /// so that they can be posted back. When even `end` is refused, it is returned, and
+    /// the check blames the client's own measurements, as without `random`.
     fn pull_in_draw(
         &self,
         fi: usize,
