@@ -23,7 +23,7 @@
 //! written by the ignored test `tests::write_measurements_doc`.
 
 use std::cmp::Ordering;
-use std::collections::{BinaryHeap, HashMap};
+use std::collections::{BinaryHeap, HashMap, HashSet};
 
 use anyhow::{anyhow, bail, ensure, Result};
 use nalgebra::{Point3, Vector3};
@@ -492,6 +492,69 @@ pub fn landmarks_on_level(
                     + positions[tri[1] as usize].coords * w[1]
                     + positions[tri[2] as usize].coords * w[2],
             )
+        })
+        .collect()
+}
+
+/// The landmarks a measurement is taken on, both sides of a bilateral one.
+fn landmarks_of(def: &MeasurementDef) -> impl Iterator<Item = String> + '_ {
+    def.landmarks.iter().flat_map(move |&n| std::iter::once(n.to_string()).chain(def.mirrored.then(|| mirror_name(n))))
+}
+
+/// The level-`level` triangle a feature point lies on.
+fn triangle_of(fp: &crate::fit::generic::FeaturePoint, hierarchy: &Hierarchy, level: usize) -> [u32; 3] {
+    hierarchy.triangles[level][triangle_on_level(fp.triangle as usize, fp.barycentric, level).0]
+}
+
+/// The level-`level` triangles that carry a landmark some measurement uses (both sides of
+/// a bilateral one), one per landmark. A feature's shape blend leaves another feature's
+/// landmarks exactly where that feature puts them (`blend::ShapeBlend`), so that an edit
+/// of one feature does not move another's measurements through its border.
+pub fn measured_landmark_triangles(generic: &GenericModel, hierarchy: &Hierarchy, level: usize) -> Vec<[u32; 3]> {
+    let used: HashSet<String> = MEASUREMENTS.iter().flat_map(landmarks_of).collect();
+    generic
+        .feature_points
+        .iter()
+        .filter(|fp| used.contains(&fp.name))
+        .map(|fp| triangle_of(fp, hierarchy, level))
+        .collect()
+}
+
+/// Where a measurement's landmarks lie.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LandmarkPlaces {
+    /// In which features (`Region::FEATURES` order).
+    pub features: [bool; 4],
+    /// Whether one lies on the skin outside every feature.
+    pub skin: bool,
+}
+
+/// Per measurement (in `MEASUREMENTS` order), where its landmarks lie: a landmark lies in
+/// the feature its level-`level` triangle's corners are labelled with (`regions`, per
+/// level-`level` vertex), on the skin when they are all `Rest`. The correction step needs
+/// it: a blend moves another feature's landmarks only when that feature is edited too.
+pub fn measurement_landmark_places(
+    generic: &GenericModel,
+    hierarchy: &Hierarchy,
+    level: usize,
+    regions: &[Region],
+) -> Vec<LandmarkPlaces> {
+    let by_name: HashMap<&str, &crate::fit::generic::FeaturePoint> =
+        generic.feature_points.iter().map(|fp| (fp.name.as_str(), fp)).collect();
+    MEASUREMENTS
+        .iter()
+        .map(|def| {
+            let mut places = LandmarkPlaces::default();
+            for name in landmarks_of(def) {
+                let Some(fp) = by_name.get(name.as_str()) else { continue };
+                let owner =
+                    triangle_of(fp, hierarchy, level).iter().map(|&v| regions[v as usize]).find(|&r| r != Region::Rest);
+                match owner.and_then(|r| Region::FEATURES.iter().position(|&f| f == r)) {
+                    Some(i) => places.features[i] = true,
+                    None => places.skin = true,
+                }
+            }
+            places
         })
         .collect()
 }

@@ -19,21 +19,38 @@
 //!   channel); [`apply_texture_blends`] averages the contributions where two features'
 //!   rings overlap (the green zones of Fig. 15).
 //!
-//! Locality contract for shape (stricter than the paper, whose exponential reaches into
-//! the neighbouring features): editing one feature moves no vertex of another feature's
-//! region, and the blend falls to exactly zero smoothly, so no seam appears at the edge
-//! of the blend zone nor at the other feature's boundary. Texture is the other way round:
-//! a colour change stopped dead at a neighbouring feature's edge would show as a line, so
-//! the rings run on into an *unedited* neighbour (an edited one keeps its own colours).
+//! Locality contract for shape (between appendix B, whose exponential reaches into every
+//! neighbouring feature, and a blend that stops dead at the neighbour): a feature's
+//! change fades over at least [`SHAPE_MIN_SPAN_MM`] and never past 2.5 α. Where another
+//! feature is farther than that span, the blend falls to exactly zero, smoothly, before
+//! the other feature begins, and the other feature stays exactly still. Where the gap is
+//! narrower (the nose's root is ~5 mm from the eyes, the upper lip ~7 mm from the nose,
+//! the lower lip ~6 mm from the chin), the fade runs on over the other feature's border
+//! to the span's end: stopped within 5 mm, a deepened nasal root left a crease across
+//! the glabella. But while the other feature's shape is the base's, the blend also falls
+//! to zero at that feature's landmarks (the corners of the triangles they lie on), as it
+//! does at a feature's edge: an edit of the nose moves the border of an unedited eye
+//! region, never its endocanthion, so the eyes keep every measurement that is not a
+//! path across the moved skin. When the other feature is edited too, its landmarks move
+//! with the blend like the rest of its border (the correction step, which measures the
+//! blended head, still meets whatever is specified). Blends add (eq. 11): each feature's
+//! blend carries its own displacement only, so the order features are placed in does not
+//! matter. Texture stops at an *edited* neighbour instead: a colour change stopped dead
+//! at a neighbouring feature's edge would show as a line, so the rings run on into an
+//! *unedited* neighbour, and an edited one keeps its own colours.
 //!
-//! * Shape: the weight of feature F at a non-feature vertex is
+//! * Shape: the weight of feature F at a vertex outside F is
 //!   `w = exp(−d_F/α) · h(d_F / c)`, where `d_F` is the cylindrical distance to the nearest
-//!   vertex of F, `d_O` the one to the nearest vertex of any *other* feature,
-//!   `c = min(2.5 α, d_F + d_O)` the cutoff, and `h(t) = 1 − 3t² + 2t³` a C¹ taper
-//!   (h(0) = 1, h(1) = 0, h'(0) = h'(1) = 0). `d_F + d_O` is, by the triangle inequality,
-//!   the place where another region begins on the way from F, so the weight reaches 0
-//!   with zero slope exactly at the other region and at 2.5 α elsewhere. Vertices of other
-//!   features get no entry at all (weight exactly 0).
+//!   vertex of F, `d_O` the one to the nearest vertex of any *other* feature (0 on one),
+//!   `d_L` the one to the nearest corner of an unedited feature's landmark triangle,
+//!   `c = min(2.5 α, max(S, d_F + d_O), d_F + d_L)` the cutoff with S =
+//!   [`SHAPE_MIN_SPAN_MM`], and `h(t) = 1 − 3t² + 2t³` a C¹ taper (h(0) = 1, h(1) = 0,
+//!   h'(0) = h'(1) = 0). `d_F + d_O` is, by the triangle inequality, the place where
+//!   another region begins on the way from F, and `d_F + d_L` where a held landmark is,
+//!   so the weight reaches 0 with zero slope exactly at the other region when that is S
+//!   or more from F, at S (inside the other region) when it is nearer, at a held
+//!   landmark, and at 2.5 α where nothing is in the way. Both weights, with and without
+//!   the landmarks held, are in the table ([`BlendEntry`]).
 //! * Texture: a pixel belongs to F's region when all three vertices of its level-2
 //!   triangle are labelled F (strict rule, so the pixel region is exactly the union of the
 //!   generic mesh's all-F triangles, the surface the feature's shape PCA owns). Rings
@@ -43,7 +60,7 @@
 //!   average that tends to the nearer feature's own change next to its region.
 
 use anyhow::{bail, ensure, Result};
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 use crate::fit::generic::Region;
@@ -90,6 +107,10 @@ pub const CYLINDER_RADIUS_MM: f64 = 95.0;
 pub const CYLINDER_PERIOD_MM: f64 = std::f64::consts::TAU * CYLINDER_RADIUS_MM;
 /// Farthest reach of a feature's blend zone, in units of α.
 pub const SHAPE_CUTOFF_ALPHAS: f64 = 2.5;
+/// The shortest distance (mm, in the cylindrical image plane) over which a feature's
+/// change fades out: where another feature is nearer than this, the blend runs on over
+/// its border (see the module documentation).
+pub const SHAPE_MIN_SPAN_MM: f64 = 20.0;
 
 /// Eq. 9 cylindrical coordinates in millimetres: `[atan2(x, z) · R, y]` with
 /// R = [`CYLINDER_RADIUS_MM`]; the first coordinate wraps with [`CYLINDER_PERIOD_MM`]
@@ -124,25 +145,81 @@ fn taper(t: f64) -> f64 {
     }
 }
 
-/// The blend weight of a feature at a non-feature vertex whose cylindrical distances to
-/// the feature and to the nearest other feature are `d_f` and `d_other` (see the module
-/// documentation).
-pub fn shape_weight(d_f: f64, d_other: f64, alpha: f64) -> f64 {
-    let cutoff = (SHAPE_CUTOFF_ALPHAS * alpha).min(d_f + d_other);
+/// The blend weight of a feature at a vertex outside it whose cylindrical distances to
+/// the feature, to the nearest other feature (0 on another feature) and to the nearest
+/// landmark corner held still (infinite when none is) are `d_f`, `d_other` and `d_held`,
+/// fading over at least `min_span` ([`SHAPE_MIN_SPAN_MM`]; see the module documentation).
+pub fn shape_weight(d_f: f64, d_other: f64, d_held: f64, alpha: f64, min_span: f64) -> f64 {
+    let cutoff = (SHAPE_CUTOFF_ALPHAS * alpha).min(min_span.max(d_f + d_other)).min(d_f + d_held);
     if cutoff <= 0.0 {
         return 0.0;
     }
     (-d_f / alpha).exp() * taper(d_f / cutoff)
 }
 
-/// Precomputed shape blending of one feature: for every non-feature vertex inside the
-/// feature's blend zone, the feature vertices it follows and their weights.
+/// The undeformed generic mesh at the level being blended, as the shape blend needs it.
+#[derive(Debug, Clone, Copy)]
+pub struct BlendMesh<'a> {
+    /// Region label per vertex ([`regions_at_level`]).
+    pub regions: &'a [Region],
+    /// Eq. 9 coordinates per vertex, in mm ([`cylinder_coords`]).
+    pub cylinder_coords: &'a [[f64; 2]],
+    pub triangles: &'a [[u32; 3]],
+    /// α of eq. 11 ([`shape_alpha`]).
+    pub alpha: f64,
+    /// The triangles carrying the landmarks the measurements use
+    /// (`anthropometry::measured_landmark_triangles`).
+    pub landmark_triangles: &'a [[u32; 3]],
+}
+
+/// How a shape blend table is made.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ShapeBlendOptions {
+    /// Rounds of smoothing of the assignment ([`SHAPE_SMOOTHING_ROUNDS`]; 0 is appendix
+    /// B's nearest vertex).
+    pub smoothing_rounds: usize,
+    /// The shortest fade, mm ([`SHAPE_MIN_SPAN_MM`]; 0 stops every blend at the next
+    /// feature).
+    pub min_span: f64,
+}
+
+impl Default for ShapeBlendOptions {
+    /// What `facesynth build` uses.
+    fn default() -> Self {
+        ShapeBlendOptions { smoothing_rounds: SHAPE_SMOOTHING_ROUNDS, min_span: SHAPE_MIN_SPAN_MM }
+    }
+}
+
+/// One entry of a shape blend table: vertex `vertex`, outside the feature, follows the
+/// feature's vertex `source` with `weight`, or with `held_weight` when `held_by` (an index
+/// into `Region::FEATURES`) is a feature left as the base has it: the blend then reaches
+/// zero at that feature's landmarks, as it does at a feature's edge, so that the feature
+/// keeps its measurements. `held_by` is [`NOT_HELD`] (and `held_weight` = `weight`) where
+/// no other feature's landmark is nearer than the blend's own cutoff.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BlendEntry {
+    pub vertex: u32,
+    /// The feature vertex's place among the feature's vertices in ascending vertex order
+    /// (the order of the feature's shape PCA), so that a blend reads the feature's own
+    /// displacement, not the head's.
+    pub source: u32,
+    pub weight: f32,
+    pub held_weight: f32,
+    pub held_by: u32,
+}
+
+/// [`BlendEntry::held_by`] of an entry no other feature's landmark holds.
+pub const NOT_HELD: u32 = u32::MAX;
+
+/// Precomputed shape blending of one feature: for every vertex outside the feature inside
+/// its blend zone (skin, and the borders of nearby features), the feature vertices it
+/// follows and their weights.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ShapeBlend {
     pub feature: Region,
-    /// (non-feature vertex j, feature vertex k, weight), sorted by j then k: j's entries
-    /// are its weight w_jF spread over the feature vertices it follows.
-    pub entries: Vec<(u32 /*vertex*/, u32 /*feature vertex*/, f32 /*weight*/)>,
+    /// Sorted by vertex then source: a vertex's entries are its weight w_jF spread over
+    /// the feature vertices it follows.
+    pub entries: Vec<BlendEntry>,
 }
 
 /// [`ShapeBlend`] as the plain arrays a bundle stores.
@@ -151,6 +228,8 @@ pub struct ShapeBlendArrays {
     pub vertices: Vec<u32>,
     pub feature_vertices: Vec<u32>,
     pub weights: Vec<f32>,
+    pub held_weights: Vec<f32>,
+    pub held_by: Vec<u32>,
 }
 
 /// Rounds of neighbour averaging applied offline to a shape blend table
@@ -240,18 +319,10 @@ fn smooth_assignment(
 }
 
 impl ShapeBlend {
-    /// Offline: `regions` and `cylinder_coords` (from [`cylinder_coords`], mm) per vertex
-    /// of the undeformed generic mesh at the level being blended, `triangles` its
-    /// triangles; `alpha` from [`shape_alpha`]; `smoothing_rounds` of the assignment
-    /// ([`SHAPE_SMOOTHING_ROUNDS`]; 0 is appendix B's nearest vertex).
-    pub fn new(
-        feature: Region,
-        regions: &[Region],
-        cylinder_coords: &[[f64; 2]],
-        alpha: f64,
-        triangles: &[[u32; 3]],
-        smoothing_rounds: usize,
-    ) -> ShapeBlend {
+    /// Offline, on the undeformed generic mesh at the level being blended
+    /// ([`BlendMesh`]), with the table's `options`.
+    pub fn new(feature: Region, mesh: &BlendMesh, options: &ShapeBlendOptions) -> ShapeBlend {
+        let BlendMesh { regions, cylinder_coords, triangles, alpha, landmark_triangles } = *mesh;
         assert_ne!(feature, Region::Rest, "blending is per feature");
         assert_eq!(regions.len(), cylinder_coords.len(), "one region per vertex");
         assert!(alpha > 0.0, "alpha must be positive");
@@ -262,10 +333,27 @@ impl ShapeBlend {
         if inside.is_empty() {
             return ShapeBlend { feature, entries: Vec::new() };
         }
+        // The corners of other features' landmark triangles, with the feature each belongs
+        // to: the blend leaves them still while that feature is the base's.
+        let mut held_corners: Vec<(u32, u32)> = landmark_triangles
+            .iter()
+            .filter_map(|t| {
+                let of = |v: &u32| regions[*v as usize];
+                let owner = t.iter().map(of).find(|&r| r != Region::Rest)?;
+                (!t.iter().any(|v| of(v) == feature)).then_some((t, owner))
+            })
+            .flat_map(|(t, owner)| {
+                let index = Region::FEATURES.iter().position(|&f| f == owner).expect("a feature") as u32;
+                t.iter().map(move |&v| (v, index))
+            })
+            .collect();
+        held_corners.sort_unstable();
+        held_corners.dedup();
         let reach = SHAPE_CUTOFF_ALPHAS * alpha;
-        let nearest: Vec<(u32, u32, f64)> = (0..regions.len() as u32)
+        // (vertex, nearest feature vertex, weight, factor when held, held by).
+        let nearest: Vec<(u32, u32, f64, f64, u32)> = (0..regions.len() as u32)
             .into_par_iter()
-            .filter(|&j| regions[j as usize] == Region::Rest)
+            .filter(|&j| regions[j as usize] != feature)
             .filter_map(|j| {
                 let x = cylinder_coords[j as usize];
                 let (d_f, k) = inside
@@ -275,68 +363,129 @@ impl ShapeBlend {
                 if d_f >= reach {
                     return None;
                 }
-                let d_other = others
+                let d_other = if regions[j as usize] == Region::Rest {
+                    others
+                        .iter()
+                        .map(|&i| cylinder_distance(x, cylinder_coords[i as usize]))
+                        .fold(f64::INFINITY, f64::min)
+                } else {
+                    0.0
+                };
+                let w = shape_weight(d_f, d_other, f64::INFINITY, alpha, options.min_span);
+                let (d_held, owner) = held_corners
                     .iter()
-                    .map(|&i| cylinder_distance(x, cylinder_coords[i as usize]))
-                    .fold(f64::INFINITY, f64::min);
-                let w = shape_weight(d_f, d_other, alpha);
-                (w > 0.0).then_some((j, k, w))
+                    .map(|&(i, owner)| (cylinder_distance(x, cylinder_coords[i as usize]), owner))
+                    .fold((f64::INFINITY, NOT_HELD), |a, b| if b.0 < a.0 { b } else { a });
+                let held = shape_weight(d_f, d_other, d_held, alpha, options.min_span);
+                let (factor, held_by) = if held < w { (held / w, owner) } else { (1.0, NOT_HELD) };
+                (w > 0.0).then_some((j, k, w, factor, held_by))
             })
             .collect();
-        ShapeBlend { feature, entries: smooth_assignment(feature, regions, triangles, nearest, smoothing_rounds) }
+        let mut place = vec![u32::MAX; regions.len()];
+        for (q, &v) in inside.iter().enumerate() {
+            place[v as usize] = q as u32;
+        }
+        let mut held = vec![(1.0, NOT_HELD); regions.len()];
+        for &(j, _, _, factor, held_by) in &nearest {
+            held[j as usize] = (factor, held_by);
+        }
+        let nearest = nearest.into_iter().map(|(j, k, w, _, _)| (j, k, w)).collect();
+        let entries = smooth_assignment(feature, regions, triangles, nearest, options.smoothing_rounds)
+            .into_iter()
+            .map(|(j, k, w)| {
+                let (factor, held_by) = held[j as usize];
+                BlendEntry {
+                    vertex: j,
+                    source: place[k as usize],
+                    weight: w,
+                    held_weight: (w as f64 * factor) as f32,
+                    held_by,
+                }
+            })
+            .collect();
+        ShapeBlend { feature, entries }
     }
 
-    /// Runtime: `rest` are the positions before the edit, `edited` the same mesh with the
-    /// feature's vertices already edited; each non-feature vertex of the blend zone gets
-    /// `w · (edited_k − rest_k)` added. Blends of several features can be applied one
-    /// after the other (they never write a feature vertex, so they sum as in eq. 11).
-    pub fn apply(&self, rest: &[Point3<f64>], edited: &mut [Point3<f64>]) {
-        for &(j, k, w) in &self.entries {
-            let d = edited[k as usize] - rest[k as usize];
-            edited[j as usize] += d * w as f64;
+    /// Runtime: `displacement` is the feature's own change per feature vertex (in the
+    /// order of the entries' `source`), `head` the mesh, `edited[i]` whether feature
+    /// `Region::FEATURES[i]`'s shape is edited; each vertex of the blend zone gets
+    /// `w · displacement_k` added. The blends of several features sum, in any order
+    /// (eq. 11), because each reads its own feature's displacement and never the head.
+    pub fn apply(&self, displacement: &[Vector3<f64>], head: &mut [Point3<f64>], edited: &[bool; 4]) {
+        for e in &self.entries {
+            let w = if e.held_by != NOT_HELD && !edited[e.held_by as usize] { e.held_weight } else { e.weight };
+            head[e.vertex as usize] += displacement[e.source as usize] * w as f64;
         }
     }
 
-    /// The skin vertices the blend moves, sorted, each once.
+    /// The vertices the blend moves (skin, and other features' borders), sorted, each once.
     pub fn zone(&self) -> Vec<u32> {
-        let mut zone: Vec<u32> = self.entries.iter().map(|e| e.0).collect();
+        let mut zone: Vec<u32> = self.entries.iter().map(|e| e.vertex).collect();
         zone.sort_unstable();
         zone.dedup();
         zone
     }
 
-    /// Checks the table against a mesh of `vertex_count` vertices.
-    pub fn check(&self, vertex_count: usize) -> Result<()> {
-        for &(j, k, w) in &self.entries {
-            ensure!((j as usize) < vertex_count && (k as usize) < vertex_count, "blend entry ({j}, {k}) out of range");
-            ensure!(j != k, "blend entry moves feature vertex {k} by itself");
-            ensure!(w.is_finite() && (0.0..=1.0).contains(&w), "blend weight {w} outside [0, 1]");
+    /// Checks the table against a mesh of `vertex_count` vertices whose feature region
+    /// is `feature_vertices` (ascending).
+    pub fn check(&self, vertex_count: usize, feature_vertices: &[u32]) -> Result<()> {
+        for e in &self.entries {
+            let (j, k) = (e.vertex, e.source);
+            ensure!((j as usize) < vertex_count, "blend entry moves vertex {j}, beyond the mesh's {vertex_count}");
+            ensure!(
+                (k as usize) < feature_vertices.len(),
+                "blend entry follows feature vertex {k}, beyond the feature's {}",
+                feature_vertices.len()
+            );
+            ensure!(feature_vertices.binary_search(&j).is_err(), "blend entry moves vertex {j} of its own feature");
+            for w in [e.weight, e.held_weight] {
+                ensure!(w.is_finite() && (0.0..=1.0).contains(&w), "blend weight {w} outside [0, 1]");
+            }
+            ensure!(e.held_weight <= e.weight, "blend entry of vertex {j} weighs more when held");
+            ensure!(
+                e.held_by == NOT_HELD || (e.held_by as usize) < Region::FEATURES.len(),
+                "blend entry of vertex {j} held by feature {}, not one of the {}",
+                e.held_by,
+                Region::FEATURES.len()
+            );
         }
         Ok(())
     }
 
     pub fn to_arrays(&self) -> ShapeBlendArrays {
         ShapeBlendArrays {
-            vertices: self.entries.iter().map(|e| e.0).collect(),
-            feature_vertices: self.entries.iter().map(|e| e.1).collect(),
-            weights: self.entries.iter().map(|e| e.2).collect(),
+            vertices: self.entries.iter().map(|e| e.vertex).collect(),
+            feature_vertices: self.entries.iter().map(|e| e.source).collect(),
+            weights: self.entries.iter().map(|e| e.weight).collect(),
+            held_weights: self.entries.iter().map(|e| e.held_weight).collect(),
+            held_by: self.entries.iter().map(|e| e.held_by).collect(),
         }
     }
 
-    pub fn from_arrays(feature: Region, vertices: &[u32], feature_vertices: &[u32], weights: &[f32]) -> Result<Self> {
-        if vertices.len() != feature_vertices.len() || vertices.len() != weights.len() {
+    pub fn from_arrays(feature: Region, arrays: &ShapeBlendArrays) -> Result<Self> {
+        let n = arrays.vertices.len();
+        let lengths =
+            [arrays.feature_vertices.len(), arrays.weights.len(), arrays.held_weights.len(), arrays.held_by.len()];
+        if lengths.iter().any(|&l| l != n) {
             bail!(
-                "shape blend arrays of {}: {} vertices, {} feature vertices, {} weights",
+                "shape blend arrays of {}: {n} vertices, {} feature vertices, {} weights, {} held weights, {} held-by",
                 feature.name(),
-                vertices.len(),
-                feature_vertices.len(),
-                weights.len()
+                lengths[0],
+                lengths[1],
+                lengths[2],
+                lengths[3]
             );
         }
-        let entries = vertices.iter().zip(feature_vertices).zip(weights).map(|((&j, &k), &w)| (j, k, w)).collect();
-        let blend = ShapeBlend { feature, entries };
-        blend.check(usize::MAX)?;
-        Ok(blend)
+        let entries = (0..n)
+            .map(|i| BlendEntry {
+                vertex: arrays.vertices[i],
+                source: arrays.feature_vertices[i],
+                weight: arrays.weights[i],
+                held_weight: arrays.held_weights[i],
+                held_by: arrays.held_by[i],
+            })
+            .collect();
+        Ok(ShapeBlend { feature, entries })
     }
 }
 
@@ -737,6 +886,21 @@ mod tests {
         coords: Vec<[f64; 2]>,
         alpha: f64,
         generic: GenericModel,
+        landmark_triangles: Vec<[u32; 3]>,
+    }
+
+    impl Level2 {
+        /// Feature `f`'s shape blend table, made with `options`.
+        fn table(&self, f: Region, options: ShapeBlendOptions) -> ShapeBlend {
+            let mesh = BlendMesh {
+                regions: &self.regions,
+                cylinder_coords: &self.coords,
+                triangles: &self.hierarchy.triangles[2],
+                alpha: self.alpha,
+                landmark_triangles: &self.landmark_triangles,
+            };
+            ShapeBlend::new(f, &mesh, &options)
+        }
     }
 
     fn level2() -> Level2 {
@@ -746,7 +910,8 @@ mod tests {
         let regions = regions_at_level(&generic.regions, &hierarchy, 2);
         let coords = cylinder_coords(&positions);
         let alpha = shape_alpha(&generic.mesh.positions);
-        Level2 { hierarchy, positions, regions, coords, alpha, generic }
+        let landmark_triangles = crate::anthropometry::measured_landmark_triangles(&generic, &hierarchy, 2);
+        Level2 { hierarchy, positions, regions, coords, alpha, generic, landmark_triangles }
     }
 
     fn edges(triangles: &[[u32; 3]]) -> Vec<[u32; 2]> {
@@ -799,13 +964,35 @@ mod tests {
         let back = CYLINDER_PERIOD_MM / 2.0;
         assert!((cylinder_distance([back - 1.0, 0.0], [-back + 1.0, 0.0]) - 2.0).abs() < 1e-9);
         assert!((cylinder_distance([0.0, 0.0], [3.0, 4.0]) - 5.0).abs() < 1e-12);
-        let alpha = 40.0;
-        assert!((shape_weight(0.0, 50.0, alpha) - 1.0).abs() < 1e-12);
-        assert_eq!(shape_weight(2.5 * alpha, f64::INFINITY, alpha), 0.0);
-        assert_eq!(shape_weight(10.0, 0.0, alpha), 0.0, "zero at another region");
-        // Continuous (and flat) at both ends of the taper.
-        assert!(shape_weight(2.5 * alpha - 1e-3, f64::INFINITY, alpha) < 1e-9);
-        assert!(shape_weight(10.0, 1e-3, alpha) < 1e-6);
+        let (alpha, span) = (40.0, 12.0);
+        for s in [0.0, span] {
+            assert!((shape_weight(0.0, 50.0, f64::INFINITY, alpha, s) - 1.0).abs() < 1e-12);
+            assert_eq!(shape_weight(2.5 * alpha, f64::INFINITY, f64::INFINITY, alpha, s), 0.0);
+            // Continuous (and flat) at the far end of the taper.
+            assert!(shape_weight(2.5 * alpha - 1e-3, f64::INFINITY, f64::INFINITY, alpha, s) < 1e-9);
+        }
+        // Another feature farther than the span: zero exactly at it, and flat there.
+        assert_eq!(shape_weight(15.0, 0.0, f64::INFINITY, alpha, span), 0.0, "zero at a far feature");
+        assert!(shape_weight(15.0, 1e-3, f64::INFINITY, alpha, span) < 1e-6);
+        assert_eq!(shape_weight(10.0, 0.0, f64::INFINITY, alpha, 0.0), 0.0, "no span: zero at every feature");
+        let far = shape_weight(10.0, 20.0, f64::INFINITY, alpha, span);
+        assert!((far - (-10.0f64 / alpha).exp() * taper(10.0 / 30.0)).abs() < 1e-12);
+        // A nearer feature: the fade runs on over its border and ends at the span, flat.
+        let border = shape_weight(5.0, 0.0, f64::INFINITY, alpha, span);
+        assert!(border > 0.3, "{border}");
+        assert!(
+            (shape_weight(5.0, 1e-9, f64::INFINITY, alpha, span) - border).abs() < 1e-9,
+            "continuous at the border"
+        );
+        assert_eq!(shape_weight(span, 0.0, f64::INFINITY, alpha, span), 0.0);
+        assert!(shape_weight(span - 1e-3, 0.0, f64::INFINITY, alpha, span) < 1e-6);
+        assert!(shape_weight(8.0, 0.0, f64::INFINITY, alpha, span) < border);
+        // A landmark held still: zero at it, flat there, and no effect beyond the cutoff.
+        assert_eq!(shape_weight(5.0, 0.0, 0.0, alpha, span), 0.0);
+        assert!(shape_weight(5.0, 0.0, 1e-3, alpha, span) < 1e-6);
+        let free = shape_weight(3.0, 40.0, f64::INFINITY, alpha, span);
+        assert_eq!(shape_weight(3.0, 40.0, 50.0, alpha, span), free);
+        assert!(shape_weight(3.0, 40.0, 4.0, alpha, span) < free);
     }
 
     /// Appendix B's nearest-vertex assignment switches abruptly between feature vertices
@@ -819,8 +1006,8 @@ mod tests {
         let triangles = &l.hierarchy.triangles[2];
         let rows = |blend: &ShapeBlend| {
             let mut rows: HashMap<u32, Vec<(u32, f64)>> = HashMap::new();
-            for &(j, k, w) in &blend.entries {
-                rows.entry(j).or_default().push((k, w as f64));
+            for e in &blend.entries {
+                rows.entry(e.vertex).or_default().push((e.source, e.weight as f64));
             }
             rows
         };
@@ -851,9 +1038,8 @@ mod tests {
                     })
                     .fold(0.0, f64::max)
             };
-            let paper = rows(&ShapeBlend::new(feature, &l.regions, &l.coords, l.alpha, triangles, 0));
-            let smoothed =
-                rows(&ShapeBlend::new(feature, &l.regions, &l.coords, l.alpha, triangles, SHAPE_SMOOTHING_ROUNDS));
+            let paper = rows(&l.table(feature, ShapeBlendOptions { smoothing_rounds: 0, ..Default::default() }));
+            let smoothed = rows(&l.table(feature, ShapeBlendOptions::default()));
             assert!(paper.values().all(|row| row.len() == 1));
             let mut keys: Vec<&u32> = smoothed.keys().collect();
             keys.sort_unstable();
@@ -876,68 +1062,98 @@ mod tests {
     }
 
     #[test]
-    fn nose_edit_blends_into_its_surroundings_and_leaves_other_features_alone() {
+    fn nose_edit_blends_into_its_surroundings_and_over_near_features_borders_only() {
         let l = level2();
+        let triangles = &l.hierarchy.triangles[2];
         eprintln!("alpha = {:.2} mm, level-2 vertices {}", l.alpha, l.positions.len());
-        let blends: Vec<ShapeBlend> = Region::FEATURES
-            .iter()
-            .map(|&f| {
-                ShapeBlend::new(f, &l.regions, &l.coords, l.alpha, &l.hierarchy.triangles[2], SHAPE_SMOOTHING_ROUNDS)
-            })
-            .collect();
-        for b in &blends {
-            b.check(l.positions.len()).unwrap();
-            let inside: Vec<usize> = (0..l.regions.len()).filter(|&i| l.regions[i] == b.feature).collect();
-            let reach = b
-                .entries
+        let tables = |span: f64| -> Vec<ShapeBlend> {
+            Region::FEATURES
                 .iter()
-                .map(|&(j, _, _)| {
-                    inside
-                        .iter()
-                        .map(|&i| cylinder_distance(l.coords[j as usize], l.coords[i]))
-                        .fold(f64::INFINITY, f64::min)
-                })
-                .fold(0.0, f64::max);
+                .map(|&f| l.table(f, ShapeBlendOptions { min_span: span, ..Default::default() }))
+                .collect()
+        };
+        let blends = tables(SHAPE_MIN_SPAN_MM);
+        let members =
+            |f: Region| -> Vec<u32> { (0..l.regions.len() as u32).filter(|&i| l.regions[i as usize] == f).collect() };
+        let distance_to = |f: Region, j: usize| {
+            members(f)
+                .iter()
+                .map(|&i| cylinder_distance(l.coords[j], l.coords[i as usize]))
+                .fold(f64::INFINITY, f64::min)
+        };
+        for b in &blends {
+            let inside = members(b.feature);
+            b.check(l.positions.len(), &inside).unwrap();
+            let reach = b.zone().iter().map(|&j| distance_to(b.feature, j as usize)).fold(0.0, f64::max);
             eprintln!("{:?}: {} entries, blend zone reaches {reach:.1} mm", b.feature, b.entries.len());
             assert!(b
                 .entries
                 .iter()
-                .all(|&(j, k, _)| l.regions[j as usize] == Region::Rest && l.regions[k as usize] == b.feature));
+                .all(|e| l.regions[e.vertex as usize] != b.feature && (e.source as usize) < inside.len()));
             assert!(reach < SHAPE_CUTOFF_ALPHAS * l.alpha);
-            let back = ShapeBlend::from_arrays(
-                b.feature,
-                &b.to_arrays().vertices,
-                &b.to_arrays().feature_vertices,
-                &b.to_arrays().weights,
-            )
-            .unwrap();
+            // Other features' vertices only within the span.
+            for j in b.zone() {
+                if l.regions[j as usize] != Region::Rest {
+                    assert!(distance_to(b.feature, j as usize) < SHAPE_MIN_SPAN_MM, "{:?} moves vertex {j}", b.feature);
+                }
+            }
+            let a = b.to_arrays();
+            let back = ShapeBlend::from_arrays(b.feature, &a).unwrap();
             assert_eq!(&back, b);
+            let mut bad = a.clone();
+            bad.feature_vertices[0] = inside.len() as u32;
+            let bad = ShapeBlend::from_arrays(b.feature, &bad).unwrap();
+            assert!(bad.check(l.positions.len(), &inside).is_err());
         }
-        let nose = &blends[1];
-        assert_eq!(nose.feature, Region::Nose);
+        let nose = members(Region::Nose);
         let shift = nalgebra::Vector3::new(0.0, 0.0, 2.0);
-        let rest = l.positions.clone();
-        let mut edited = rest.clone();
-        for (p, r) in edited.iter_mut().zip(&l.regions) {
-            if *r == Region::Nose {
-                *p += shift;
+        // The nose moved back by 2 mm, blended with a table, the others features edited
+        // too (`others_edited`) or left as they are.
+        let edit_with = |blends: &[ShapeBlend], others_edited: bool| -> Vec<f64> {
+            let mut head = l.positions.clone();
+            for &v in &nose {
+                head[v as usize] += shift;
+            }
+            let edited = [others_edited, true, others_edited, others_edited];
+            blends[1].apply(&vec![shift; nose.len()], &mut head, &edited);
+            assert!(head.iter().zip(&l.positions).all(|(a, b)| (a - b).xy().norm() < 1e-12), "along the edit only");
+            head.iter().zip(&l.positions).map(|(a, b)| (a - b).norm()).collect()
+        };
+        let edit = |blends: &[ShapeBlend]| edit_with(blends, false);
+        assert_eq!(blends[1].feature, Region::Nose);
+        let disp = edit(&blends);
+        let beside_edited = edit_with(&blends, true);
+        // Another feature moves only on its border near the nose; the eyes' border beside
+        // the nasal root moves. Its landmarks stay exactly still while it is left as it is,
+        // and may move when it is edited too.
+        let held: Vec<u32> = l
+            .landmark_triangles
+            .iter()
+            .filter(|t| !t.iter().any(|&v| l.regions[v as usize] == Region::Nose))
+            .filter(|t| t.iter().any(|&v| l.regions[v as usize] != Region::Rest))
+            .flatten()
+            .copied()
+            .collect();
+        assert!(held.iter().all(|&v| disp[v as usize] == 0.0), "a landmark of another feature moved");
+        let en_moved = held.iter().map(|&v| beside_edited[v as usize]).fold(0.0, f64::max);
+        eprintln!("other features' landmark corners: still; beside edited features they move up to {en_moved:.3} mm");
+        assert!(en_moved > 0.2, "{en_moved}");
+        for f in [Region::Eyes, Region::Mouth, Region::Chin] {
+            for (d, how) in [(&disp, "left as it is"), (&beside_edited, "edited")] {
+                let moved: Vec<u32> = members(f).into_iter().filter(|&v| d[v as usize] > 0.0).collect();
+                let deepest = moved.iter().map(|&v| distance_to(Region::Nose, v as usize)).fold(0.0, f64::max);
+                let most = moved.iter().map(|&v| d[v as usize]).fold(0.0, f64::max);
+                eprintln!(
+                    "{f:?} {how}: {} vertices moved, up to {most:.3} mm, as far as {deepest:.1} mm from the nose",
+                    moved.len()
+                );
+                assert!(deepest < SHAPE_MIN_SPAN_MM);
+                if f == Region::Eyes {
+                    assert!(most > 0.5, "the eyes' border beside the nasal root stayed: {most}");
+                }
             }
         }
-        let unblended = edited.clone();
-        for b in &blends {
-            b.apply(&rest, &mut edited);
-        }
-        let disp: Vec<f64> = edited.iter().zip(&rest).map(|(a, b)| (a - b).norm()).collect();
-        // Other features: exactly still.
-        let cross = (0..disp.len())
-            .filter(|&i| !matches!(l.regions[i], Region::Nose | Region::Rest))
-            .map(|i| disp[i])
-            .fold(0.0, f64::max);
-        eprintln!("max displacement of an eyes/mouth/chin vertex: {cross} mm");
-        assert_eq!(cross, 0.0);
-        // All motion is along the edit.
-        assert!(edited.iter().zip(&rest).all(|(a, b)| (a - b).xy().norm() < 1e-12));
-        let all_edges = edges(&l.hierarchy.triangles[2]);
+        let all_edges = edges(triangles);
         // Next to the nose: nearly the full 2 mm.
         let next: Vec<f64> = all_edges
             .iter()
@@ -947,18 +1163,14 @@ mod tests {
                 _ => None,
             })
             .collect();
-        let (next_min, next_max) = next.iter().fold((f64::MAX, 0.0f64), |(lo, hi), &d| (lo.min(d), hi.max(d)));
         let next_mean = next.iter().sum::<f64>() / next.len() as f64;
-        eprintln!(
-            "rest vertices next to the nose: {} moved {next_min:.3}..{next_max:.3} mm, mean {next_mean:.3}",
-            next.len()
-        );
+        let next_max = next.iter().copied().fold(0.0, f64::max);
+        eprintln!("rest vertices next to the nose: {} moved up to {next_max:.3} mm, mean {next_mean:.3}", next.len());
         assert!(next_max > 1.8 && next_mean > 1.5, "{next_mean}");
         // Decay with distance from the nose (mean displacement per 10 mm band).
-        let nose_vertices: Vec<usize> = (0..disp.len()).filter(|&i| l.regions[i] == Region::Nose).collect();
         let mut bands = [(0.0, 0usize); 12];
-        for i in (0..disp.len()).filter(|&i| l.regions[i] == Region::Rest) {
-            let d = nose_vertices.iter().map(|&k| cylinder_distance(l.coords[i], l.coords[k])).fold(f64::MAX, f64::min);
+        for i in (0..disp.len()).filter(|&i| l.regions[i] != Region::Nose) {
+            let d = distance_to(Region::Nose, i);
             let band = ((d / 10.0) as usize).min(bands.len() - 1);
             bands[band].0 += disp[i];
             bands[band].1 += 1;
@@ -973,38 +1185,102 @@ mod tests {
         );
         assert!(means.windows(2).all(|w| w[1] <= w[0] + 1e-9), "{means:?}");
         assert!(means[0] > 1.0 && *means.last().unwrap() < 1e-3);
-        // No seam: the largest displacement difference across an edge, against the
-        // unblended edit's 2 mm step at the nose boundary (Fig. 12 a).
+        // The steepest slope of the blended displacement (mm per mm of the image plane),
+        // against the unblended edit's 2 mm step at the nose boundary (Fig. 12 a) and the
+        // blend that stops at every other feature, which must absorb the 2 mm within the
+        // ~5 mm between the nasal root and the eyes.
+        let steepest = |d: &[f64]| {
+            all_edges
+                .iter()
+                .map(|&[a, b]| {
+                    (d[a as usize] - d[b as usize]).abs()
+                        / cylinder_distance(l.coords[a as usize], l.coords[b as usize]).max(1e-6)
+                })
+                .fold(0.0, f64::max)
+        };
+        let stopped = edit(&tables(0.0));
+        let (slope, stopped_slope) = (steepest(&disp), steepest(&stopped));
+        // Away from the held landmarks (the glabella, above the nasal root) and next to them
+        // (the inner corners of the eyes).
+        let near_held =
+            |v: u32| held.iter().any(|&h| cylinder_distance(l.coords[v as usize], l.coords[h as usize]) < 6.0);
+        let steepest_where = |d: &[f64], near: bool| {
+            all_edges
+                .iter()
+                .filter(|&&[a, b]| (near_held(a) || near_held(b)) == near)
+                .map(|&[a, b]| {
+                    (d[a as usize] - d[b as usize]).abs()
+                        / cylinder_distance(l.coords[a as usize], l.coords[b as usize]).max(1e-6)
+                })
+                .fold(0.0, f64::max)
+        };
+        eprintln!(
+            "steepest slope away from held landmarks {:.3} (stopped: {:.3}), near them {:.3} (stopped: {:.3})",
+            steepest_where(&disp, false),
+            steepest_where(&stopped, false),
+            steepest_where(&disp, true),
+            steepest_where(&stopped, true)
+        );
         let jump =
             |d: &[f64]| all_edges.iter().map(|&[a, b]| (d[a as usize] - d[b as usize]).abs()).fold(0.0, f64::max);
-        let raw: Vec<f64> = unblended.iter().zip(&rest).map(|(a, b)| (a - b).norm()).collect();
-        let (blended_jump, raw_jump) = (jump(&disp), jump(&raw));
-        let slope = all_edges
-            .iter()
-            .map(|&[a, b]| {
-                (disp[a as usize] - disp[b as usize]).abs()
-                    / cylinder_distance(l.coords[a as usize], l.coords[b as usize]).max(1e-6)
-            })
-            .fold(0.0, f64::max);
-        eprintln!("largest step across an edge: {blended_jump:.3} mm blended, {raw_jump:.3} mm unblended; steepest {slope:.3} mm/mm");
-        // Where no other feature is near, the blend is gentle; squeezed between the nose and
-        // another feature (a ~6 mm gap on the generic) the 2 mm must be absorbed within
-        // about 2.5 edges, which no field that keeps the other feature still can do in
-        // less than ~0.75 mm per edge.
-        let others: Vec<usize> =
-            (0..disp.len()).filter(|&i| !matches!(l.regions[i], Region::Nose | Region::Rest)).collect();
-        let far = |v: u32| others.iter().all(|&k| cylinder_distance(l.coords[v as usize], l.coords[k]) > 15.0);
-        let free_jump = all_edges
-            .iter()
-            .filter(|&&[a, b]| {
-                l.regions[a as usize] == Region::Rest && l.regions[b as usize] == Region::Rest && far(a) && far(b)
-            })
-            .map(|&[a, b]| (disp[a as usize] - disp[b as usize]).abs())
-            .fold(0.0, f64::max);
-        eprintln!("largest step between rest vertices 15 mm or more from another feature: {free_jump:.3} mm");
-        assert!(free_jump < 0.35, "{free_jump}");
-        assert!(raw_jump > 1.99);
-        assert!(blended_jump < 0.5 * raw_jump && slope < 0.6, "{blended_jump} {slope}");
+        eprintln!(
+            "steepest slope {slope:.3} mm/mm (stopped at every feature: {stopped_slope:.3}); largest step across an edge {:.3} mm",
+            jump(&disp)
+        );
+        assert!(jump(&disp) < 1.0, "{}", jump(&disp));
+        // Away from the held landmarks the change fades at half the slope; next to them,
+        // where it must reach zero at the landmark, no steeper than stopping at the feature.
+        assert!(steepest_where(&disp, false) < 0.6 * steepest_where(&stopped, false));
+        assert!(slope <= stopped_slope, "{slope} against {stopped_slope}");
+    }
+
+    /// Blends add (eq. 11): each reads its own feature's displacement, so two features
+    /// placed in either order give the same head, and the nose's blend over the eyes'
+    /// border adds to the eyes' own change there.
+    #[test]
+    fn blends_of_two_edited_features_add_in_either_order() {
+        let l = level2();
+        let blend = |f| l.table(f, ShapeBlendOptions::default());
+        let (nose, eyes) = (blend(Region::Nose), blend(Region::Eyes));
+        let members =
+            |f: Region| -> Vec<u32> { (0..l.regions.len() as u32).filter(|&i| l.regions[i as usize] == f).collect() };
+        let own = |f: Region, v: nalgebra::Vector3<f64>| -> Vec<nalgebra::Vector3<f64>> {
+            members(f).iter().map(|&i| v * (1.0 + l.coords[i as usize][1] / 100.0)).collect()
+        };
+        let place = |head: &mut Vec<Point3<f64>>, b: &ShapeBlend, d: &[nalgebra::Vector3<f64>]| {
+            for (&v, d) in members(b.feature).iter().zip(d) {
+                head[v as usize] += d;
+            }
+            b.apply(d, head, &[true; 4]);
+        };
+        let (dn, de) = (
+            own(Region::Nose, nalgebra::Vector3::new(0.0, 0.0, -3.0)),
+            own(Region::Eyes, nalgebra::Vector3::new(1.0, 0.5, 0.0)),
+        );
+        let (mut a, mut b) = (l.positions.clone(), l.positions.clone());
+        place(&mut a, &nose, &dn);
+        place(&mut a, &eyes, &de);
+        place(&mut b, &eyes, &de);
+        place(&mut b, &nose, &dn);
+        let worst = a.iter().zip(&b).map(|(p, q)| (p - q).norm()).fold(0.0, f64::max);
+        assert!(worst < 1e-12, "{worst}");
+        // An eyes vertex on the border beside the nasal root carries both changes.
+        let shared = eyes_border_beside(&l, &nose);
+        let q = members(Region::Eyes).binary_search(&shared).unwrap();
+        let moved = a[shared as usize] - l.positions[shared as usize];
+        assert!((moved.x - de[q].x).abs() < 1e-12 && moved.z < -0.5, "{moved:?}");
+    }
+
+    /// The eyes vertex the nose's blend moves most.
+    fn eyes_border_beside(l: &Level2, nose: &ShapeBlend) -> u32 {
+        let mut weight = vec![0.0f64; l.regions.len()];
+        for e in &nose.entries {
+            weight[e.vertex as usize] += e.weight as f64;
+        }
+        (0..l.regions.len() as u32)
+            .filter(|&j| l.regions[j as usize] == Region::Eyes)
+            .max_by(|&a, &b| weight[a as usize].total_cmp(&weight[b as usize]))
+            .unwrap()
     }
 
     #[test]

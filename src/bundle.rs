@@ -21,10 +21,10 @@
 //! mapping starts on a page boundary, so the typed views need no copy; the cast is
 //! checked all the same and a misaligned array is an error, never undefined behaviour.
 //!
-//! `<manifest>` is a JSON object written in this fixed key order (format version 2):
+//! `<manifest>` is a JSON object written in this fixed key order (every format version since 2):
 //!
 //! ```text
-//! {"magic":"facesynth-bundle","format_version":3,"header_crc32":"<8 hex digits>","id":"<64 hex digits>",
+//! {"magic":"facesynth-bundle","format_version":4,"header_crc32":"<8 hex digits>","id":"<64 hex digits>",
 //!  "crc32":{"<array name>":"<8 hex digits>", ...},"model":<caller manifest>}
 //! ```
 //!
@@ -80,10 +80,12 @@ compile_error!(
 );
 
 /// Version of the on-disk format written by [`BundleWriter`] and accepted by [`Bundle::open`]
-/// (3: each feature's shape Jacobian covers all 52 measurements and a blend table gives a
-/// skin vertex several entries, which an older program would misread without noticing;
-/// 2: CRC-32 checksums of the header and of every array; 1 had none).
-pub const FORMAT_VERSION: u32 = 3;
+/// (4: a shape blend table names the feature vertex it follows by its place in the
+/// feature's region, and moves other features' border vertices too; 3: each feature's
+/// shape Jacobian covers all 52 measurements and a blend table gives a skin vertex several
+/// entries; an older program would misread either without noticing; 2: CRC-32 checksums
+/// of the header and of every array; 1 had none).
+pub const FORMAT_VERSION: u32 = 4;
 /// Value of the manifest's `magic` field.
 pub const MAGIC: &str = "facesynth-bundle";
 /// Key of the manifest in the safetensors `__metadata__` map.
@@ -1095,7 +1097,7 @@ mod tests {
     #[test]
     fn other_versions_are_refused() {
         let (_d, path) = scratch("v.bundle");
-        for version in [0, 1, 2, 4, 12345] {
+        for version in [0, 1, 2, 3, 5, 12345] {
             let mut w = sample();
             w.format_version = version;
             w.write(&path).unwrap();

@@ -636,7 +636,7 @@ fn measurement_stats(description: &Value, id: &str) -> Value {
 }
 
 #[test]
-fn a_nose_one_sd_wider_is_measured_so_and_leaves_the_eyes_alone() {
+fn a_nose_one_sd_wider_is_measured_so_and_leaves_the_eyes_measurements_alone() {
     let server = Server::start(&[]);
     let model = model();
     let stats = measurement_stats(model.description(), "nose_width");
@@ -654,10 +654,22 @@ fn a_nose_one_sd_wider_is_measured_so_and_leaves_the_eyes_alone() {
         measured[j]
     );
     let (a, b) = (average.positions_mm(), wide.positions_mm());
+    // The nose's blend may run on over the eyes' border (their inner corners are ~5 mm
+    // from the nose), but no farther than its zone, and never over the eyes' landmarks:
+    // every measurement of the eyes taken on them stays as the average head's (one on the
+    // skin outside every feature, the frontotemporale's, moves with the skin).
     let eyes = model.region_vertices(2, "eyes").unwrap();
+    let zone = model.blend_zone(2, "nose").unwrap();
     assert!(!eyes.is_empty());
-    let moved = eyes.iter().filter(|&&v| distance(a[v as usize], b[v as usize]) > 1e-3).count();
-    assert_eq!(moved, 0, "{moved} of {} eye-region vertices moved", eyes.len());
+    let moved: Vec<u32> = eyes.iter().copied().filter(|&v| distance(a[v as usize], b[v as usize]) > 1e-3).collect();
+    assert!(moved.iter().all(|v| zone.contains(v)), "an eye-region vertex outside the nose's blend zone moved");
+    let before = model.measure_positions(&a[..n]).unwrap();
+    for (k, def) in facesynth::anthropometry::MEASUREMENTS.iter().enumerate() {
+        if def.feature.name() == "eyes" && !model.landmark_places(k).unwrap().skin {
+            let change = (measured[k] - before[k]).abs();
+            assert!(change < 1e-3, "{} changed by {change} with the nose's width", def.id);
+        }
+    }
     let nose = model.region_vertices(2, "nose").unwrap();
     assert!(nose.iter().any(|&v| distance(a[v as usize], b[v as usize]) > 0.1), "the nose did not change");
 }

@@ -17,14 +17,14 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-use nalgebra::{DMatrix, DVector, Point3};
+use nalgebra::{DMatrix, DVector, Point3, Vector3};
 use rand::SeedableRng;
 use rand_distr::Distribution;
 use serde::Deserialize;
 use serde_json::{json, Value};
 
 use crate::anthropometry::MEASUREMENTS;
-use crate::blend::{ShapeBlend, TextureBlend};
+use crate::blend::{ShapeBlend, ShapeBlendArrays, TextureBlend};
 use crate::bundle::{Bundle, BundleError};
 use crate::fit::generic::{FeaturePoint, GenericModel, Region};
 use crate::mesh::{Hierarchy, Mesh};
@@ -98,8 +98,10 @@ struct ShapeFeature {
     gaussian: Gaussian,
     map: Rbf,
     /// 52 × k: ∂ every measurement / ∂ this feature's coefficients at the average head
-    /// (a feature moves some of its neighbours' measurements too).
+    /// (a feature moves some of its neighbours' measurements too), with the other
+    /// features' landmarks held, and with the other features edited too.
     jacobian: DMatrix<f64>,
+    jacobian_beside_edited: DMatrix<f64>,
     measured_at_mean: DVector<f64>,
     mode_sd: Vec<f64>,
     modes: usize,
@@ -259,6 +261,9 @@ pub struct Model {
     correction: bool,
     /// Re-measures level-2 heads (the correction step, `measure_positions`).
     measurer: crate::anthropometry::Measurer,
+    /// Per measurement, where its landmarks lie (for the correction step's choice of
+    /// Jacobian).
+    landmark_places: Vec<crate::anthropometry::LandmarkPlaces>,
     /// The mean texture rounded to bytes (1.2 MB), the average head's texture as served.
     mean_texels: Vec<u8>,
 }
@@ -393,8 +398,16 @@ impl Model {
                 })
                 .collect::<Result<Vec<_>, ModelError>>();
             let measurer = crate::anthropometry::Measurer::new(&generic, &hierarchy, crate::synth::compile::LEVELS);
+            let level_regions =
+                crate::blend::regions_at_level(&generic.regions, &hierarchy, crate::synth::compile::LEVELS);
+            let landmark_places = crate::anthropometry::measurement_landmark_places(
+                &generic,
+                &hierarchy,
+                crate::synth::compile::LEVELS,
+                &level_regions,
+            );
             let mean_texels = bundle.f32("texture/mean").map(|(_, v)| round_texels(v));
-            (levels, measurer, mean_texels)
+            (levels, (measurer, landmark_places), mean_texels)
         };
         let statistics = || -> Result<Statistics, ModelError> {
             let control = |v: &Value, id: &'static str, unit: &'static str| -> Result<Control, ModelError> {
@@ -458,13 +471,16 @@ impl Model {
                     return Err(bad(format!("{name} control map does not match its PCA")));
                 }
                 let jacobian = matrix(&format!("{sp}/jacobian"))?;
-                if jacobian.shape() != (MEASUREMENTS.len(), modes) {
-                    return Err(bad(format!(
-                        "{sp}/jacobian is {} × {}, expected {} × {modes} (every measurement by every mode)",
-                        jacobian.nrows(),
-                        jacobian.ncols(),
-                        MEASUREMENTS.len()
-                    )));
+                let jacobian_beside_edited = matrix(&format!("{sp}/jacobian_beside_edited"))?;
+                for (what, j) in [("jacobian", &jacobian), ("jacobian_beside_edited", &jacobian_beside_edited)] {
+                    if j.shape() != (MEASUREMENTS.len(), modes) {
+                        return Err(bad(format!(
+                            "{sp}/{what} is {} × {}, expected {} × {modes} (every measurement by every mode)",
+                            j.nrows(),
+                            j.ncols(),
+                            MEASUREMENTS.len()
+                        )));
+                    }
                 }
                 let measured_at_mean = DVector::from_vec(f64s(&format!("{sp}/measured_at_mean"))?.1);
                 let mode_sd = f64s(&format!("{sp}/mode_sd"))?.1;
@@ -478,16 +494,24 @@ impl Model {
                 }
                 let blend = ShapeBlend::from_arrays(
                     region,
-                    bundle.u32(&format!("{sp}/blend_vertices"))?.1,
-                    bundle.u32(&format!("{sp}/blend_sources"))?.1,
-                    bundle.f32(&format!("{sp}/blend_weights"))?.1,
+                    &ShapeBlendArrays {
+                        vertices: bundle.u32(&format!("{sp}/blend_vertices"))?.1.to_vec(),
+                        feature_vertices: bundle.u32(&format!("{sp}/blend_sources"))?.1.to_vec(),
+                        weights: bundle.f32(&format!("{sp}/blend_weights"))?.1.to_vec(),
+                        held_weights: bundle.f32(&format!("{sp}/blend_held_weights"))?.1.to_vec(),
+                        held_by: bundle.u32(&format!("{sp}/blend_held_by"))?.1.to_vec(),
+                    },
                 )
                 .map_err(|e| bad(format!("{e}")))?;
-                blend.check(n).map_err(|e| bad(format!("{e}")))?;
-                let blend_zone = blend.zone();
                 if vertices.iter().any(|&v| v as usize >= n) {
                     return Err(bad(format!("{name} region vertex out of range")));
                 }
+                // The blend table numbers feature vertices by their place in this list.
+                if !vertices.windows(2).all(|w| w[0] < w[1]) {
+                    return Err(bad(format!("{name} region vertices are not in ascending order")));
+                }
+                blend.check(n, &vertices).map_err(|e| bad(format!("{name} shape blend: {e}")))?;
+                let blend_zone = blend.zone();
                 // Eq. 4 divides each measurement by its maximum before the map sees it.
                 let maxima = f64s(&format!("{sp}/maxima"))?.1;
                 if maxima.len() != indices.len() || maxima.iter().any(|m| !(m.is_finite() && *m > 0.0)) {
@@ -504,6 +528,7 @@ impl Model {
                     gaussian,
                     map,
                     jacobian,
+                    jacobian_beside_edited,
                     measured_at_mean,
                     mode_sd,
                     modes,
@@ -659,7 +684,7 @@ impl Model {
                 description,
             })
         };
-        let ((levels, measurer, mean_texels), statistics) = std::thread::scope(|scope| {
+        let ((levels, (measurer, landmark_places), mean_texels), statistics) = std::thread::scope(|scope| {
             match std::thread::Builder::new().name("model-statistics".into()).spawn_scoped(scope, statistics) {
                 Ok(thread) => {
                     let derived = derived();
@@ -689,6 +714,7 @@ impl Model {
             attributes,
             correction: true,
             measurer,
+            landmark_places,
             mean_texels,
         })
     }
@@ -753,6 +779,13 @@ impl Model {
     /// The vertices of a feature's region at a level (`None` for an unknown feature).
     pub fn region_vertices(&self, level: u8, feature: &str) -> Option<&[u32]> {
         Some(&self.regions.get(level as usize)?.get(feature_index(feature)?)?.0)
+    }
+
+    /// Where the landmarks of measurement `index` (into `MEASUREMENTS`) lie: in which
+    /// features (`Region::FEATURES` order: eyes, nose, mouth, chin), and whether on the
+    /// skin outside them.
+    pub fn landmark_places(&self, index: usize) -> Option<crate::anthropometry::LandmarkPlaces> {
+        self.landmark_places.get(index).copied()
     }
 
     /// The vertices outside the region that the feature's blend (appendix B) may move.
@@ -932,7 +965,13 @@ impl Model {
     /// `fixed` is the head with every other feature placed (blends are additive:
     /// appendix B, eq. 11), `rest` the base before any edit. Returns each unknown's
     /// coefficients (before η).
-    fn correct(&self, rest: &[Point3<f64>], fixed: &[Point3<f64>], unknowns: &[Unknown]) -> Vec<DVector<f64>> {
+    fn correct(
+        &self,
+        rest: &[Point3<f64>],
+        fixed: &[Point3<f64>],
+        unknowns: &[Unknown],
+        edited: &[bool; 4],
+    ) -> Vec<DVector<f64>> {
         let split = |a: &DVector<f64>| -> Vec<DVector<f64>> {
             let mut offset = 0;
             unknowns
@@ -966,8 +1005,17 @@ impl Model {
         let indices: Vec<usize> = rows.iter().map(|r| r.0).collect();
         let columns: Vec<(usize, usize)> =
             unknowns.iter().flat_map(|u| (0..self.shape[u.fi].modes).map(move |c| (u.fi, c))).collect();
+        // A feature's blend moves another feature's landmarks only when that one is edited
+        // too: a measurement's derivative is the one taken with the other features edited
+        // when every other feature its landmarks lie in is edited, else the one with them
+        // held (exact when its landmarks lie in one other feature at most, as they all do).
         let js = DMatrix::from_fn(rows.len(), columns.len(), |r, c| {
-            self.shape[columns[c].0].jacobian[(rows[r].0, columns[c].1)] * rows[r].2
+            let (fi, mode) = columns[c];
+            let lies_in = &self.landmark_places[rows[r].0].features;
+            let beside_edited = (0..4).all(|g| g == fi || !lies_in[g] || edited[g]);
+            let f = &self.shape[fi];
+            let j = if beside_edited { &f.jacobian_beside_edited } else { &f.jacobian };
+            j[(rows[r].0, mode)] * rows[r].2
         });
         let prior = DMatrix::from_diagonal(&DVector::from_iterator(
             columns.len(),
@@ -978,7 +1026,8 @@ impl Model {
         let mut residual_at = |a: &DVector<f64>| -> Option<DVector<f64>> {
             scratch.positions.copy_from_slice(fixed);
             for (u, coefficients) in unknowns.iter().zip(split(a)) {
-                self.place(u.fi, rest, &mut scratch.positions, &self.shape_at(u.fi, &u.origin, &coefficients, 1.0));
+                let region = self.shape_at(u.fi, &u.origin, &coefficients, 1.0);
+                self.place(u.fi, rest, &mut scratch.positions, &region, edited);
             }
             let now = self.measurer.measure(&scratch, &indices).ok()?;
             Some(DVector::from_iterator(rows.len(), rows.iter().zip(now).map(|(&(_, target, w), v)| (target - v) * w)))
@@ -1002,16 +1051,26 @@ impl Model {
         split(&a)
     }
 
-    /// Sets feature `fi`'s region of `head` to `region` and blends the change into the
-    /// skin around it (appendix B); `rest` is the base before any edit. Blends write only
-    /// skin outside every feature region and add up (eq. 11), so the features may be
-    /// placed in any order.
-    fn place(&self, fi: usize, rest: &[Point3<f64>], head: &mut [Point3<f64>], region: &[Point3<f64>]) {
+    /// Adds feature `fi`'s change from `rest` (the base before any edit) to `region` to
+    /// `head`, and blends it into the skin and the nearby features' borders around it
+    /// (appendix B), holding the landmarks of the features whose shape is the base's
+    /// (`edited` false). Every feature's change and blend add up (eq. 11), so the features
+    /// may be placed in any order, each once.
+    fn place(
+        &self,
+        fi: usize,
+        rest: &[Point3<f64>],
+        head: &mut [Point3<f64>],
+        region: &[Point3<f64>],
+        edited: &[bool; 4],
+    ) {
         let f = &self.shape[fi];
-        for (&v, p) in f.vertices.iter().zip(region) {
-            head[v as usize] = *p;
+        let displacement: Vec<Vector3<f64>> =
+            f.vertices.iter().zip(region).map(|(&v, p)| p - rest[v as usize]).collect();
+        for (&v, d) in f.vertices.iter().zip(&displacement) {
+            head[v as usize] += d;
         }
-        f.blend.apply(rest, head);
+        f.blend.apply(&displacement, head, edited);
     }
 
     /// Checks a face request and turns it into a plan per feature.
@@ -1526,6 +1585,8 @@ impl Model {
         let rest = self.base_positions(base);
         let mut head = rest.clone();
         let n = rest.len();
+        // A blend holds the landmarks of the features whose shape is the base's.
+        let edited: [bool; 4] = std::array::from_fn(|fi| !matches!(plans[fi].shape, ShapePlan::Base));
         // Every feature whose shape is fixed is placed first; the features with specified
         // measurements are then solved for together (the correction step) and placed.
         let mut unknowns = Vec::new();
@@ -1563,7 +1624,7 @@ impl Model {
                         .collect()
                 }
             };
-            self.place(fi, &rest, &mut head, &region);
+            self.place(fi, &rest, &mut head, &region, &edited);
         }
         // A caricatured feature (η ≠ 1) meets its own measurements before η scales it, so
         // it is corrected alone and placed at c·η first; the others are then solved
@@ -1571,12 +1632,12 @@ impl Model {
         // into it). The caricatured feature's own correction sees those others at the base.
         let (alone, together): (Vec<Unknown>, Vec<Unknown>) = unknowns.into_iter().partition(|u| u.eta != 1.0);
         for u in &alone {
-            let solved = self.correct(&rest, &head, std::slice::from_ref(u));
-            self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &solved[0], u.eta));
+            let solved = self.correct(&rest, &head, std::slice::from_ref(u), &edited);
+            self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &solved[0], u.eta), &edited);
         }
         if !together.is_empty() {
-            for (u, c) in together.iter().zip(self.correct(&rest, &head, &together)) {
-                self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &c, 1.0));
+            for (u, c) in together.iter().zip(self.correct(&rest, &head, &together, &edited)) {
+                self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &c, 1.0), &edited);
             }
         }
         let t1 = Instant::now();

@@ -55,6 +55,16 @@ pub struct ValidateOptions {
     pub sheet: Option<PathBuf>,
 }
 
+/// Another feature's measurement changed by an edit: its id and the change as a
+/// percentage of its range ("0.0 %" alone when nothing moved by a visible amount).
+fn shown_change((k, fraction): (usize, f64)) -> String {
+    if fraction < 0.0005 {
+        "0.0 %".to_string()
+    } else {
+        format!("`{}` {:.1} %", MEASUREMENTS[k].id, 100.0 * fraction)
+    }
+}
+
 /// (max, mean, RMS) of a set of errors.
 fn summary(errors: &[f64]) -> [f64; 3] {
     let n = errors.len().max(1) as f64;
@@ -199,31 +209,52 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
     write_bundle(&generic, &all, json!({"validation": "all examples"}), ControlFit::Smoothed, &full_path, progress)?;
     let mut full = Model::open(&full_path)?;
     progress("control accuracy (52 measurements × P10, P90, with and without correction)");
+    let statistics = MEASUREMENTS
+        .iter()
+        .map(|def| {
+            full.description()["features"]
+                .as_array()
+                .and_then(|fs| fs.iter().find(|f| f["id"] == def.feature.name()))
+                .and_then(|f| f["measurements"].as_array())
+                .and_then(|ms| ms.iter().find(|x| x["id"] == def.id))
+                .cloned()
+                .with_context(|| format!("measurement {} missing from the manifest", def.id))
+        })
+        .collect::<Result<Vec<Value>>>()?;
+    let num = |j: usize, k: &str| statistics[j][k].as_f64().unwrap_or(f64::NAN);
+    let ranges: Vec<f64> = (0..MEASUREMENTS.len()).map(|j| num(j, "max") - num(j, "min")).collect();
+    let on_average = full.measure_positions(
+        &full.synthesize(&SynthesizeRequest::default()).map_err(|err| anyhow::anyhow!("{err}"))?.positions,
+    )?;
     let mut accuracy = Vec::new();
+    // Per measurement and end, with the correction step: the other features' measurement
+    // that the edit changed most (a blend runs on over a nearby feature's border), and by
+    // how much, as a fraction of its range.
+    let mut drift = Vec::new();
     for (j, def) in MEASUREMENTS.iter().enumerate() {
         let feature = def.feature.name();
-        let stats = full.description()["features"]
-            .as_array()
-            .and_then(|fs| fs.iter().find(|f| f["id"] == feature))
-            .and_then(|f| f["measurements"].as_array())
-            .and_then(|ms| ms.iter().find(|x| x["id"] == def.id))
-            .cloned()
-            .context("a measurement missing from the manifest")?;
-        let num = |k: &str| stats[k].as_f64().unwrap_or(f64::NAN);
-        let range = num("max") - num("min");
+        let range = ranges[j];
         let mut errors = [[0.0; 2]; 2];
-        for (end, target) in [num("p10"), num("p90")].into_iter().enumerate() {
+        let mut changed = [(j, 0.0); 2];
+        for (end, target) in [num(j, "p10"), num(j, "p90")].into_iter().enumerate() {
             for (c, on) in [false, true].into_iter().enumerate() {
                 full.set_correction(on);
                 let r: SynthesizeRequest =
                     serde_json::from_value(json!({"features": {feature: {"measurements": {def.id: target}}}}))?;
                 let face = full.synthesize(&r).map_err(|err| anyhow::anyhow!("{err}"))?;
-                let got = full.measure_positions(&face.positions)?[j];
-                errors[c][end] = (got - target).abs() / range;
+                let got = full.measure_positions(&face.positions)?;
+                errors[c][end] = (got[j] - target).abs() / range;
+                if on {
+                    changed[end] = (0..MEASUREMENTS.len())
+                        .filter(|&k| MEASUREMENTS[k].feature != def.feature)
+                        .map(|k| (k, (got[k] - on_average[k]).abs() / ranges[k]))
+                        .fold((j, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+                }
             }
         }
         full.set_correction(true);
-        accuracy.push((def, range, num("p10"), num("p90"), errors));
+        accuracy.push((def, range, num(j, "p10"), num(j, "p90"), errors));
+        drift.push(changed);
     }
 
     progress("control accuracy across features (pairs asked together, with correction)");
@@ -337,26 +368,39 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
         let _ = writeln!(md, "| {name} | {s} | {} | {t} | {} |", PAPER_MODES[fi].0, PAPER_MODES[fi].1);
     }
     let _ = writeln!(md, "\n## Control accuracy\n");
+    let worst_drift = drift
+        .iter()
+        .zip(&accuracy)
+        .flat_map(|(changed, a)| [(changed[0], a.0.id, "P10"), (changed[1], a.0.id, "P90")])
+        .fold(((0, 0.0), "", ""), |w, c| if c.0 .1 > w.0 .1 { c } else { w });
     let within = |c: usize| accuracy.iter().filter(|a| a.4[c][0] <= TOLERANCE && a.4[c][1] <= TOLERANCE).count();
     let _ = writeln!(
         md,
         "Each measurement asked alone at its 10th and 90th population percentile on the average head, the rest \
          completed by their conditional mean; the synthesized head re-measured. Error = |measured − asked| as a \
          percentage of the population range (max − min). Within {:.0} % at both ends: **{} of {}** with the control maps alone, \
-         **{} of {}** with the correction step.\n",
+         **{} of {}** with the correction step.\n\nThe edited feature's change fades over at least {} mm, over a \
+         nearby feature's border where that is nearer (the nose's root is ~5 mm from the eyes), so an edit may \
+         move another feature's landmarks on that border: the last column gives the other features' measurement \
+         that changed most from the average head's (corrected head), as a percentage of its range. The largest: \
+         {} (`{}` asked at its {}).\n",
         TOLERANCE * 100.0,
         within(0),
         accuracy.len(),
         within(1),
-        accuracy.len()
+        accuracy.len(),
+        crate::blend::SHAPE_MIN_SPAN_MM,
+        shown_change(worst_drift.0),
+        worst_drift.1,
+        worst_drift.2,
     );
-    let _ = writeln!(md, "| measurement | feature | range | P10 → error maps alone / corrected | P90 → error maps alone / corrected |\n|---|---|---|---|---|");
-    for (def, range, p10, p90, e) in &accuracy {
+    let _ = writeln!(md, "| measurement | feature | range | P10 → error maps alone / corrected | P90 → error maps alone / corrected | another feature's largest change, P10 / P90 |\n|---|---|---|---|---|---|");
+    for ((def, range, p10, p90, e), changed) in accuracy.iter().zip(&drift) {
         let unit = def.unit.symbol();
         let mark = |a: f64, b: f64| if a.max(b) <= TOLERANCE { "" } else { " ✗" };
         let _ = writeln!(
             md,
-            "| `{}` | {} | {range:.1} {unit} | {p10:.1} → {:.1} % / {:.1} %{} | {p90:.1} → {:.1} % / {:.1} %{} |",
+            "| `{}` | {} | {range:.1} {unit} | {p10:.1} → {:.1} % / {:.1} %{} | {p90:.1} → {:.1} % / {:.1} %{} | {} / {} |",
             def.id,
             def.feature.name(),
             100.0 * e[0][0],
@@ -365,6 +409,8 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
             100.0 * e[0][1],
             100.0 * e[1][1],
             mark(e[1][1], 0.0),
+            shown_change(changed[0]),
+            shown_change(changed[1]),
         );
     }
     let _ = writeln!(
