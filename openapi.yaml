@@ -328,7 +328,8 @@ paths:
         `mode: measurements` (default, the paper's transfer) re-synthesizes the source's
         feature with the target's measurements and attributes; `mode: exact` copies the
         target's own feature (an example's fitted vertices and texture pixels, a preset's
-        coefficients) and blends it in. Each feature may be transferred once.
+        coefficients) and blends it in (beside other edited features its border also takes
+        a share of their changes). Each feature may be transferred once.
       parameters:
         - $ref: '#/components/parameters/IfNoneMatch'
         - $ref: '#/components/parameters/RequestId'

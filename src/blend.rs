@@ -49,8 +49,9 @@
 //!   another region begins on the way from F, and `d_F + d_L` where a held landmark is,
 //!   so the weight reaches 0 with zero slope exactly at the other region when that is S
 //!   or more from F, at S (inside the other region) when it is nearer, at a held
-//!   landmark, and at 2.5 α where nothing is in the way. Both weights, with and without
-//!   the landmarks held, are in the table ([`BlendEntry`]).
+//!   landmark, and at 2.5 α where nothing is in the way. The table keeps the weight with
+//!   each other feature's landmarks held beside the free one ([`BlendEntry`]); with
+//!   several features unedited the smallest applies (the nearest held landmark's).
 //! * Texture: a pixel belongs to F's region when all three vertices of its level-2
 //!   triangle are labelled F (strict rule, so the pixel region is exactly the union of the
 //!   generic mesh's all-F triangles, the surface the feature's shape PCA owns). Rings
@@ -191,11 +192,12 @@ impl Default for ShapeBlendOptions {
 }
 
 /// One entry of a shape blend table: vertex `vertex`, outside the feature, follows the
-/// feature's vertex `source` with `weight`, or with `held_weight` when `held_by` (an index
-/// into `Region::FEATURES`) is a feature left as the base has it: the blend then reaches
-/// zero at that feature's landmarks, as it does at a feature's edge, so that the feature
-/// keeps its measurements. `held_by` is [`NOT_HELD`] (and `held_weight` = `weight`) where
-/// no other feature's landmark is nearer than the blend's own cutoff.
+/// feature's vertex `source` with `weight`, or with `held[g]` while feature g (an index
+/// into `Region::FEATURES`) is left as the base has it: the blend then reaches zero at g's
+/// landmarks, as it does at a feature's edge, so that g keeps its measurements. With
+/// several features left as they are, the smallest of their `held` applies (the cutoff
+/// ends at the nearest held landmark). `held[g]` = `weight` where g's landmarks are
+/// farther than the blend's own cutoff, and for the feature itself.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BlendEntry {
     pub vertex: u32,
@@ -204,12 +206,15 @@ pub struct BlendEntry {
     /// displacement, not the head's.
     pub source: u32,
     pub weight: f32,
-    pub held_weight: f32,
-    pub held_by: u32,
+    pub held: [f32; 4],
 }
 
-/// [`BlendEntry::held_by`] of an entry no other feature's landmark holds.
-pub const NOT_HELD: u32 = u32::MAX;
+impl BlendEntry {
+    /// The entry's weight when `edited[g]` says which features are edited.
+    pub fn weight_beside(&self, edited: &[bool; 4]) -> f32 {
+        (0..4).filter(|&g| !edited[g]).fold(self.weight, |w, g| w.min(self.held[g]))
+    }
+}
 
 /// Precomputed shape blending of one feature: for every vertex outside the feature inside
 /// its blend zone (skin, and the borders of nearby features), the feature vertices it
@@ -228,8 +233,8 @@ pub struct ShapeBlendArrays {
     pub vertices: Vec<u32>,
     pub feature_vertices: Vec<u32>,
     pub weights: Vec<f32>,
+    /// Four per entry, [`BlendEntry::held`].
     pub held_weights: Vec<f32>,
-    pub held_by: Vec<u32>,
 }
 
 /// Rounds of neighbour averaging applied offline to a shape blend table
@@ -334,8 +339,9 @@ impl ShapeBlend {
             return ShapeBlend { feature, entries: Vec::new() };
         }
         // The corners of other features' landmark triangles, with the feature each belongs
-        // to: the blend leaves them still while that feature is the base's.
-        let mut held_corners: Vec<(u32, u32)> = landmark_triangles
+        // to: the blend leaves them still while that feature is the base's. (A triangle's
+        // corners are never in two features: regions are kept apart by `Rest` vertices.)
+        let mut held_corners: Vec<(u32, usize)> = landmark_triangles
             .iter()
             .filter_map(|t| {
                 let of = |v: &u32| regions[*v as usize];
@@ -343,15 +349,15 @@ impl ShapeBlend {
                 (!t.iter().any(|v| of(v) == feature)).then_some((t, owner))
             })
             .flat_map(|(t, owner)| {
-                let index = Region::FEATURES.iter().position(|&f| f == owner).expect("a feature") as u32;
+                let index = Region::FEATURES.iter().position(|&f| f == owner).expect("a feature");
                 t.iter().map(move |&v| (v, index))
             })
             .collect();
         held_corners.sort_unstable();
         held_corners.dedup();
         let reach = SHAPE_CUTOFF_ALPHAS * alpha;
-        // (vertex, nearest feature vertex, weight, factor when held, held by).
-        let nearest: Vec<(u32, u32, f64, f64, u32)> = (0..regions.len() as u32)
+        // (vertex, nearest feature vertex, weight, factor with each feature held).
+        let nearest: Vec<(u32, u32, f64, [f64; 4])> = (0..regions.len() as u32)
             .into_par_iter()
             .filter(|&j| regions[j as usize] != feature)
             .filter_map(|j| {
@@ -372,35 +378,30 @@ impl ShapeBlend {
                     0.0
                 };
                 let w = shape_weight(d_f, d_other, f64::INFINITY, alpha, options.min_span);
-                let (d_held, owner) = held_corners
-                    .iter()
-                    .map(|&(i, owner)| (cylinder_distance(x, cylinder_coords[i as usize]), owner))
-                    .fold((f64::INFINITY, NOT_HELD), |a, b| if b.0 < a.0 { b } else { a });
-                let held = shape_weight(d_f, d_other, d_held, alpha, options.min_span);
-                let (factor, held_by) = if held < w { (held / w, owner) } else { (1.0, NOT_HELD) };
-                (w > 0.0).then_some((j, k, w, factor, held_by))
+                let mut d_held = [f64::INFINITY; 4];
+                for &(i, owner) in &held_corners {
+                    d_held[owner] = d_held[owner].min(cylinder_distance(x, cylinder_coords[i as usize]));
+                }
+                let factors = d_held.map(|d| (shape_weight(d_f, d_other, d, alpha, options.min_span) / w).min(1.0));
+                (w > 0.0).then_some((j, k, w, factors))
             })
             .collect();
         let mut place = vec![u32::MAX; regions.len()];
         for (q, &v) in inside.iter().enumerate() {
             place[v as usize] = q as u32;
         }
-        let mut held = vec![(1.0, NOT_HELD); regions.len()];
-        for &(j, _, _, factor, held_by) in &nearest {
-            held[j as usize] = (factor, held_by);
+        let mut held = vec![[1.0; 4]; regions.len()];
+        for &(j, _, _, factors) in &nearest {
+            held[j as usize] = factors;
         }
-        let nearest = nearest.into_iter().map(|(j, k, w, _, _)| (j, k, w)).collect();
+        let nearest = nearest.into_iter().map(|(j, k, w, _)| (j, k, w)).collect();
         let entries = smooth_assignment(feature, regions, triangles, nearest, options.smoothing_rounds)
             .into_iter()
-            .map(|(j, k, w)| {
-                let (factor, held_by) = held[j as usize];
-                BlendEntry {
-                    vertex: j,
-                    source: place[k as usize],
-                    weight: w,
-                    held_weight: (w as f64 * factor) as f32,
-                    held_by,
-                }
+            .map(|(j, k, w)| BlendEntry {
+                vertex: j,
+                source: place[k as usize],
+                weight: w,
+                held: held[j as usize].map(|factor| (w as f64 * factor) as f32),
             })
             .collect();
         ShapeBlend { feature, entries }
@@ -413,8 +414,7 @@ impl ShapeBlend {
     /// (eq. 11), because each reads its own feature's displacement and never the head.
     pub fn apply(&self, displacement: &[Vector3<f64>], head: &mut [Point3<f64>], edited: &[bool; 4]) {
         for e in &self.entries {
-            let w = if e.held_by != NOT_HELD && !edited[e.held_by as usize] { e.held_weight } else { e.weight };
-            head[e.vertex as usize] += displacement[e.source as usize] * w as f64;
+            head[e.vertex as usize] += displacement[e.source as usize] * e.weight_beside(edited) as f64;
         }
     }
 
@@ -438,16 +438,10 @@ impl ShapeBlend {
                 feature_vertices.len()
             );
             ensure!(feature_vertices.binary_search(&j).is_err(), "blend entry moves vertex {j} of its own feature");
-            for w in [e.weight, e.held_weight] {
+            for w in std::iter::once(e.weight).chain(e.held) {
                 ensure!(w.is_finite() && (0.0..=1.0).contains(&w), "blend weight {w} outside [0, 1]");
+                ensure!(w <= e.weight, "blend entry of vertex {j} weighs more with a feature held");
             }
-            ensure!(e.held_weight <= e.weight, "blend entry of vertex {j} weighs more when held");
-            ensure!(
-                e.held_by == NOT_HELD || (e.held_by as usize) < Region::FEATURES.len(),
-                "blend entry of vertex {j} held by feature {}, not one of the {}",
-                e.held_by,
-                Region::FEATURES.len()
-            );
         }
         Ok(())
     }
@@ -457,23 +451,19 @@ impl ShapeBlend {
             vertices: self.entries.iter().map(|e| e.vertex).collect(),
             feature_vertices: self.entries.iter().map(|e| e.source).collect(),
             weights: self.entries.iter().map(|e| e.weight).collect(),
-            held_weights: self.entries.iter().map(|e| e.held_weight).collect(),
-            held_by: self.entries.iter().map(|e| e.held_by).collect(),
+            held_weights: self.entries.iter().flat_map(|e| e.held).collect(),
         }
     }
 
     pub fn from_arrays(feature: Region, arrays: &ShapeBlendArrays) -> Result<Self> {
         let n = arrays.vertices.len();
-        let lengths =
-            [arrays.feature_vertices.len(), arrays.weights.len(), arrays.held_weights.len(), arrays.held_by.len()];
-        if lengths.iter().any(|&l| l != n) {
+        if arrays.feature_vertices.len() != n || arrays.weights.len() != n || arrays.held_weights.len() != 4 * n {
             bail!(
-                "shape blend arrays of {}: {n} vertices, {} feature vertices, {} weights, {} held weights, {} held-by",
+                "shape blend arrays of {}: {n} vertices, {} feature vertices, {} weights, {} held weights (four each)",
                 feature.name(),
-                lengths[0],
-                lengths[1],
-                lengths[2],
-                lengths[3]
+                arrays.feature_vertices.len(),
+                arrays.weights.len(),
+                arrays.held_weights.len()
             );
         }
         let entries = (0..n)
@@ -481,8 +471,7 @@ impl ShapeBlend {
                 vertex: arrays.vertices[i],
                 source: arrays.feature_vertices[i],
                 weight: arrays.weights[i],
-                held_weight: arrays.held_weights[i],
-                held_by: arrays.held_by[i],
+                held: std::array::from_fn(|g| arrays.held_weights[4 * i + g]),
             })
             .collect();
         Ok(ShapeBlend { feature, entries })
@@ -1138,6 +1127,22 @@ mod tests {
         let en_moved = held.iter().map(|&v| beside_edited[v as usize]).fold(0.0, f64::max);
         eprintln!("other features' landmark corners: still; beside edited features they move up to {en_moved:.3} mm");
         assert!(en_moved > 0.2, "{en_moved}");
+        // The eyes edited beside the nose, the mouth not: the mouth's landmarks stay still.
+        let mut head = l.positions.clone();
+        for &v in &nose {
+            head[v as usize] += shift;
+        }
+        blends[1].apply(&vec![shift; nose.len()], &mut head, &[true, true, false, true]);
+        let (mut mouth_still, mut eyes_moved) = (true, 0.0f64);
+        for &v in &held {
+            let moved = (head[v as usize] - l.positions[v as usize]).norm();
+            match l.regions[v as usize] {
+                Region::Mouth => mouth_still &= moved == 0.0,
+                Region::Eyes => eyes_moved = eyes_moved.max(moved),
+                _ => {}
+            }
+        }
+        assert!(mouth_still && eyes_moved > 0.2, "mouth still: {mouth_still}, eyes moved {eyes_moved}");
         for f in [Region::Eyes, Region::Mouth, Region::Chin] {
             for (d, how) in [(&disp, "left as it is"), (&beside_edited, "edited")] {
                 let moved: Vec<u32> = members(f).into_iter().filter(|&v| d[v as usize] > 0.0).collect();

@@ -262,8 +262,7 @@ fn shape_arrays(
     w.add_u32(&format!("{p}/blend_vertices"), &[blend.vertices.len()], &blend.vertices);
     w.add_u32(&format!("{p}/blend_sources"), &[blend.feature_vertices.len()], &blend.feature_vertices);
     w.add_f32(&format!("{p}/blend_weights"), &[blend.weights.len()], &blend.weights);
-    w.add_f32(&format!("{p}/blend_held_weights"), &[blend.held_weights.len()], &blend.held_weights);
-    w.add_u32(&format!("{p}/blend_held_by"), &[blend.held_by.len()], &blend.held_by);
+    w.add_f32(&format!("{p}/blend_held_weights"), &[blend.weights.len(), 4], &blend.held_weights);
 }
 
 fn texture_arrays(w: &mut BundleWriter, feature: &FeatureTexture, samples_coefficients: &DMatrix<f64>) {

@@ -499,7 +499,6 @@ impl Model {
                         feature_vertices: bundle.u32(&format!("{sp}/blend_sources"))?.1.to_vec(),
                         weights: bundle.f32(&format!("{sp}/blend_weights"))?.1.to_vec(),
                         held_weights: bundle.f32(&format!("{sp}/blend_held_weights"))?.1.to_vec(),
-                        held_by: bundle.u32(&format!("{sp}/blend_held_by"))?.1.to_vec(),
                     },
                 )
                 .map_err(|e| bad(format!("{e}")))?;
@@ -1006,13 +1005,16 @@ impl Model {
         let columns: Vec<(usize, usize)> =
             unknowns.iter().flat_map(|u| (0..self.shape[u.fi].modes).map(move |c| (u.fi, c))).collect();
         // A feature's blend moves another feature's landmarks only when that one is edited
-        // too: a measurement's derivative is the one taken with the other features edited
-        // when every other feature its landmarks lie in is edited, else the one with them
-        // held (exact when its landmarks lie in one other feature at most, as they all do).
+        // too. A measurement's derivative is the one taken with the other features edited
+        // when every other feature its landmarks lie in is edited (exact when they lie in
+        // one other feature at most, as they all do), else the one with them held; for a
+        // measurement on the feature's own landmarks (and the skin, whose blend near held
+        // landmarks also depends on them), when every other feature is edited.
         let js = DMatrix::from_fn(rows.len(), columns.len(), |r, c| {
             let (fi, mode) = columns[c];
             let lies_in = &self.landmark_places[rows[r].0].features;
-            let beside_edited = (0..4).all(|g| g == fi || !lies_in[g] || edited[g]);
+            let reaches_another = (0..4).any(|g| g != fi && lies_in[g]);
+            let beside_edited = (0..4).all(|g| g == fi || edited[g] || (reaches_another && !lies_in[g]));
             let f = &self.shape[fi];
             let j = if beside_edited { &f.jacobian_beside_edited } else { &f.jacobian };
             j[(rows[r].0, mode)] * rows[r].2
