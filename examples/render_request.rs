@@ -55,13 +55,13 @@ fn main() -> Result<()> {
         .map_err(|e| anyhow::anyhow!("request {}: {e}", i + 1))?;
         let mesh = model.mesh(&face);
         for textured in [true, false] {
-            if args.close_up {
-                let opts = RenderOptions { height: 2 * args.size, textured, ..Default::default() };
-                tiles.push(close_up(&render_front_and_profile(&mesh, Some(&face.texture), &opts)));
-            } else {
-                let opts = RenderOptions { height: args.size, textured, ..Default::default() };
-                tiles.push(render_front_and_profile(&mesh, Some(&face.texture), &opts));
-            }
+            let height = if args.close_up { 2 * args.size } else { args.size };
+            let pair = render_front_and_profile(
+                &mesh,
+                Some(&face.texture),
+                &RenderOptions { height, textured, ..Default::default() },
+            );
+            tiles.push(if args.close_up { close_up(&pair) } else { pair });
         }
     }
     contact_sheet(&tiles, 2, 6, [255, 255, 255])
