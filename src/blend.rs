@@ -16,7 +16,7 @@
 //! * [`TextureBlend`] (appendix C, eq. 12–13): the colour change of a feature's boundary
 //!   pixels propagated ring by ring over `N` rings of the cylindrical texture, with the
 //!   static ratios `W^j / s_k^j` precomputed (the paper keeps them in the mask's alpha
-//!   channel); [`apply_texture_blends`] averages the contributions where two features'
+//!   channel); [`TextureBlends::apply`] averages the contributions where two features'
 //!   rings overlap (the green zones of Fig. 15).
 //!
 //! Locality contract for shape (between appendix B, whose exponential reaches into every
@@ -56,7 +56,7 @@
 //!   triangle are labelled F (strict rule, so the pixel region is exactly the union of the
 //!   generic mesh's all-F triangles, the surface the feature's shape PCA owns). Rings
 //!   grow over every covered pixel outside F, other features' included; where two
-//!   features are edited, [`apply_texture_blends`] restores each one's own region, and in
+//!   features are edited, [`TextureBlends::apply`] keeps each one's own region, and in
 //!   overlaps the contributions are combined by a compactly supported inverse-ring-distance
 //!   average that tends to the nearer feature's own change next to its region.
 
@@ -573,8 +573,8 @@ impl TextureBlend {
     /// eq. 13. Rings grow by 8-adjacency with the u wrap over the covered pixels outside
     /// the feature, the neighbouring features' regions included: a feature region that
     /// touches another (the nose the eyes) would otherwise meet it in a hard edge. When
-    /// the neighbour is edited too, its own colours win there (the caller re-sets every
-    /// edited region after blending, see `apply_texture_blends`).
+    /// the neighbour is edited too, its own colours win there ([`TextureBlends::apply`]
+    /// leaves every edited region's pixels as the caller set them).
     pub fn new(
         feature: Region,
         pixel_region: &[Option<Region>],
@@ -680,7 +680,7 @@ impl TextureBlend {
 
     /// Runtime, one feature alone: `delta` is the per-pixel colour change (C' − C), set on
     /// the region's pixels and zero elsewhere; the ring pixels are overwritten with their
-    /// eq. 12 change. For several features use [`apply_texture_blends`], which averages
+    /// eq. 12 change. For several features use [`TextureBlends::apply`], which averages
     /// the overlaps.
     pub fn apply(&self, delta: &mut [[f32; 3]]) {
         let values = self.propagate(delta);
@@ -766,99 +766,155 @@ impl TextureBlend {
     }
 }
 
-/// Runtime, all features together: `delta` holds the colour change of every feature's
-/// region pixels (zero elsewhere); each feature's change is propagated by eq. 12 and the
-/// ring pixels get the combination below, written in place.
-///
-/// A pixel in the rings of one feature only gets exactly eq. 12's value. Where rings of
-/// several features overlap (Fig. 15's green zones) the contributions are averaged: with
-/// `B_F = Δ_F / f(j_F)` the boundary change feature F carried to the pixel, the result
-/// is `A · Σ ω_F B_F / Σ ω_F` with weights `ω_F = 1/j_F − 1/N` (largest next to F, 0 at
-/// its last ring, so no step at the edge of the overlap) and amplitude
-/// `A = 1 − Π (1 − f(j_F))` (= f(j_F) for one feature, never above 1). Next to another
-/// feature's region its own change dominates, so nothing steps there either.
-///
-/// Rings may run into a neighbouring feature's region (see [`TextureBlend::new`]);
-/// `kept` lists the region pixels of every edited feature, whose change is the caller's
-/// and is restored after blending, so an edited neighbour keeps its own colours.
-pub fn apply_texture_blends(blends: &[&TextureBlend], kept: &[&[u32]], delta: &mut [[f32; 3]]) {
-    let saved: Vec<Vec<[f32; 3]>> = kept.iter().map(|px| px.iter().map(|&p| delta[p as usize]).collect()).collect();
-    blend_rings(blends, delta);
-    for (px, values) in kept.iter().zip(saved) {
-        for (&p, v) in px.iter().zip(values) {
-            delta[p as usize] = v;
-        }
-    }
+/// The features' texture blends together, with what else covers each ring pixel, so
+/// that a request does the overlap arithmetic of [`TextureBlends::apply`] only where the
+/// rings of two edited features meet (Fig. 15's green zones: about a seventh of the ring
+/// pixels), and never blends a pixel whose value an edited feature's region keeps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TextureBlends {
+    blends: Vec<TextureBlend>,
+    /// Per blend, per ring pixel (`pixels[ring_starts[1]..]`): bit g set when blend g's
+    /// rings hold the pixel too (g another blend), bit 4 + g when it lies in blend g's
+    /// region.
+    cover: Vec<Vec<u8>>,
 }
 
-fn blend_rings(blends: &[&TextureBlend], delta: &mut [[f32; 3]]) {
-    let propagated: Vec<Vec<[f32; 3]>> = blends.par_iter().map(|b| b.propagate(delta)).collect();
-    // Dense slots instead of a hash map: this runs on the request path, over some
-    // 10⁵ ring pixels. The slot table (one entry per texel, 1.6 MB) is kept per thread
-    // and only its touched entries are reset, so a request neither allocates nor
-    // page-faults it afresh; stale entries are recognized, not trusted.
-    thread_local! {
-        static SLOTS: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
-    }
-    SLOTS.with_borrow_mut(|slot| {
-        if slot.len() < delta.len() {
-            slot.resize(delta.len(), u32::MAX);
+impl TextureBlends {
+    /// `regions[g]` lists the region pixels of `blends[g]`'s feature; at most four
+    /// blends (a ring pixel's cover is two 4-bit sets).
+    pub fn new(blends: Vec<TextureBlend>, regions: &[&[u32]]) -> Result<TextureBlends> {
+        ensure!(
+            blends.len() <= 4 && regions.len() == blends.len(),
+            "{} blends, {} regions",
+            blends.len(),
+            regions.len()
+        );
+        let Some(first) = blends.first() else { return Ok(TextureBlends { blends, cover: Vec::new() }) };
+        let size = first.width * first.height;
+        ensure!(blends.iter().all(|b| b.width * b.height == size), "blends over images of different sizes");
+        let mut covered = vec![0u8; size];
+        for (g, (blend, region)) in blends.iter().zip(regions).enumerate() {
+            for &p in &blend.pixels[blend.ring_starts[1] as usize..] {
+                covered[p as usize] |= 1 << g;
+            }
+            for &p in region.iter() {
+                let p = p as usize;
+                ensure!(p < size, "{:?} region pixel {p} outside the image", blend.feature);
+                covered[p] |= 1 << (4 + g);
+            }
         }
-        blend_rings_with(blends, &propagated, slot, delta);
-    });
-}
-
-fn blend_rings_with(blends: &[&TextureBlend], propagated: &[Vec<[f32; 3]>], slot: &mut [u32], delta: &mut [[f32; 3]]) {
-    #[derive(Clone, Copy)]
-    struct Acc {
-        weighted: [f64; 3],
-        weight: f64,
-        keep: f64,
-        count: u32,
-        single: [f32; 3],
+        let cover = blends
+            .iter()
+            .enumerate()
+            .map(|(g, b)| {
+                b.pixels[b.ring_starts[1] as usize..].iter().map(|&p| covered[p as usize] & !(1 << g)).collect()
+            })
+            .collect();
+        Ok(TextureBlends { blends, cover })
     }
-    let empty = Acc { weighted: [0.0; 3], weight: 0.0, keep: 1.0, count: 0, single: [0.0; 3] };
-    // At most one entry per ring pixel: reserved once, so it never grows by copying.
-    let ring_pixels = blends.iter().map(|b| (b.ring_starts[b.rings + 1] - b.ring_starts[1]) as usize).sum();
-    let mut acc: Vec<(u32, Acc)> = Vec::with_capacity(ring_pixels);
-    for (blend, values) in blends.iter().zip(propagated) {
-        let n = blend.rings;
-        for j in 1..=n {
-            let f = ring_profile(j as f64, n, blend.kappa);
-            let omega = 1.0 / j as f64 - 1.0 / n as f64;
-            let (a, b) = (blend.ring_starts[j] as usize, blend.ring_starts[j + 1] as usize);
-            for (&p, v) in blend.pixels[a..b].iter().zip(&values[a..b]) {
-                // A slot is this call's only if it points at an entry for this pixel: a
-                // panic that unwound out of an earlier call on this thread (the pool
-                // catches it and keeps the thread) can have left others set.
-                let s = slot[p as usize] as usize;
-                if acc.get(s).is_none_or(|entry| entry.0 != p) {
-                    slot[p as usize] = acc.len() as u32;
-                    acc.push((p, empty));
-                }
-                let e = &mut acc[slot[p as usize] as usize].1;
-                e.count += 1;
-                e.single = *v;
-                e.keep *= 1.0 - f;
-                if f > 0.0 && omega > 0.0 {
-                    for (acc_c, &v_c) in e.weighted.iter_mut().zip(v) {
-                        *acc_c += omega * v_c as f64 / f;
-                    }
-                    e.weight += omega;
+
+    pub fn blend(&self, g: usize) -> &TextureBlend {
+        &self.blends[g]
+    }
+
+    /// Runtime: `delta` holds the colour change of every edited feature's region pixels
+    /// (`edited[g]` for blend g; zero elsewhere); each edited feature's change is
+    /// propagated by eq. 12 and the ring pixels get the combination below, written in
+    /// place.
+    ///
+    /// A pixel in the rings of one edited feature only gets exactly eq. 12's value.
+    /// Where rings of several overlap (Fig. 15's green zones) the contributions are
+    /// averaged: with `B_F = Δ_F / f(j_F)` the boundary change feature F carried to the
+    /// pixel, the result is `A · Σ ω_F B_F / Σ ω_F` with weights `ω_F = 1/j_F − 1/N`
+    /// (largest next to F, 0 at its last ring, so no step at the edge of the overlap) and
+    /// amplitude `A = 1 − Π (1 − f(j_F))` (= f(j_F) for one feature, never above 1). Next
+    /// to another feature's region its own change dominates, so nothing steps there
+    /// either.
+    ///
+    /// Rings may run into a neighbouring feature's region (see [`TextureBlend::new`]); an
+    /// edited feature's region pixels keep the caller's change, so an edited neighbour
+    /// keeps its own colours.
+    pub fn apply(&self, edited: &[bool], delta: &mut [[f32; 3]]) {
+        let chosen: Vec<usize> = (0..self.blends.len()).filter(|&g| edited[g]).collect();
+        let rings_edited = chosen.iter().fold(0u8, |bits, &g| bits | 1 << g);
+        let regions_edited = rings_edited << 4;
+        let propagated: Vec<Vec<[f32; 3]>> = chosen.par_iter().map(|&g| self.blends[g].propagate(delta)).collect();
+        for (&g, values) in chosen.iter().zip(&propagated) {
+            let first_ring = self.blends[g].ring_starts[1] as usize;
+            let ring = self.blends[g].pixels[first_ring..].iter().zip(&values[first_ring..]);
+            for ((&p, v), &cover) in ring.zip(&self.cover[g]) {
+                if cover & (rings_edited | regions_edited) == 0 {
+                    delta[p as usize] = *v;
                 }
             }
         }
+        thread_local! {
+            static SLOTS: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
+        }
+        SLOTS.with_borrow_mut(|slot| {
+            if slot.len() < delta.len() {
+                slot.resize(delta.len(), u32::MAX);
+            }
+            self.blend_overlaps(&chosen, &propagated, slot, delta);
+        });
     }
-    for (p, e) in acc {
-        slot[p as usize] = u32::MAX;
-        delta[p as usize] = if e.count == 1 {
-            e.single
-        } else if e.weight > 0.0 {
-            let amplitude = 1.0 - e.keep;
-            e.weighted.map(|w| (amplitude * w / e.weight) as f32)
-        } else {
-            [0.0; 3]
-        };
+
+    /// The overlaps of [`TextureBlends::apply`], pixels outside every edited region that
+    /// two or more of the `chosen` blends' rings hold. Dense slots instead of a hash map:
+    /// the slot table (one entry per texel, 1.6 MB) is kept per thread and only its
+    /// touched entries are reset, so a request neither allocates nor page-faults it
+    /// afresh; stale entries are recognized, not trusted.
+    fn blend_overlaps(&self, chosen: &[usize], propagated: &[Vec<[f32; 3]>], slot: &mut [u32], delta: &mut [[f32; 3]]) {
+        #[derive(Clone, Copy)]
+        struct Acc {
+            weighted: [f64; 3],
+            weight: f64,
+            keep: f64,
+        }
+        let empty = Acc { weighted: [0.0; 3], weight: 0.0, keep: 1.0 };
+        let rings_edited = chosen.iter().fold(0u8, |bits, &g| bits | 1 << g);
+        let regions_edited = rings_edited << 4;
+        let mut acc: Vec<(u32, Acc)> = Vec::new();
+        for (&g, values) in chosen.iter().zip(propagated) {
+            let blend = &self.blends[g];
+            let (n, first_ring) = (blend.rings, blend.ring_starts[1] as usize);
+            for j in 1..=n {
+                let f = ring_profile(j as f64, n, blend.kappa);
+                let omega = 1.0 / j as f64 - 1.0 / n as f64;
+                let (a, b) = (blend.ring_starts[j] as usize, blend.ring_starts[j + 1] as usize);
+                let cover = &self.cover[g][a - first_ring..b - first_ring];
+                for ((&p, v), &cover) in blend.pixels[a..b].iter().zip(&values[a..b]).zip(cover) {
+                    if cover & rings_edited == 0 || cover & regions_edited != 0 {
+                        continue;
+                    }
+                    // A slot is this call's only if it points at an entry for this pixel: a
+                    // panic that unwound out of an earlier call on this thread (the pool
+                    // catches it and keeps the thread) can have left others set.
+                    let s = slot[p as usize] as usize;
+                    if acc.get(s).is_none_or(|entry| entry.0 != p) {
+                        slot[p as usize] = acc.len() as u32;
+                        acc.push((p, empty));
+                    }
+                    let e = &mut acc[slot[p as usize] as usize].1;
+                    e.keep *= 1.0 - f;
+                    if f > 0.0 && omega > 0.0 {
+                        for (acc_c, &v_c) in e.weighted.iter_mut().zip(v) {
+                            *acc_c += omega * v_c as f64 / f;
+                        }
+                        e.weight += omega;
+                    }
+                }
+            }
+        }
+        for (p, e) in acc {
+            slot[p as usize] = u32::MAX;
+            delta[p as usize] = if e.weight > 0.0 {
+                let amplitude = 1.0 - e.keep;
+                e.weighted.map(|w| (amplitude * w / e.weight) as f32)
+            } else {
+                [0.0; 3]
+            };
+        }
     }
 }
 
@@ -866,6 +922,7 @@ fn blend_rings_with(blends: &[&TextureBlend], propagated: &[Vec<[f32; 3]>], slot
 mod tests {
     use super::*;
     use crate::fit::generic::GenericModel;
+    use rand::{Rng, SeedableRng};
     use std::path::Path;
 
     struct Level2 {
@@ -1356,7 +1413,8 @@ mod tests {
         let region_pixels =
             |f: Region| -> Vec<u32> { (0..w * h).filter(|&p| regions[p] == Some(f)).map(|p| p as u32).collect() };
         let (nose_px, eyes_px) = (region_pixels(Region::Nose), region_pixels(Region::Eyes));
-        apply_texture_blends(&[&nose, &eyes], &[&nose_px, &eyes_px], &mut both);
+        let pair = TextureBlends::new(vec![nose.clone(), eyes.clone()], &[&nose_px, &eyes_px]).unwrap();
+        pair.apply(&[true, true], &mut both);
         for p in 0..w * h {
             match regions[p] {
                 Some(Region::Eyes) => assert_eq!(both[p], [0.0; 3], "eyes pixel {p} changed"),
@@ -1373,10 +1431,11 @@ mod tests {
         let propagated: Vec<Vec<[f32; 3]>> = [&nose, &eyes].iter().map(|b| b.propagate(&delta)).collect();
         let mut dirty_slots: Vec<u32> = (0..w * h).map(|p| (p % 7) as u32).collect();
         let mut dirty = delta.clone();
-        blend_rings_with(&[&nose, &eyes], &propagated, &mut dirty_slots, &mut dirty);
+        pair.blend_overlaps(&[0, 1], &propagated, &mut dirty_slots, &mut dirty);
         let mut clean = delta.clone();
-        blend_rings_with(&[&nose, &eyes], &propagated, &mut vec![u32::MAX; w * h], &mut clean);
+        pair.blend_overlaps(&[0, 1], &propagated, &mut vec![u32::MAX; w * h], &mut clean);
         assert_eq!(dirty, clean);
+        assert!(dirty != delta, "the overlaps were blended");
         // Next to the edited-but-unchanged eyes block the nose's change is pulled down to
         // well under half of what eq. 12 alone leaves there (30 · f(8)).
         let beside_eyes = 12 * w + 10;
@@ -1456,7 +1515,8 @@ mod tests {
             .map(|&f| (0..w * h).filter(|&p| regions[p] == Some(f)).map(|p| p as u32).collect())
             .collect();
         let kept: Vec<&[u32]> = region_pixels.iter().map(Vec::as_slice).collect();
-        apply_texture_blends(&blends.iter().collect::<Vec<_>>(), &kept, &mut delta);
+        let all = TextureBlends::new(blends.clone(), &kept).unwrap();
+        all.apply(&[true; 4], &mut delta);
         for (p, r) in regions.iter().enumerate() {
             if matches!(r, Some(Region::Eyes | Region::Mouth | Region::Chin) | None) {
                 assert_eq!(delta[p], [0.0; 3], "pixel {p} of {r:?} changed");
@@ -1487,5 +1547,91 @@ mod tests {
         }
         eprintln!("largest colour step between neighbouring pixels at or outside the nose: {step:.2} (of 30)");
         assert!(step < 10.0, "{step}");
+    }
+
+    /// Appendix C's combination the plain way, every ring pixel of every edited feature
+    /// gathered, the single ones given eq. 12's value, the overlaps averaged, and every
+    /// edited region put back as it was.
+    fn texture_blend_reference(
+        blends: &[TextureBlend],
+        regions: &[Vec<u32>],
+        edited: &[bool],
+        delta: &[[f32; 3]],
+    ) -> Vec<[f32; 3]> {
+        let mut gathered: std::collections::BTreeMap<u32, Vec<(f64, f64, [f32; 3])>> = Default::default();
+        for (b, _) in blends.iter().zip(edited).filter(|(_, &e)| e) {
+            let values = b.propagate(delta);
+            for j in 1..=b.rings {
+                let (f, omega) = (ring_profile(j as f64, b.rings, b.kappa), 1.0 / j as f64 - 1.0 / b.rings as f64);
+                let (start, end) = (b.ring_starts[j] as usize, b.ring_starts[j + 1] as usize);
+                for (&p, &v) in b.pixels[start..end].iter().zip(&values[start..end]) {
+                    gathered.entry(p).or_default().push((f, omega, v));
+                }
+            }
+        }
+        let mut out = delta.to_vec();
+        for (p, parts) in gathered {
+            out[p as usize] = match parts[..] {
+                [(_, _, v)] => v,
+                _ => {
+                    let amplitude = 1.0 - parts.iter().fold(1.0, |keep, &(f, _, _)| keep * (1.0 - f));
+                    let counted: Vec<_> = parts.iter().filter(|(f, omega, _)| *f > 0.0 && *omega > 0.0).collect();
+                    let weight: f64 = counted.iter().fold(0.0, |sum, (_, omega, _)| sum + omega);
+                    let mut weighted = [0.0f64; 3];
+                    for (f, omega, v) in counted {
+                        for c in 0..3 {
+                            weighted[c] += omega * v[c] as f64 / f;
+                        }
+                    }
+                    if weight > 0.0 {
+                        weighted.map(|w| (amplitude * w / weight) as f32)
+                    } else {
+                        [0.0; 3]
+                    }
+                }
+            };
+        }
+        for (region, _) in regions.iter().zip(edited).filter(|(_, &e)| e) {
+            for &p in region {
+                out[p as usize] = delta[p as usize];
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn texture_blends_match_the_plain_combination_for_every_set_of_edited_features() {
+        let l = level2();
+        let map = CylindricalMap::new(&l.generic.mesh, &l.hierarchy, 2);
+        let regions = pixel_regions(&map, &l.hierarchy.triangles[2], &l.regions);
+        let (w, h) = (map.grid.columns, map.grid.rows);
+        let blends: Vec<TextureBlend> = Region::FEATURES
+            .iter()
+            .map(|&f| TextureBlend::new(f, &regions, w, h, TEXTURE_RINGS, TEXTURE_KAPPA))
+            .collect();
+        let region_pixels: Vec<Vec<u32>> = Region::FEATURES
+            .iter()
+            .map(|&f| (0..w * h).filter(|&p| regions[p] == Some(f)).map(|p| p as u32).collect())
+            .collect();
+        let kept: Vec<&[u32]> = region_pixels.iter().map(Vec::as_slice).collect();
+        let together = TextureBlends::new(blends.clone(), &kept).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for subset in 1..16u32 {
+            let edited: Vec<bool> = (0..4).map(|g| subset & (1 << g) != 0).collect();
+            // Each edited region gets its own smooth change plus noise, as a texture edit does.
+            let mut delta = vec![[0.0f32; 3]; w * h];
+            for (g, region) in region_pixels.iter().enumerate().filter(|(g, _)| edited[*g]) {
+                let base: [f32; 3] = std::array::from_fn(|_| rng.gen_range(-40.0..40.0));
+                for &p in region {
+                    let wave = ((p as usize % w) as f32 * 0.05 + g as f32).sin() * 10.0;
+                    delta[p as usize] = base.map(|b| b + wave + rng.gen_range(-3.0..3.0));
+                }
+            }
+            let want = texture_blend_reference(&blends, &region_pixels, &edited, &delta);
+            let mut got = delta.clone();
+            together.apply(&edited, &mut got);
+            assert!(got == want, "edited {edited:?}: the blend differs from the plain combination");
+            assert!(got != delta, "edited {edited:?}: nothing was blended");
+        }
     }
 }

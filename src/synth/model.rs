@@ -24,7 +24,7 @@ use serde::Deserialize;
 use serde_json::{json, Value};
 
 use crate::anthropometry::MEASUREMENTS;
-use crate::blend::{ShapeBlend, ShapeBlendArrays, TextureBlend};
+use crate::blend::{ShapeBlend, ShapeBlendArrays, TextureBlend, TextureBlends};
 use crate::bundle::{Bundle, BundleError};
 use crate::fit::generic::{FeaturePoint, GenericModel, Region};
 use crate::mesh::{Hierarchy, Mesh};
@@ -122,7 +122,6 @@ struct TextureFeature {
     gaussian: Gaussian,
     map: Rbf,
     modes: usize,
-    blend: TextureBlend,
 }
 
 struct PresetInfo {
@@ -137,6 +136,7 @@ struct PresetInfo {
 struct Statistics {
     shape: Vec<ShapeFeature>,
     texture: Vec<TextureFeature>,
+    texture_blends: TextureBlends,
     presets: HashMap<String, PresetInfo>,
     joint: Gaussian,
     examples: Vec<Value>,
@@ -248,6 +248,8 @@ pub struct Model {
     levels: Vec<LevelMesh>,
     shape: Vec<ShapeFeature>,
     texture: Vec<TextureFeature>,
+    /// Appendix C's rings of the four features, in their order.
+    texture_blends: TextureBlends,
     /// The examples' 52 measurements and 30 attributes together, for random faces.
     joint: Gaussian,
     examples: Vec<Value>,
@@ -268,9 +270,18 @@ pub struct Model {
     mean_texels: Vec<u8>,
 }
 
+/// See `Model::execute`: the texture change buffer and the set of pixels a request
+/// touched, reused by each worker thread.
+#[derive(Default)]
+struct TextureScratch {
+    /// Per pixel, the colour change; zero outside the pixels being written.
+    delta: Vec<[f32; 3]>,
+    /// One bit per pixel (row-major), set on the pixels being written.
+    touched: Vec<u64>,
+}
+
 thread_local! {
-    /// See `Model::execute`: the texture change buffer, reused by each worker thread.
-    static DELTA: std::cell::RefCell<Vec<[f32; 3]>> = const { std::cell::RefCell::new(Vec::new()) };
+    static TEXTURE_SCRATCH: std::cell::RefCell<TextureScratch> = std::cell::RefCell::new(TextureScratch::default());
 }
 
 /// Gauss–Newton rounds of the correction step.
@@ -436,6 +447,8 @@ impl Model {
             };
             let mut shape = Vec::new();
             let mut texture = Vec::new();
+            let mut blends = Vec::new();
+            let mut region_pixels = Vec::new();
             let mut presets = HashMap::new();
             for (fi, &region) in Region::FEATURES.iter().enumerate() {
                 let info = &features[fi];
@@ -598,6 +611,8 @@ impl Model {
                     bundle.f32(&format!("{tp}/blend_factors"))?.1,
                 )
                 .map_err(|e| bad(format!("{e}")))?;
+                blends.push(blend);
+                region_pixels.push(pixels);
                 texture.push(TextureFeature {
                     region,
                     attributes: attr_indices,
@@ -605,7 +620,6 @@ impl Model {
                     gaussian,
                     map,
                     modes: tmodes,
-                    blend,
                 });
 
                 let shape_rows = matrix(&format!("presets/{name}/shape"))?;
@@ -672,9 +686,12 @@ impl Model {
                 obj.insert("bundle".into(), json!(bundle.id()));
                 obj.insert("format_version".into(), json!(crate::bundle::FORMAT_VERSION));
             }
+            let texture_blends =
+                TextureBlends::new(blends, &region_pixels).map_err(|e| bad(format!("texture blends: {e}")))?;
             Ok(Statistics {
                 shape,
                 texture,
+                texture_blends,
                 presets,
                 joint,
                 examples,
@@ -694,7 +711,17 @@ impl Model {
             }
         });
         let levels = levels?;
-        let Statistics { shape, texture, presets, joint, examples, example_index, regions, description } = statistics?;
+        let Statistics {
+            shape,
+            texture,
+            texture_blends,
+            presets,
+            joint,
+            examples,
+            example_index,
+            regions,
+            description,
+        } = statistics?;
         let mean_texels = mean_texels?;
         Ok(Model {
             bundle,
@@ -704,6 +731,7 @@ impl Model {
             levels,
             shape,
             texture,
+            texture_blends,
             joint,
             examples,
             example_index,
@@ -963,14 +991,15 @@ impl Model {
     ///
     /// `fixed` is the head with every other feature placed (blends are additive:
     /// appendix B, eq. 11), `rest` the base before any edit. Returns each unknown's
-    /// coefficients (before η).
+    /// coefficients (before η) and, when the step ran, `fixed` with the unknowns placed
+    /// at them (at η = 1), which it measured last.
     fn correct(
         &self,
         rest: &[Point3<f64>],
         fixed: &[Point3<f64>],
         unknowns: &[Unknown],
         edited: &[bool; 4],
-    ) -> Vec<DVector<f64>> {
+    ) -> (Vec<DVector<f64>>, Option<Vec<Point3<f64>>>) {
         let split = |a: &DVector<f64>| -> Vec<DVector<f64>> {
             let mut offset = 0;
             unknowns
@@ -987,7 +1016,7 @@ impl Model {
             unknowns.iter().flat_map(|u| u.anchor.iter().copied()),
         );
         if !self.correction {
-            return split(&a0);
+            return (split(&a0), None);
         }
         // One row per specified measurement: its index among the 52, its target and the
         // inverse of its population SD (millimetres and degrees do not compare, and a
@@ -1023,34 +1052,38 @@ impl Model {
             columns.len(),
             columns.iter().map(|&(fi, c)| PRIOR_WEIGHT / (self.shape[fi].mode_sd[c].powi(2)).max(1e-12)),
         ));
-        let Some(solver) = (js.transpose() * &js + &prior).cholesky() else { return split(&a0) };
+        let Some(solver) = (js.transpose() * &js + &prior).cholesky() else { return (split(&a0), None) };
         let mut scratch = Mesh::new(fixed.to_vec(), self.levels[crate::synth::compile::LEVELS].triangles.clone());
-        let mut residual_at = |a: &DVector<f64>| -> Option<DVector<f64>> {
+        let residual_at = |a: &DVector<f64>, scratch: &mut Mesh| -> Option<DVector<f64>> {
             scratch.positions.copy_from_slice(fixed);
             for (u, coefficients) in unknowns.iter().zip(split(a)) {
                 let region = self.shape_at(u.fi, &u.origin, &coefficients, 1.0);
                 self.place(u.fi, rest, &mut scratch.positions, &region, edited);
             }
-            let now = self.measurer.measure(&scratch, &indices).ok()?;
+            let now = self.measurer.measure(scratch, &indices).ok()?;
             Some(DVector::from_iterator(rows.len(), rows.iter().zip(now).map(|(&(_, target, w), v)| (target - v) * w)))
         };
         // The objective: Σ_j (r_j(a) / sd_j)² + w Σ_k ((a − a₀)_k / sd_k)².
         let objective = |r: &DVector<f64>, a: &DVector<f64>| r.norm_squared() + (a - &a0).dot(&(&prior * (a - &a0)));
         let mut a = a0.clone();
-        let Some(mut residual) = residual_at(&a) else { return split(&a0) };
+        let Some(mut residual) = residual_at(&a, &mut scratch) else { return (split(&a0), None) };
+        // The head at `a`, kept so that the caller need not place the features again.
+        let mut placed = fixed.to_vec();
+        std::mem::swap(&mut placed, &mut scratch.positions);
         let mut scale = 1.0;
         for _ in 0..CORRECTION_ROUNDS {
             let gradient = js.transpose() * &residual - &prior * (&a - &a0);
             let trial = &a + solver.solve(&gradient) * scale;
-            match residual_at(&trial) {
+            match residual_at(&trial, &mut scratch) {
                 Some(r) if objective(&r, &trial) < objective(&residual, &a) => {
                     a = trial;
                     residual = r;
+                    std::mem::swap(&mut placed, &mut scratch.positions);
                 }
                 _ => scale *= 0.5,
             }
         }
-        split(&a)
+        (split(&a), Some(placed))
     }
 
     /// Adds feature `fi`'s change from `rest` (the base before any edit) to `region` to
@@ -1634,12 +1667,17 @@ impl Model {
         // into it). The caricatured feature's own correction sees those others at the base.
         let (alone, together): (Vec<Unknown>, Vec<Unknown>) = unknowns.into_iter().partition(|u| u.eta != 1.0);
         for u in &alone {
-            let solved = self.correct(&rest, &head, std::slice::from_ref(u), &edited);
+            let (solved, _) = self.correct(&rest, &head, std::slice::from_ref(u), &edited);
             self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &solved[0], u.eta), &edited);
         }
         if !together.is_empty() {
-            for (u, c) in together.iter().zip(self.correct(&rest, &head, &together, &edited)) {
-                self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &c, 1.0), &edited);
+            match self.correct(&rest, &head, &together, &edited) {
+                (_, Some(placed)) => head = placed,
+                (solved, None) => {
+                    for (u, c) in together.iter().zip(solved) {
+                        self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &c, 1.0), &edited);
+                    }
+                }
             }
         }
         let t1 = Instant::now();
@@ -1653,11 +1691,15 @@ impl Model {
             // A full-image scratch buffer per worker thread, zero outside the pixels the last
             // request touched (which are zeroed again below): a fresh 4.8 MB buffer per
             // request cost more in page faults than the blending itself.
-            let mut delta = DELTA.with(|d| std::mem::take(&mut *d.borrow_mut()));
+            let TextureScratch { mut delta, mut touched } = TEXTURE_SCRATCH.take();
             delta.resize(WIDTH * HEIGHT, [0.0; 3]);
-            let mut blends = Vec::new();
-            let mut touched: Vec<u32> = Vec::new();
-            let mut kept: Vec<&[u32]> = Vec::new();
+            touched.resize((WIDTH * HEIGHT).div_ceil(64), 0);
+            let mut touch = |pixels: &[u32]| {
+                for &p in pixels {
+                    touched[p as usize / 64] |= 1 << (p % 64);
+                }
+            };
+            let mut textures_edited = [false; 4];
             for &fi in &edited {
                 let f = &self.texture[fi];
                 let pixels = self.bundle.u32(&format!("texture/{}/pixels", f.region.name())).expect("checked").1;
@@ -1683,25 +1725,26 @@ impl Model {
                         }
                     }
                 }
-                touched.extend_from_slice(pixels);
-                touched.extend_from_slice(&f.blend.pixels);
-                kept.push(pixels);
-                blends.push(&f.blend);
+                touch(pixels);
+                touch(&self.texture_blends.blend(fi).pixels);
+                textures_edited[fi] = true;
             }
-            crate::blend::apply_texture_blends(&blends, &kept, &mut delta);
-            // `touched` lists some pixels twice (a region's boundary ring P⁰ is in its region),
-            // so the buffer is cleared only after every pixel is written.
-            for &p in &touched {
-                let p = p as usize;
-                for c in 0..3 {
-                    // Round half up; the value is in [0, 255].
-                    texels[3 * p + c] = ((base_colour(3 * p + c) + delta[p][c]).clamp(0.0, 255.0) + 0.5) as u8;
+            self.texture_blends.apply(&textures_edited, &mut delta);
+            // The touched pixels in image order (each once, and memory in order), written
+            // and then cleared for the next request.
+            for (w, word) in touched.iter_mut().enumerate() {
+                let mut bits = std::mem::take(word);
+                while bits != 0 {
+                    let p = w * 64 + bits.trailing_zeros() as usize;
+                    bits &= bits - 1;
+                    for c in 0..3 {
+                        // Round half up; the value is in [0, 255].
+                        texels[3 * p + c] = ((base_colour(3 * p + c) + delta[p][c]).clamp(0.0, 255.0) + 0.5) as u8;
+                    }
+                    delta[p] = [0.0; 3];
                 }
             }
-            for &p in &touched {
-                delta[p as usize] = [0.0; 3];
-            }
-            DELTA.with(|d| *d.borrow_mut() = delta);
+            TEXTURE_SCRATCH.set(TextureScratch { delta, touched });
         }
         let texture = image::RgbImage::from_raw(WIDTH as u32, HEIGHT as u32, texels).expect("sized");
         let t2 = Instant::now();
@@ -1808,7 +1851,7 @@ impl Model {
     /// The pixels a feature's texture blend may change outside its region (appendix C's
     /// rings; they may reach into a neighbouring feature's region).
     pub fn texture_blend_zone(&self, feature: &str) -> Option<&[u32]> {
-        let blend = &self.texture[feature_index(feature)?].blend;
+        let blend = self.texture_blends.blend(feature_index(feature)?);
         Some(&blend.pixels[blend.ring_starts[1] as usize..])
     }
 
@@ -1842,11 +1885,28 @@ fn round_texels(colours: &[f32]) -> Vec<u8> {
 }
 
 /// mean + Σ_k a_k · basis_k, the basis stored mode-major (k rows of d).
+///
+/// Four modes per pass over `x`: the eyes' texture basis alone is 5 MB, and one pass per
+/// mode moved `x` through the cache fifty times. Each element still adds its terms one
+/// by one in mode order, so the sums are the same to the bit.
 fn reconstruct(mean: &[f32], basis: &[f32], a: &DVector<f64>) -> Vec<f32> {
     let mut x = mean.to_vec();
-    for (k, row) in basis.chunks_exact(mean.len()).enumerate() {
-        let w = a[k] as f32;
-        for (xi, b) in x.iter_mut().zip(row) {
+    let rows: Vec<&[f32]> = basis.chunks_exact(mean.len()).collect();
+    let weights: Vec<f32> = (0..rows.len()).map(|k| a[k] as f32).collect();
+    let mut blocks = rows.chunks_exact(4).zip(weights.chunks_exact(4));
+    for (r, w) in blocks.by_ref() {
+        for ((((xi, b0), b1), b2), b3) in x.iter_mut().zip(r[0]).zip(r[1]).zip(r[2]).zip(r[3]) {
+            let mut v = *xi;
+            v += w[0] * b0;
+            v += w[1] * b1;
+            v += w[2] * b2;
+            v += w[3] * b3;
+            *xi = v;
+        }
+    }
+    let done = rows.len() - rows.len() % 4;
+    for (row, &w) in rows[done..].iter().zip(&weights[done..]) {
+        for (xi, b) in x.iter_mut().zip(*row) {
             *xi += w * b;
         }
     }
