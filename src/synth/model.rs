@@ -284,8 +284,12 @@ thread_local! {
     static TEXTURE_SCRATCH: std::cell::RefCell<TextureScratch> = std::cell::RefCell::new(TextureScratch::default());
 }
 
-/// Gauss–Newton rounds of the correction step.
-pub const CORRECTION_ROUNDS: usize = 3;
+/// Gauss–Newton rounds of the correction step. Three left the nasal root's slope (a
+/// path along the surface) 5.4 % of its range off at its 90th percentile; a fourth
+/// brings it to 4.3 %, and more change nothing that `facesynth validate` shows (six: the
+/// same 4.3 %). Like [`PRIOR_WEIGHT`], it is not in the bundle: changing it changes
+/// responses for the same bundle, so the crate version (in the cache key) changes with it.
+pub const CORRECTION_ROUNDS: usize = 4;
 
 /// A requested value in a message: as given when its magnitude is ordinary (so a value
 /// just past a bound does not print as the bound), else short (`1e308`, not 309 digits).
@@ -1616,7 +1620,48 @@ impl Model {
         canonical: Value,
         resolve_seconds: f64,
     ) -> Result<Face, RequestError> {
-        let t0 = Instant::now();
+        // Shape and texture depend on the plans alone, not on each other: they run side
+        // by side on the pool (work-stealing, so under load each request keeps to one
+        // thread and nothing is oversubscribed).
+        let ((head, shape_seconds), (texture, texture_seconds)) = rayon::join(
+            || {
+                let t0 = Instant::now();
+                let head = self.execute_shape(base, &plans);
+                (head, t0.elapsed().as_secs_f64())
+            },
+            || {
+                let t0 = Instant::now();
+                let texture = self.execute_texture(base, &plans);
+                (texture, t0.elapsed().as_secs_f64())
+            },
+        );
+        let count = self.levels[output.level as usize].vertex_count;
+        let positions: Vec<[f32; 3]> = head[..count].iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
+        let resolved: serde_json::Map<String, Value> =
+            Region::FEATURES.iter().zip(plans).map(|(r, plan)| (r.name().to_string(), plan.resolved)).collect();
+        let (kind, request) = canonical.as_object().and_then(|o| o.iter().next()).expect("tagged request");
+        let provenance = json!({
+            "bundle": self.bundle.id(),
+            "generator": GENERATOR,
+            "kind": kind,
+            "request": request,
+            "resolved": {
+                "base": match base { Base::Average => json!(AVERAGE), Base::Example(i) => self.examples[i]["id"].clone() },
+                "features": resolved,
+            },
+        });
+        Ok(Face {
+            level: output.level,
+            positions,
+            texture,
+            provenance,
+            timings: vec![("resolve", resolve_seconds), ("shape", shape_seconds), ("texture", texture_seconds)],
+        })
+    }
+
+    /// The head's level-2 positions: eq. 3 per edited feature, placed with appendix B's
+    /// blend; the features asked for measurements solved together (the correction step).
+    fn execute_shape(&self, base: Base, plans: &[FeaturePlan]) -> Vec<Point3<f64>> {
         let rest = self.base_positions(base);
         let mut head = rest.clone();
         let n = rest.len();
@@ -1680,8 +1725,12 @@ impl Model {
                 }
             }
         }
-        let t1 = Instant::now();
+        head
+    }
 
+    /// The 800 × 505 texture: eq. 3 per edited feature's region, appendix C's rings
+    /// around it, the base's bytes elsewhere.
+    fn execute_texture(&self, base: Base, plans: &[FeaturePlan]) -> image::RgbImage {
         // Only the edited regions and their blend rings change: the rest of the texture is
         // the base's bytes, copied; colours are computed for the touched pixels alone.
         let mut texels = self.base_texels(base).to_vec();
@@ -1746,35 +1795,7 @@ impl Model {
             }
             TEXTURE_SCRATCH.set(TextureScratch { delta, touched });
         }
-        let texture = image::RgbImage::from_raw(WIDTH as u32, HEIGHT as u32, texels).expect("sized");
-        let t2 = Instant::now();
-
-        let count = self.levels[output.level as usize].vertex_count;
-        let positions: Vec<[f32; 3]> = head[..count].iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
-        let resolved: serde_json::Map<String, Value> =
-            Region::FEATURES.iter().zip(plans).map(|(r, plan)| (r.name().to_string(), plan.resolved)).collect();
-        let (kind, request) = canonical.as_object().and_then(|o| o.iter().next()).expect("tagged request");
-        let provenance = json!({
-            "bundle": self.bundle.id(),
-            "generator": GENERATOR,
-            "kind": kind,
-            "request": request,
-            "resolved": {
-                "base": match base { Base::Average => json!(AVERAGE), Base::Example(i) => self.examples[i]["id"].clone() },
-                "features": resolved,
-            },
-        });
-        Ok(Face {
-            level: output.level,
-            positions,
-            texture,
-            provenance,
-            timings: vec![
-                ("resolve", resolve_seconds),
-                ("shape", (t1 - t0).as_secs_f64()),
-                ("texture", (t2 - t1).as_secs_f64()),
-            ],
-        })
+        image::RgbImage::from_raw(WIDTH as u32, HEIGHT as u32, texels).expect("sized")
     }
 
     /// The shape zero coefficients give a feature (x, y, z per region vertex). For the
