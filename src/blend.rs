@@ -795,6 +795,9 @@ impl TextureBlends {
         let mut covered = vec![0u8; size];
         for (g, (blend, region)) in blends.iter().zip(regions).enumerate() {
             for &p in &blend.pixels[blend.ring_starts[1] as usize..] {
+                // Each ring pixel once: `apply` writes a pixel that only one blend's rings
+                // hold with that ring's value, where a repeat would need averaging.
+                ensure!(covered[p as usize] & (1 << g) == 0, "{:?} ring pixel {p} listed twice", blend.feature);
                 covered[p as usize] |= 1 << g;
             }
             for &p in region.iter() {
@@ -1615,6 +1618,16 @@ mod tests {
             .collect();
         let kept: Vec<&[u32]> = region_pixels.iter().map(Vec::as_slice).collect();
         let together = TextureBlends::new(blends.clone(), &kept).unwrap();
+        let in_rings: Vec<Vec<bool>> = blends
+            .iter()
+            .map(|b| {
+                let mut map = vec![false; w * h];
+                for &p in &b.pixels[b.ring_starts[1] as usize..] {
+                    map[p as usize] = true;
+                }
+                map
+            })
+            .collect();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         for subset in 1..16u32 {
             let edited: Vec<bool> = (0..4).map(|g| subset & (1 << g) != 0).collect();
@@ -1632,6 +1645,20 @@ mod tests {
             together.apply(&edited, &mut got);
             assert!(got == want, "edited {edited:?}: the blend differs from the plain combination");
             assert!(got != delta, "edited {edited:?}: nothing was blended");
+            // The overlap arithmetic ran: the nose's rings meet the eyes' and the mouth's.
+            let held_by_two = (0..w * h)
+                .filter(|&p| {
+                    let rings = (0..4).filter(|&g| edited[g] && in_rings[g][p]).count();
+                    rings >= 2 && !(0..4).any(|g| edited[g] && regions[p] == Some(Region::FEATURES[g]))
+                })
+                .count();
+            if edited[1] && (edited[0] || edited[2]) {
+                assert!(held_by_two > 0, "edited {edited:?}: no overlap to blend");
+            }
         }
+        let mut repeated = blends.clone();
+        let last = repeated[1].pixels.len() - 1;
+        repeated[1].pixels[last] = repeated[1].pixels[last - 1];
+        assert!(TextureBlends::new(repeated, &kept).is_err(), "a ring pixel listed twice is refused");
     }
 }

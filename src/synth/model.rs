@@ -270,7 +270,7 @@ pub struct Model {
     mean_texels: Vec<u8>,
 }
 
-/// See `Model::execute`: the texture change buffer and the set of pixels a request
+/// See `Model::execute_texture`: the texture change buffer and the set of pixels a request
 /// touched, reused by each worker thread.
 #[derive(Default)]
 struct TextureScratch {
@@ -1620,21 +1620,16 @@ impl Model {
         canonical: Value,
         resolve_seconds: f64,
     ) -> Result<Face, RequestError> {
-        // Shape and texture depend on the plans alone, not on each other: they run side
-        // by side on the pool (work-stealing, so under load each request keeps to one
-        // thread and nothing is oversubscribed).
-        let ((head, shape_seconds), (texture, texture_seconds)) = rayon::join(
-            || {
-                let t0 = Instant::now();
-                let head = self.execute_shape(base, &plans);
-                (head, t0.elapsed().as_secs_f64())
-            },
-            || {
-                let t0 = Instant::now();
-                let texture = self.execute_texture(base, &plans);
-                (texture, t0.elapsed().as_secs_f64())
-            },
-        );
+        // Shape and texture depend on the plans alone, not on each other. They run one
+        // after the other on this thread: run side by side (rayon::join on the service's
+        // pool), a worker waiting for the stolen half could start another queued request
+        // and hold this one's answer until that finished, lengthening the tail under
+        // load for no gain in throughput.
+        let t0 = Instant::now();
+        let head = self.execute_shape(base, &plans);
+        let t1 = Instant::now();
+        let texture = self.execute_texture(base, &plans);
+        let (shape_seconds, texture_seconds) = ((t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64());
         let count = self.levels[output.level as usize].vertex_count;
         let positions: Vec<[f32; 3]> = head[..count].iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
         let resolved: serde_json::Map<String, Value> =
