@@ -1482,15 +1482,36 @@ mod tests {
         .is_err());
     }
 
-    #[test]
-    fn texture_blend_on_the_generic_cylindrical_texture() {
+    /// The generic model's cylindrical texture: its pixel regions, the four features'
+    /// blends and each feature's region pixels.
+    struct GenericTexture {
+        regions: Vec<Option<Region>>,
+        width: usize,
+        height: usize,
+        blends: Vec<TextureBlend>,
+        region_pixels: Vec<Vec<u32>>,
+    }
+
+    fn generic_texture() -> GenericTexture {
         let l = level2();
         let map = CylindricalMap::new(&l.generic.mesh, &l.hierarchy, 2);
         let regions = pixel_regions(&map, &l.hierarchy.triangles[2], &l.regions);
         let (w, h) = (map.grid.columns, map.grid.rows);
+        let blends = Region::FEATURES
+            .iter()
+            .map(|&f| TextureBlend::new(f, &regions, w, h, TEXTURE_RINGS, TEXTURE_KAPPA))
+            .collect();
+        let region_pixels = Region::FEATURES
+            .iter()
+            .map(|&f| (0..w * h).filter(|&p| regions[p] == Some(f)).map(|p| p as u32).collect())
+            .collect();
+        GenericTexture { regions, width: w, height: h, blends, region_pixels }
+    }
+
+    #[test]
+    fn texture_blend_on_the_generic_cylindrical_texture() {
+        let GenericTexture { regions, width: w, height: h, blends, region_pixels } = generic_texture();
         let (n, kappa) = (TEXTURE_RINGS, TEXTURE_KAPPA);
-        let blends: Vec<TextureBlend> =
-            Region::FEATURES.iter().map(|&f| TextureBlend::new(f, &regions, w, h, n, kappa)).collect();
         let mut ring_count = vec![0u8; w * h];
         for b in &blends {
             let region = regions.iter().filter(|&&r| r == Some(b.feature)).count();
@@ -1513,10 +1534,6 @@ mod tests {
         }
         let mut single = delta.clone();
         nose.apply(&mut single);
-        let region_pixels: Vec<Vec<u32>> = Region::FEATURES
-            .iter()
-            .map(|&f| (0..w * h).filter(|&p| regions[p] == Some(f)).map(|p| p as u32).collect())
-            .collect();
         let kept: Vec<&[u32]> = region_pixels.iter().map(Vec::as_slice).collect();
         let all = TextureBlends::new(blends.clone(), &kept).unwrap();
         all.apply(&[true; 4], &mut delta);
@@ -1604,18 +1621,7 @@ mod tests {
 
     #[test]
     fn texture_blends_match_the_plain_combination_for_every_set_of_edited_features() {
-        let l = level2();
-        let map = CylindricalMap::new(&l.generic.mesh, &l.hierarchy, 2);
-        let regions = pixel_regions(&map, &l.hierarchy.triangles[2], &l.regions);
-        let (w, h) = (map.grid.columns, map.grid.rows);
-        let blends: Vec<TextureBlend> = Region::FEATURES
-            .iter()
-            .map(|&f| TextureBlend::new(f, &regions, w, h, TEXTURE_RINGS, TEXTURE_KAPPA))
-            .collect();
-        let region_pixels: Vec<Vec<u32>> = Region::FEATURES
-            .iter()
-            .map(|&f| (0..w * h).filter(|&p| regions[p] == Some(f)).map(|p| p as u32).collect())
-            .collect();
+        let GenericTexture { regions, width: w, height: h, blends, region_pixels } = generic_texture();
         let kept: Vec<&[u32]> = region_pixels.iter().map(Vec::as_slice).collect();
         let together = TextureBlends::new(blends.clone(), &kept).unwrap();
         let in_rings: Vec<Vec<bool>> = blends
