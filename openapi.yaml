@@ -1,7 +1,7 @@
 openapi: 3.1.0
 info:
   title: facesynth
-  version: 0.7.1
+  version: 0.8.0
   summary: Textured 3D heads from statistical local feature models (after Zhang & Badler).
   license:
     name: MIT OR Apache-2.0
@@ -1021,7 +1021,7 @@ components:
           description: Measurement id → value divided by the population maximum (eq. 4). A measurement may appear in only one of `measurements` and `normalized`.
           $ref: '#/components/schemas/Controls'
         texture:
-          description: Texture attribute id → value in its accepted range within (0, 1]. The region's texture is re-synthesized only when this is given. Unspecified attributes are completed by their conditional mean on the average head; on an example base they keep the example's own values, and the region is the example's own texture changed by what the texture map says the change asked changes.
+          description: Texture attribute id → value in its accepted range within (0, 1]. The region's texture is re-synthesized only when this is given. Unspecified attributes are completed by their conditional mean on the average head; on an example base they keep the example's own values, and the region is the example's own texture changed by what the texture map says the change asked changes. A skin colour given (`*_skin_dark`, `_white`, `_yellowish`, `_reddish`) also changes the skin of the rest of the head, by the colour change the examples show for it, each feature counting for its share (a quarter; the nose a third of reddish); the cap keeps its colour.
           $ref: '#/components/schemas/Controls'
         caricature:
           description: The caricature factor η on the feature's shape coefficients (§6.3). Alone, it exaggerates the base's own feature.

@@ -52,6 +52,28 @@ fn benches(c: &mut Criterion) {
     group.bench_function("all four features edited, without the correction step", |b| {
         b.iter(|| uncorrected.synthesize(&full).unwrap())
     });
+    // Skin colour on every feature: the whole head's tone moves (`skin_tone`), every
+    // pixel written; on an example, the pixels near the cap's edge are split too.
+    let skin = |base: Option<&str>| {
+        let mut body = json!({"features": {
+            "eyes": {"texture": {"eyes_skin_dark": 0.8}},
+            "nose": {"texture": {"nose_skin_dark": 0.8}},
+            "mouth": {"texture": {"mouth_skin_dark": 0.8}},
+            "chin": {"texture": {"chin_skin_dark": 0.8}}
+        }});
+        if let Some(base) = base {
+            body["base"] = json!(base);
+        }
+        request(body)
+    };
+    group.bench_function("skin colour on all four features, average head", |b| {
+        let r = skin(None);
+        b.iter(|| model.synthesize(&r).unwrap())
+    });
+    group.bench_function("skin colour on all four features, an example", |b| {
+        let r = skin(Some(model.example_ids()[0]));
+        b.iter(|| model.synthesize(&r).unwrap())
+    });
     group.bench_function("random face (joint Gaussian draw), level 2", |b| {
         let r = request(json!({"random": {"seed": 42}}));
         b.iter(|| model.synthesize(&r).unwrap())

@@ -18,6 +18,7 @@ pub mod output;
 pub mod population;
 pub mod rbf;
 pub mod render;
+pub mod skin_tone;
 pub mod stats;
 pub mod synth;
 pub mod texture;

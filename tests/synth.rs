@@ -464,6 +464,111 @@ fn texture_attributes_caricature_and_transfer() {
     assert_ne!(with_preset.positions, average.positions);
 }
 
+/// Mean luminance of `pixels` (row-major indices) in a face's texture.
+fn mean_luminance(face: &facesynth::synth::Face, pixels: &[usize]) -> f64 {
+    let c = face.texture.as_raw();
+    pixels.iter().map(|&p| 0.3 * c[3 * p] as f64 + 0.59 * c[3 * p + 1] as f64 + 0.11 * c[3 * p + 2] as f64).sum::<f64>()
+        / pixels.len() as f64
+}
+
+/// The skin around the features (a band of pixels just outside every feature's region and
+/// blend rings), and the features' regions.
+fn skin_around_the_features(model: &Model) -> (Vec<usize>, Vec<usize>) {
+    use facesynth::texture::{HEIGHT, WIDTH};
+    let mut covered = vec![false; WIDTH * HEIGHT];
+    let mut regions = Vec::new();
+    for feature in ["eyes", "nose", "mouth", "chin"] {
+        for &p in model.texture_pixels(feature).unwrap() {
+            covered[p as usize] = true;
+            regions.push(p as usize);
+        }
+        for &p in model.texture_blend_zone(feature).unwrap() {
+            covered[p as usize] = true;
+        }
+    }
+    let reach = 5i64;
+    let band = (0..WIDTH * HEIGHT)
+        .filter(|&p| !covered[p])
+        .filter(|&p| {
+            let (x, y) = ((p % WIDTH) as i64, (p / WIDTH) as i64);
+            (-reach..=reach).any(|dy| {
+                (-reach..=reach).any(|dx| {
+                    let (nx, ny) = (x + dx, y + dy);
+                    (0..WIDTH as i64).contains(&nx)
+                        && (0..HEIGHT as i64).contains(&ny)
+                        && covered[(ny * WIDTH as i64 + nx) as usize]
+                })
+            })
+        })
+        .collect();
+    (band, regions)
+}
+
+/// Asked for dark (or white) skin on every feature, the whole head's skin follows, not
+/// the features alone (which left a dark mask on a pale head); the cap keeps its colour;
+/// other texture attributes still change their feature alone (the mustache above).
+#[test]
+fn skin_colour_on_every_feature_colours_the_whole_head() {
+    let model = model();
+    let (band, regions) = skin_around_the_features(&model);
+    let everywhere = |skin: &[(&str, f64)], base: Option<&str>| {
+        let features: serde_json::Map<String, serde_json::Value> = ["eyes", "nose", "mouth", "chin"]
+            .iter()
+            .map(|f| {
+                let texture: serde_json::Map<String, serde_json::Value> =
+                    skin.iter().map(|(kind, value)| (format!("{f}_skin_{kind}"), json!(value))).collect();
+                (f.to_string(), json!({"texture": texture}))
+            })
+            .collect();
+        let mut body = json!({"features": features});
+        if let Some(base) = base {
+            body["base"] = json!(base);
+        }
+        model.synthesize(&request(body)).unwrap()
+    };
+    let cap_rows: Vec<usize> = (0..20 * facesynth::texture::WIDTH).collect();
+    // The largest change of a colour channel, and the pixel (x, y) where it is.
+    let largest_change = |a: &facesynth::synth::Face, b: &facesynth::synth::Face, pixels: &[usize]| {
+        let (a, b) = (a.texture.as_raw(), b.texture.as_raw());
+        let (change, p) = pixels
+            .iter()
+            .flat_map(|&p| (0..3).map(move |c| ((a[3 * p + c] as i32 - b[3 * p + c] as i32).abs(), p)))
+            .max()
+            .unwrap();
+        (change, (p % facesynth::texture::WIDTH, p / facesynth::texture::WIDTH))
+    };
+
+    // The features' skin changed by at least `least` in luminance (either way), the skin
+    // around them by at least 60 % of that, the same way; the crown's cap not at all.
+    let follows = |name: &str, before: &facesynth::synth::Face, after: &facesynth::synth::Face, least: f64| {
+        let change = |pixels: &[usize]| mean_luminance(after, pixels) - mean_luminance(before, pixels);
+        let (features, around) = (change(&regions), change(&band));
+        assert!(features.abs() > least, "{name}: the features' skin changed by {features:.1} only");
+        assert!(
+            around / features > 0.6,
+            "{name}: the skin around the features changed by {around:.1}, the features by {features:.1}"
+        );
+        let (change, at) = largest_change(before, after, &cap_rows);
+        assert!(change <= 1, "{name}: the crown's cap changed colour by {change} at {at:?}");
+    };
+    let average = model.synthesize(&SynthesizeRequest::default()).unwrap();
+    follows("the average made dark", &average, &everywhere(&[("dark", 0.9)], None), 20.0);
+
+    // The darkest-skinned example made pale: its own cap stays as it was.
+    let darkest = (0..model.example_ids().len())
+        .max_by(|&a, &b| {
+            let dark = |i: usize| {
+                model.example(model.example_ids()[i]).unwrap()["attributes"]["eyes_skin_dark"].as_f64().unwrap()
+            };
+            dark(a).total_cmp(&dark(b))
+        })
+        .unwrap();
+    let id = model.example_ids()[darkest].to_string();
+    let own = model.synthesize(&request(json!({"base": id}))).unwrap();
+    let pale = everywhere(&[("dark", 0.05), ("white", 0.95)], Some(&id));
+    follows(&format!("{id} made pale"), &own, &pale, 10.0);
+}
+
 #[test]
 fn editing_an_example_keeps_what_was_not_asked_of_that_person() {
     let model = model();

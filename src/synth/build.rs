@@ -236,6 +236,10 @@ pub struct TextureModel {
     /// The mean cylindrical texture, RGB per pixel.
     pub mean: Vec<[f32; 3]>,
     pub features: Vec<FeatureTexture>,
+    /// How the rest of the head's colour follows the features' skin attributes, and each
+    /// regression cell's R² (`crate::skin_tone`).
+    pub skin_tone: crate::skin_tone::SkinTone,
+    pub skin_tone_r2: Vec<f64>,
 }
 
 fn same_feature(region: Region, feature: crate::population::paint::Feature) -> bool {
@@ -311,5 +315,7 @@ pub fn build_texture_model(
             })
         })
         .collect::<Result<Vec<_>>>()?;
-    Ok(TextureModel { mean, features })
+    let covered: Vec<bool> = pixel_regions.iter().map(Option::is_some).collect();
+    let (skin_tone, skin_tone_r2) = crate::skin_tone::SkinTone::fit(textures, attributes, &covered)?;
+    Ok(TextureModel { mean, features, skin_tone, skin_tone_r2 })
 }

@@ -282,6 +282,20 @@ fn texture_arrays(w: &mut BundleWriter, feature: &FeatureTexture, samples_coeffi
     w.add_f32(&format!("{p}/blend_factors"), &[b.factors.len()], &b.factors);
 }
 
+/// How much of the head follows the skin tone (`crate::skin_tone`), for the manifest:
+/// the share of the regression cells followed fully and in part.
+fn skin_tone_manifest(r2: &[f64], examples: usize) -> Value {
+    let (ignored, trusted) = crate::skin_tone::r2_thresholds(examples);
+    let share = |keep: &dyn Fn(f64) -> bool| r2.iter().filter(|&&r| keep(r)).count() as f64 / r2.len().max(1) as f64;
+    json!({
+        "cell": crate::skin_tone::CELL,
+        "r2_ignored": ignored,
+        "r2_trusted": trusted,
+        "followed": share(&|r| r >= trusted),
+        "followed_in_part": share(&|r| r > ignored && r < trusted),
+    })
+}
+
 /// How a control map was fitted, for the manifest (`facesynth inspect` shows it).
 fn control_manifest(c: &ControlChoice) -> Value {
     json!({
@@ -454,7 +468,7 @@ pub fn write_bundle(
         "levels": (0..=LEVELS).map(|l| json!({"level": l, "vertices": hierarchy.vertex_counts[l],
             "triangles": hierarchy.triangles[l].len()})).collect::<Vec<_>>(),
         "texture": {"width": WIDTH, "height": HEIGHT, "rings": crate::blend::TEXTURE_RINGS,
-            "kappa": crate::blend::TEXTURE_KAPPA},
+            "kappa": crate::blend::TEXTURE_KAPPA, "skin_tone": skin_tone_manifest(&texture.skin_tone_r2, m)},
         "accepted_sds": ACCEPTED_SDS,
         "features": manifest_features,
         "examples": examples.iter().map(|e| {
@@ -483,6 +497,13 @@ pub fn write_bundle(
     w.add_f32("texture/mean", &[HEIGHT, WIDTH, 3], &mean_texture);
     let all: Vec<u8> = examples.iter().flat_map(|e| e.texture.as_raw().iter().copied()).collect();
     w.add_u8("texture/examples", &[m, HEIGHT, WIDTH, 3], &all);
+    {
+        use crate::skin_tone::{COLUMNS, KINDS, ROWS};
+        let tone = texture.skin_tone.arrays();
+        w.add_f32("texture/skin_tone/slopes", &[ROWS, COLUMNS, 3, KINDS.len()], tone.slopes);
+        w.add_u32("texture/skin_tone/skin_cell", &[ROWS, COLUMNS], tone.skin_cell);
+        w.add_u32("texture/skin_tone/other_cell", &[ROWS, COLUMNS], tone.other_cell);
+    }
     drop(all);
     for (fi, feature) in shape.features.iter().enumerate() {
         let own: Vec<f64> = feature.measurements.iter().map(|&j| mean_measured[j]).collect();
@@ -670,6 +691,15 @@ pub fn summary(bundle: &crate::bundle::Bundle, open_seconds: f64) -> String {
         let _ = writeln!(out, "level {}   {} vertices, {} triangles", l["level"], l["vertices"], l["triangles"]);
     }
     let _ = writeln!(out, "texture   {} × {}", m["texture"]["width"], m["texture"]["height"]);
+    let tone = &m["texture"]["skin_tone"];
+    let share = |k: &str| tone[k].as_f64().unwrap_or(0.0) * 100.0;
+    let _ = writeln!(
+        out,
+        "skin tone {:.1} % of the {}-px cells follow the skin attributes, {:.1} % in part",
+        share("followed"),
+        tone["cell"],
+        share("followed_in_part")
+    );
     let _ = writeln!(out, "features:");
     for f in m["features"].as_array().into_iter().flatten() {
         let count = |k: &str| f[k].as_array().map_or(0, Vec::len);

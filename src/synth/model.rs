@@ -208,6 +208,11 @@ type Completion<'a> = dyn Fn(&[(usize, f64)]) -> Result<DVector<f64>, RequestErr
 struct FeaturePlan {
     shape: ShapePlan,
     texture: TexturePlan,
+    /// The skin-colour attributes the request gives this feature, as (index into
+    /// `ATTRIBUTES`, value − the base's value): the rest of the head follows them
+    /// (`crate::skin_tone`). Empty when the feature's texture is transferred: a
+    /// transferred feature is brought as it is, and leaves the head's colour alone.
+    skin_changes: Vec<(usize, f64)>,
     resolved: Value,
 }
 
@@ -278,6 +283,9 @@ struct TextureScratch {
     delta: Vec<[f32; 3]>,
     /// One bit per pixel (row-major), set on the pixels being written.
     touched: Vec<u64>,
+    /// Per pixel, the colour change of the head's skin tone (`crate::skin_tone::field`),
+    /// when the request changes it.
+    head: Vec<[f32; 3]>,
 }
 
 thread_local! {
@@ -387,6 +395,7 @@ impl Model {
         check_shape("shape/examples", &[m, n, 3])?;
         check_shape("texture/mean", &[HEIGHT, WIDTH, 3])?;
         check_shape("texture/examples", &[m, HEIGHT, WIDTH, 3])?;
+        Self::skin_tone_arrays(&bundle)?.check().map_err(bad)?;
         let measurements = matrix("measurements/examples")?;
         let attributes = matrix("attributes/examples")?;
         if measurements.shape() != (m, MEASUREMENTS.len()) || attributes.shape() != (m, ATTRIBUTES.len()) {
@@ -946,6 +955,7 @@ impl Model {
                 plan.resolved["caricature"] = json!(1.0);
             }
             if item.texture {
+                plan.skin_changes.clear();
                 plan.texture = match (item.mode, &source) {
                     (TransferMode::Exact, Source::Example(e)) => TexturePlan::Exact(*e),
                     (TransferMode::Exact, Source::Preset(p)) => {
@@ -1288,6 +1298,7 @@ impl Model {
             // are: the attributes' correlations are mostly those of skin colour with
             // ancestry, so the regression would turn a dark-skinned nose pale to make it
             // redder. On the average head they are completed by their conditional mean.
+            let mut skin_changes = Vec::new();
             let (texture_plan, attrs) = if !sa.is_empty() {
                 let own = match base {
                     Base::Example(_) => Some(self.base_attributes(base, fi)),
@@ -1307,6 +1318,17 @@ impl Model {
                         .map_err(|e| RequestError::invalid(format!("{at}/texture"), format!("{e}")))?,
                 };
                 let values: Vec<f64> = c.iter().map(|v| v.clamp(ATTRIBUTE_FLOOR, 1.0)).collect();
+                // A skin colour given moves the feature's other skin colours with it (their
+                // completion, on the average head): the head follows all of them, as the
+                // feature does.
+                let is_skin = |q: usize| crate::skin_tone::kind_of(tf.attributes[q]).is_some();
+                if sa.iter().any(|&(q, _)| is_skin(q)) {
+                    let own_values = own.clone().unwrap_or_else(|| self.base_attributes(base, fi));
+                    skin_changes = (0..values.len())
+                        .filter(|&q| is_skin(q))
+                        .map(|q| (tf.attributes[q], values[q] - own_values[q]))
+                        .collect();
+                }
                 resolved["texture"] = json!("synthesized");
                 let about = own.map(|o| tf.map.eval(&o));
                 (TexturePlan::Coefficients { b: tf.map.eval(&values), about }, values)
@@ -1316,7 +1338,7 @@ impl Model {
             };
             resolved["attributes"] = named(&tf.controls, &attrs);
             resolved["specified_attributes"] = json!(sa.iter().map(|s| tf.controls[s.0].id).collect::<Vec<_>>());
-            plans.push(FeaturePlan { shape: shape_plan, texture: texture_plan, resolved });
+            plans.push(FeaturePlan { shape: shape_plan, texture: texture_plan, skin_changes, resolved });
         }
         Ok((base, plans))
     }
@@ -1580,6 +1602,15 @@ impl Model {
         }
     }
 
+    /// The skin tone's arrays, read in place (`crate::skin_tone`).
+    fn skin_tone_arrays(bundle: &Bundle) -> Result<crate::skin_tone::ToneArrays<'_>, crate::bundle::BundleError> {
+        Ok(crate::skin_tone::ToneArrays {
+            slopes: bundle.f32("texture/skin_tone/slopes")?.1,
+            skin_cell: bundle.u32("texture/skin_tone/skin_cell")?.1,
+            other_cell: bundle.u32("texture/skin_tone/other_cell")?.1,
+        })
+    }
+
     fn f32_array(&self, name: &str) -> &[f32] {
         self.bundle.f32(name).expect("checked at load").1
     }
@@ -1726,16 +1757,30 @@ impl Model {
     /// The 800 × 505 texture: eq. 3 per edited feature's region, appendix C's rings
     /// around it, the base's bytes elsewhere.
     fn execute_texture(&self, base: Base, plans: &[FeaturePlan]) -> image::RgbImage {
-        // Only the edited regions and their blend rings change: the rest of the texture is
-        // the base's bytes, copied; colours are computed for the touched pixels alone.
+        // Unless the request changes the skin's tone, only the edited regions and their
+        // blend rings change: the rest of the texture is the base's bytes, copied; colours
+        // are computed for the touched pixels alone. A change of tone moves every pixel
+        // (`crate::skin_tone`): the base then becomes base + the tone's field, and the
+        // features are edited and blended against that.
         let mut texels = self.base_texels(base).to_vec();
         let edited: Vec<usize> = (0..plans.len()).filter(|&fi| plans[fi].texture != TexturePlan::Base).collect();
-        if !edited.is_empty() {
+        let tone = crate::skin_tone::SkinTone::tone_change(plans.iter().flat_map(|p| p.skin_changes.iter().copied()));
+        let follows = tone.iter().any(|&t| t != 0.0);
+        if !edited.is_empty() || follows {
             let base_colour = self.base_colour(base);
             // A full-image scratch buffer per worker thread, zero outside the pixels the last
             // request touched (which are zeroed again below): a fresh 4.8 MB buffer per
             // request cost more in page faults than the blending itself.
-            let TextureScratch { mut delta, mut touched } = TEXTURE_SCRATCH.take();
+            let TextureScratch { mut delta, mut touched, mut head } = TEXTURE_SCRATCH.take();
+            if follows {
+                let example = match base {
+                    Base::Average => None,
+                    Base::Example(_) => Some(self.base_texels(base)),
+                };
+                let arrays = Self::skin_tone_arrays(&self.bundle).expect("checked at load");
+                crate::skin_tone::field(arrays, &tone, example, &mut head);
+            }
+            let head_at = |p: usize, c: usize| if follows { head[p][c] } else { 0.0 };
             delta.resize(WIDTH * HEIGHT, [0.0; 3]);
             touched.resize((WIDTH * HEIGHT).div_ceil(64), 0);
             let mut touch = |pixels: &[u32]| {
@@ -1754,7 +1799,7 @@ impl Model {
                         for (q, &p) in pixels.iter().enumerate() {
                             let p = p as usize;
                             for c in 0..3 {
-                                delta[p][c] = colours[3 * q + c] - base_colour(3 * p + c);
+                                delta[p][c] = colours[3 * q + c] - base_colour(3 * p + c) - head_at(p, c);
                             }
                         }
                     }
@@ -1764,7 +1809,7 @@ impl Model {
                         for &p in pixels {
                             let p = p as usize;
                             for c in 0..3 {
-                                delta[p][c] = all[3 * p + c] as f32 - base_colour(3 * p + c);
+                                delta[p][c] = all[3 * p + c] as f32 - base_colour(3 * p + c) - head_at(p, c);
                             }
                         }
                     }
@@ -1774,21 +1819,31 @@ impl Model {
                 textures_edited[fi] = true;
             }
             self.texture_blends.apply(&textures_edited, &mut delta);
+            // Round half up; the value is clamped to [0, 255].
+            let byte = |colour: f32| (colour.clamp(0.0, 255.0) + 0.5) as u8;
+            if follows {
+                for (p, (pixel, head)) in texels.chunks_exact_mut(3).zip(&head).enumerate() {
+                    for c in 0..3 {
+                        pixel[c] = byte(base_colour(3 * p + c) + head[c] + delta[p][c]);
+                    }
+                }
+            }
             // The touched pixels in image order (each once, and memory in order), written
-            // and then cleared for the next request.
+            // (unless all were, above) and then cleared for the next request.
             for (w, word) in touched.iter_mut().enumerate() {
                 let mut bits = std::mem::take(word);
                 while bits != 0 {
                     let p = w * 64 + bits.trailing_zeros() as usize;
                     bits &= bits - 1;
-                    for c in 0..3 {
-                        // Round half up; the value is in [0, 255].
-                        texels[3 * p + c] = ((base_colour(3 * p + c) + delta[p][c]).clamp(0.0, 255.0) + 0.5) as u8;
+                    if !follows {
+                        for c in 0..3 {
+                            texels[3 * p + c] = byte(base_colour(3 * p + c) + delta[p][c]);
+                        }
                     }
                     delta[p] = [0.0; 3];
                 }
             }
-            TEXTURE_SCRATCH.set(TextureScratch { delta, touched });
+            TEXTURE_SCRATCH.set(TextureScratch { delta, touched, head });
         }
         image::RgbImage::from_raw(WIDTH as u32, HEIGHT as u32, texels).expect("sized")
     }
