@@ -12,10 +12,10 @@
 //! (`{feature}_skin_dark`, `_skin_white`, `_skin_yellowish`, `_skin_reddish`; the nose has
 //! no reddish skin), and a subject's *tone* of a kind is its mean over the features that
 //! have it. [`SkinTone::fit`] regresses, per 8 × 8-pixel cell of the cylindrical texture,
-//! the examples' mean colour on their four tones (least squares with an intercept). Where
-//! the tones explain little of a cell's colour (the bathing cap, whose colour is drawn
-//! apart from the skin) the slopes are shrunk to zero by the cell's R² ([`r2_thresholds`]),
-//! so that noise in the regression does not tint them. At synthesis the change of tone a
+//! the examples' mean colour on their four tones (a ridge regression with an intercept,
+//! [`TONE_RIDGE`]). Where the tones explain little of a cell's colour (the bathing cap,
+//! whose colour is drawn apart from the skin) the slopes are shrunk to zero by the cell's
+//! R² ([`r2_thresholds`]), so that noise in the regression does not tint them. At synthesis the change of tone a
 //! request asks for ([`SkinTone::tone_change`]) times the slopes gives a colour change per
 //! cell, interpolated bilinearly to every pixel ([`field`]): the base's own detail is kept
 //! and only its colour moves, as a population of that tone differs.
@@ -155,7 +155,7 @@ impl SkinTone {
         // Rows of the projection (Xᵀ X + λ I)⁻¹ Xᵀ: slopes of any column of cell colours.
         let projection = solve.solve(&x.transpose());
         let raw: Vec<&[u8]> = textures.iter().map(|t| t.as_raw().as_slice()).collect();
-        let cell_means = cell_means(&raw, Some(covered));
+        let cell_means = cell_means(&raw, covered);
         // Only a cell the head covers whole can stand for an example's skin or cap
         // ([`field`] takes the example's mean over all of its pixels).
         let mut uncovered = vec![0usize; ROWS * COLUMNS];
@@ -303,32 +303,73 @@ pub fn field(arrays: ToneArrays<'_>, change: &[f64; KINDS.len()], example: Optio
     let own: Vec<[f32; 3]> = (0..ROWS * COLUMNS).map(|cell| arrays.cell_change(cell, change)).collect();
     interpolate(&own, out);
     let Some(texels) = example else { return };
+    // Per cell near an edge, how its pixels are split; None where they are not. Only the
+    // cells these name are averaged.
+    let mut means: Vec<Option<[f32; 3]>> = vec![None; ROWS * COLUMNS];
+    let mut mean = |cell: u32| *means[cell as usize].get_or_insert_with(|| cell_mean(texels, cell as usize));
+    let split: Vec<Option<Split>> = (0..ROWS * COLUMNS)
+        .map(|cell| {
+            let other = arrays.other_cell[cell];
+            if other == NO_EDGE {
+                return None;
+            }
+            let (skin, other) = (mean(arrays.skin_cell[cell]), mean(other));
+            let axis: [f32; 3] = std::array::from_fn(|c| skin[c] - other[c]);
+            let length = axis.iter().map(|a| a * a).sum::<f32>();
+            // Skin and the rest alike in colour (a dark cap on dark skin): the pixels
+            // cannot be split, and keep the examples' mean change there, as on the
+            // average head.
+            (length >= SPLIT_MIN_DISTANCE * SPLIT_MIN_DISTANCE).then_some(Split { other, axis, length })
+        })
+        .collect();
     // Near an edge, the nearest pure skin's change, moved by the pixel's share of skin.
     let skin: Vec<[f32; 3]> = arrays.skin_cell.iter().map(|&s| arrays.cell_change(s as usize, change)).collect();
-    let means = cell_means(std::slice::from_ref(&texels), None);
-    let mean = |cell: u32| -> [f32; 3] { std::array::from_fn(|c| means[cell as usize * 3 + c] as f32) };
-    for (p, change) in out.iter_mut().enumerate() {
-        let (x, y) = (p % WIDTH, p / WIDTH);
-        let cell = cell_of(p);
-        let other = arrays.other_cell[cell];
-        if other == NO_EDGE {
+    let across: Vec<(usize, usize, f32)> = (0..WIDTH).map(|x| tap(x, COLUMNS)).collect();
+    let mut skin_row = vec![[0.0f32; 3]; COLUMNS];
+    for y in 0..HEIGHT {
+        let row_split = &split[(y / CELL) * COLUMNS..(y / CELL + 1) * COLUMNS];
+        if row_split.iter().all(Option::is_none) {
             continue;
         }
-        let (skin_colour, other) = (mean(arrays.skin_cell[cell]), mean(other));
-        let axis: [f32; 3] = std::array::from_fn(|c| skin_colour[c] - other[c]);
-        let length = axis.iter().map(|a| a * a).sum::<f32>();
-        // Skin and the rest alike in colour (a dark cap on dark skin): the pixel cannot be
-        // split, and keeps the examples' mean change there, as on the average head.
-        if length < SPLIT_MIN_DISTANCE * SPLIT_MIN_DISTANCE {
-            continue;
+        let (top, bottom, t) = tap(y, ROWS);
+        for (x, value) in skin_row.iter_mut().enumerate() {
+            *value = lerp(skin[top * COLUMNS + x], skin[bottom * COLUMNS + x], t);
         }
-        let along = (0..3).map(|c| (texels[3 * p + c] as f32 - other[c]) * axis[c]).sum::<f32>();
-        // The ends held: the cap's own texture and the skin's vary a little about their
-        // cells' means, which must not move a cap pixel or hold back a skin pixel.
-        let share = ((along / length - SHARE_HELD) / (1.0 - 2.0 * SHARE_HELD)).clamp(0.0, 1.0);
-        let skin_change = interpolate_at(&skin, x, y);
-        *change = skin_change.map(|v| v * share);
+        for x in 0..WIDTH {
+            let Some(Split { other, axis, length }) = row_split[x / CELL] else { continue };
+            let p = y * WIDTH + x;
+            let along = (0..3).map(|c| (texels[3 * p + c] as f32 - other[c]) * axis[c]).sum::<f32>();
+            // The ends held: the cap's own texture and the skin's vary a little about
+            // their cells' means, which must not move a cap pixel or hold back a skin one.
+            let share = ((along / length - SHARE_HELD) / (1.0 - 2.0 * SHARE_HELD)).clamp(0.0, 1.0);
+            let (left, right, s) = across[x];
+            out[p] = lerp(skin_row[left], skin_row[right], s).map(|v| v * share);
+        }
     }
+}
+
+/// How the pixels of a cell near an edge are split ([`field`]): the example's colour
+/// beyond the edge, the way from there to its skin, and that way's squared length.
+#[derive(Clone, Copy)]
+struct Split {
+    other: [f32; 3],
+    axis: [f32; 3],
+    length: f32,
+}
+
+/// An example's mean colour over one cell's pixels (RGB row-major texture).
+fn cell_mean(texels: &[u8], cell: usize) -> [f32; 3] {
+    let (cy, cx) = ((cell / COLUMNS) * CELL, (cell % COLUMNS) * CELL);
+    let (rows, columns) = (CELL.min(HEIGHT - cy), CELL.min(WIDTH - cx));
+    let mut sum = [0u32; 3];
+    for y in cy..cy + rows {
+        for pixel in texels[3 * (y * WIDTH + cx)..3 * (y * WIDTH + cx + columns)].chunks_exact(3) {
+            for c in 0..3 {
+                sum[c] += pixel[c] as u32;
+            }
+        }
+    }
+    sum.map(|v| v as f32 / (rows * columns) as f32)
 }
 
 /// How near (as a share of the way from the rest to the skin) a pixel's colour must be to
@@ -351,15 +392,8 @@ fn lerp(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
     std::array::from_fn(|c| a[c] + (b[c] - a[c]) * t)
 }
 
-/// Bilinear interpolation of per-cell values at pixel (x, y), between the cells' centres.
-fn interpolate_at(cells: &[[f32; 3]], x: usize, y: usize) -> [f32; 3] {
-    let ((left, right, s), (top, bottom, t)) = (tap(x, COLUMNS), tap(y, ROWS));
-    let row = |r: usize| lerp(cells[r * COLUMNS + left], cells[r * COLUMNS + right], s);
-    lerp(row(top), row(bottom), t)
-}
-
-/// Bilinear interpolation of per-cell values to every pixel ([`interpolate_at`]), a row of
-/// cells at a time.
+/// Bilinear interpolation of per-cell values to every pixel, between the cells' centres, a
+/// row of cells at a time.
 fn interpolate(cells: &[[f32; 3]], out: &mut Vec<[f32; 3]>) {
     let across: Vec<(usize, usize, f32)> = (0..WIDTH).map(|x| tap(x, COLUMNS)).collect();
     out.resize(WIDTH * HEIGHT, [0.0; 3]);
@@ -380,12 +414,11 @@ fn cell_of(p: usize) -> usize {
     (p / WIDTH / CELL) * COLUMNS + (p % WIDTH) / CELL
 }
 
-/// Every example's mean colour per cell, over the `covered` pixels (all when None; 0 in
-/// a cell with none): `[example, cell, channel]` (RGB row-major textures of the image's
-/// size).
-fn cell_means<T: AsRef<[u8]>>(textures: &[T], covered: Option<&[bool]>) -> Vec<f64> {
+/// Every example's mean colour per cell over the `covered` pixels (0 in a cell with
+/// none): `[example, cell, channel]` (RGB row-major textures of the image's size).
+fn cell_means(textures: &[&[u8]], covered: &[bool]) -> Vec<f64> {
     let cells = ROWS * COLUMNS;
-    let counted = |p: usize| covered.is_none_or(|c| c[p]);
+    let counted = |p: usize| covered[p];
     let mut counts = vec![0usize; cells];
     for p in (0..WIDTH * HEIGHT).filter(|&p| counted(p)) {
         counts[cell_of(p)] += 1;
@@ -393,7 +426,7 @@ fn cell_means<T: AsRef<[u8]>>(textures: &[T], covered: Option<&[bool]>) -> Vec<f
     let mut means = vec![0.0; textures.len() * cells * 3];
     for (i, texture) in textures.iter().enumerate() {
         let sums = &mut means[i * cells * 3..(i + 1) * cells * 3];
-        for (p, pixel) in texture.as_ref().chunks_exact(3).enumerate().filter(|&(p, _)| counted(p)) {
+        for (p, pixel) in texture.chunks_exact(3).enumerate().filter(|&(p, _)| counted(p)) {
             for c in 0..3 {
                 sums[cell_of(p) * 3 + c] += pixel[c] as f64;
             }

@@ -526,7 +526,8 @@ fn skin_colour_on_every_feature_colours_the_whole_head() {
         }
         model.synthesize(&request(body)).unwrap()
     };
-    let cap_rows: Vec<usize> = (0..20 * facesynth::texture::WIDTH).collect();
+    // The crown, below the black margin above the head: the cap on every example.
+    let cap_rows: Vec<usize> = (12 * facesynth::texture::WIDTH..40 * facesynth::texture::WIDTH).collect();
     // The largest change of a colour channel, and the pixel (x, y) where it is.
     let largest_change = |a: &facesynth::synth::Face, b: &facesynth::synth::Face, pixels: &[usize]| {
         let (a, b) = (a.texture.as_raw(), b.texture.as_raw());
@@ -553,6 +554,27 @@ fn skin_colour_on_every_feature_colours_the_whole_head() {
     };
     let average = model.synthesize(&SynthesizeRequest::default()).unwrap();
     follows("the average made dark", &average, &everywhere(&[("dark", 0.9)], None), 20.0);
+
+    // A feature edited for another attribute beside a skin colour given elsewhere moves
+    // with the head: a darker lip on the darker head, not on the old skin.
+    let lips = |eyes: serde_json::Value| {
+        let mut features = json!({"mouth": {"texture": {"mouth_lip_dark": 0.8}}});
+        if !eyes.is_null() {
+            features["eyes"] = eyes;
+        }
+        model.synthesize(&request(json!({"features": features}))).unwrap()
+    };
+    let (lips_alone, lips_and_eyes) =
+        (lips(serde_json::Value::Null), lips(json!({"texture": {"eyes_skin_dark": 0.9}})));
+    let mouth: Vec<usize> = model.texture_pixels("mouth").unwrap().iter().map(|&p| p as usize).collect();
+    let darker = |pixels: &[usize]| mean_luminance(&lips_alone, pixels) - mean_luminance(&lips_and_eyes, pixels);
+    assert!(darker(&band) > 2.0, "dark skin round the eyes moved the head by {:.1} only", darker(&band));
+    assert!(
+        darker(&mouth) > 0.5 * darker(&band),
+        "the edited mouth darkened by {:.1} with the head, the skin round the features by {:.1}",
+        darker(&mouth),
+        darker(&band)
+    );
 
     // The darkest-skinned example made pale: its own cap stays as it was.
     let darkest = (0..model.example_ids().len())

@@ -208,12 +208,32 @@ type Completion<'a> = dyn Fn(&[(usize, f64)]) -> Result<DVector<f64>, RequestErr
 struct FeaturePlan {
     shape: ShapePlan,
     texture: TexturePlan,
-    /// The skin-colour attributes the request gives this feature, as (index into
-    /// `ATTRIBUTES`, value − the base's value): the rest of the head follows them
-    /// (`crate::skin_tone`). Empty when the feature's texture is transferred: a
-    /// transferred feature is brought as it is, and leaves the head's colour alone.
-    skin_changes: Vec<(usize, f64)>,
+    /// How the feature's texture and the head's skin tone go together.
+    skin: SkinPlan,
     resolved: Value,
+}
+
+/// How a feature's texture and the head's skin tone (`crate::skin_tone`) go together.
+#[derive(Debug, Clone, PartialEq)]
+enum SkinPlan {
+    /// The feature's texture moves with the head's tone: the base's, or edited for
+    /// other attributes than skin colour (a darker lip on a darker head is darker still).
+    Follows,
+    /// A skin colour is given: the feature's texture carries it, and the head follows.
+    /// Its skin attributes (the given ones and those completed beside them) as (index
+    /// into `ATTRIBUTES`, value − the base's value).
+    Gives(Vec<(usize, f64)>),
+    /// Transferred: the feature is brought as it is, and leaves the head's colour alone.
+    Brought,
+}
+
+impl SkinPlan {
+    fn changes(&self) -> &[(usize, f64)] {
+        match self {
+            SkinPlan::Gives(changes) => changes,
+            SkinPlan::Follows | SkinPlan::Brought => &[],
+        }
+    }
 }
 
 /// A request checked and resolved against the model, ready to be made
@@ -955,7 +975,7 @@ impl Model {
                 plan.resolved["caricature"] = json!(1.0);
             }
             if item.texture {
-                plan.skin_changes.clear();
+                plan.skin = SkinPlan::Brought;
                 plan.texture = match (item.mode, &source) {
                     (TransferMode::Exact, Source::Example(e)) => TexturePlan::Exact(*e),
                     (TransferMode::Exact, Source::Preset(p)) => {
@@ -1298,7 +1318,7 @@ impl Model {
             // are: the attributes' correlations are mostly those of skin colour with
             // ancestry, so the regression would turn a dark-skinned nose pale to make it
             // redder. On the average head they are completed by their conditional mean.
-            let mut skin_changes = Vec::new();
+            let mut skin = SkinPlan::Follows;
             let (texture_plan, attrs) = if !sa.is_empty() {
                 let own = match base {
                     Base::Example(_) => Some(self.base_attributes(base, fi)),
@@ -1324,10 +1344,12 @@ impl Model {
                 let is_skin = |q: usize| crate::skin_tone::kind_of(tf.attributes[q]).is_some();
                 if sa.iter().any(|&(q, _)| is_skin(q)) {
                     let own_values = own.clone().unwrap_or_else(|| self.base_attributes(base, fi));
-                    skin_changes = (0..values.len())
-                        .filter(|&q| is_skin(q))
-                        .map(|q| (tf.attributes[q], values[q] - own_values[q]))
-                        .collect();
+                    skin = SkinPlan::Gives(
+                        (0..values.len())
+                            .filter(|&q| is_skin(q))
+                            .map(|q| (tf.attributes[q], values[q] - own_values[q].clamp(ATTRIBUTE_FLOOR, 1.0)))
+                            .collect(),
+                    );
                 }
                 resolved["texture"] = json!("synthesized");
                 let about = own.map(|o| tf.map.eval(&o));
@@ -1338,7 +1360,7 @@ impl Model {
             };
             resolved["attributes"] = named(&tf.controls, &attrs);
             resolved["specified_attributes"] = json!(sa.iter().map(|s| tf.controls[s.0].id).collect::<Vec<_>>());
-            plans.push(FeaturePlan { shape: shape_plan, texture: texture_plan, skin_changes, resolved });
+            plans.push(FeaturePlan { shape: shape_plan, texture: texture_plan, skin, resolved });
         }
         Ok((base, plans))
     }
@@ -1755,7 +1777,8 @@ impl Model {
     }
 
     /// The 800 × 505 texture: eq. 3 per edited feature's region, appendix C's rings
-    /// around it, the base's bytes elsewhere.
+    /// around it, the base's bytes elsewhere, moved by the head's skin tone when skin
+    /// colours are given.
     fn execute_texture(&self, base: Base, plans: &[FeaturePlan]) -> image::RgbImage {
         // Unless the request changes the skin's tone, only the edited regions and their
         // blend rings change: the rest of the texture is the base's bytes, copied; colours
@@ -1764,7 +1787,7 @@ impl Model {
         // features are edited and blended against that.
         let mut texels = self.base_texels(base).to_vec();
         let edited: Vec<usize> = (0..plans.len()).filter(|&fi| plans[fi].texture != TexturePlan::Base).collect();
-        let tone = crate::skin_tone::SkinTone::tone_change(plans.iter().flat_map(|p| p.skin_changes.iter().copied()));
+        let tone = crate::skin_tone::SkinTone::tone_change(plans.iter().flat_map(|p| p.skin.changes().iter().copied()));
         let follows = tone.iter().any(|&t| t != 0.0);
         if !edited.is_empty() || follows {
             let base_colour = self.base_colour(base);
@@ -1780,7 +1803,11 @@ impl Model {
                 let arrays = Self::skin_tone_arrays(&self.bundle).expect("checked at load");
                 crate::skin_tone::field(arrays, &tone, example, &mut head);
             }
-            let head_at = |p: usize, c: usize| if follows { head[p][c] } else { 0.0 };
+            // What an edited region's colours are taken against: the base moved by the tone
+            // where the feature gives or brings its own skin colour, the base alone where
+            // its change goes on top of the tone's.
+            let against_head = |fi: usize| follows && plans[fi].skin != SkinPlan::Follows;
+            let head_at = |p: usize, c: usize| head[p][c];
             delta.resize(WIDTH * HEIGHT, [0.0; 3]);
             touched.resize((WIDTH * HEIGHT).div_ceil(64), 0);
             let mut touch = |pixels: &[u32]| {
@@ -1792,6 +1819,7 @@ impl Model {
             for &fi in &edited {
                 let f = &self.texture[fi];
                 let pixels = self.bundle.u32(&format!("texture/{}/pixels", f.region.name())).expect("checked").1;
+                let head_at = |p: usize, c: usize| if against_head(fi) { head_at(p, c) } else { 0.0 };
                 match &plans[fi].texture {
                     TexturePlan::Base => unreachable!("filtered"),
                     TexturePlan::Coefficients { b, about } => {
@@ -1822,9 +1850,25 @@ impl Model {
             // Round half up; the value is clamped to [0, 255].
             let byte = |colour: f32| (colour.clamp(0.0, 255.0) + 0.5) as u8;
             if follows {
-                for (p, (pixel, head)) in texels.chunks_exact_mut(3).zip(&head).enumerate() {
-                    for c in 0..3 {
-                        pixel[c] = byte(base_colour(3 * p + c) + head[c] + delta[p][c]);
+                // Every pixel: the base's colour (the average's unrounded mean, an example's
+                // bytes, matched once rather than per channel) + the tone's change + the
+                // features' (zero off the touched pixels).
+                let pixels = texels.chunks_exact_mut(3).zip(head.iter().zip(delta.iter()));
+                match base {
+                    Base::Average => {
+                        for ((pixel, (head, delta)), mean) in pixels.zip(self.f32_array("texture/mean").chunks_exact(3))
+                        {
+                            for c in 0..3 {
+                                pixel[c] = byte(mean[c] + head[c] + delta[c]);
+                            }
+                        }
+                    }
+                    Base::Example(_) => {
+                        for (pixel, (head, delta)) in pixels {
+                            for c in 0..3 {
+                                pixel[c] = byte(pixel[c] as f32 + head[c] + delta[c]);
+                            }
+                        }
                     }
                 }
             }
