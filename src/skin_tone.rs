@@ -32,7 +32,7 @@ use anyhow::{bail, Result};
 use image::RgbImage;
 use nalgebra::{DMatrix, DVector};
 
-use crate::population::paint::ATTRIBUTES;
+use crate::population::paint::{smoothstep, ATTRIBUTES};
 use crate::texture::{HEIGHT, WIDTH};
 
 /// The skin-colour kinds of the features' attributes (`{feature}_{kind}`).
@@ -109,11 +109,6 @@ pub struct SkinTone {
     /// Per cell, the nearest cell the tones do not explain, when it is within
     /// [`EDGE_REACH`] cells; else [`NO_EDGE`].
     other_cell: Vec<u32>,
-}
-
-fn smoothstep(lo: f64, hi: f64, x: f64) -> f64 {
-    let t = ((x - lo) / (hi - lo)).clamp(0.0, 1.0);
-    t * t * (3.0 - 2.0 * t)
 }
 
 impl SkinTone {

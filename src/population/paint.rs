@@ -258,8 +258,10 @@ pub fn sample_attributes(demo: &Demographics, rng: &mut impl Rng) -> AttributeVa
 // ---------------------------------------------------------------------------------------
 // Small numeric helpers.
 
+/// 0 below `e0`, 1 above `e1`, and the cubic 3t² − 2t³ between (also used by
+/// `crate::skin_tone`).
 #[inline]
-fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
+pub(crate) fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
     let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
     t * t * (3.0 - 2.0 * t)
 }
