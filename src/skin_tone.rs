@@ -17,7 +17,7 @@
 //! whose colour is drawn apart from the skin) the slopes are shrunk to zero by the cell's
 //! R² ([`r2_thresholds`]), so that noise in the regression does not tint them. At synthesis the change of tone a
 //! request asks for ([`SkinTone::tone_change`]) times the slopes gives a colour change per
-//! cell, interpolated bilinearly to every pixel ([`field`]): the base's own detail is kept
+//! cell, interpolated bilinearly to every pixel ([`Field`]): the base's own detail is kept
 //! and only its colour moves, as a population of that tone differs.
 //!
 //! The slopes are the examples' mean, and where the cap's edge lies differs from example
@@ -92,7 +92,7 @@ pub fn tones(attributes: &[f64]) -> [f64; KINDS.len()] {
 pub const TONE_RIDGE: f64 = 0.1;
 
 /// How many cells from a cell the tones do not explain a pixel of an example is split
-/// into skin and the rest ([`field`]).
+/// into skin and the rest ([`Field`]).
 pub const EDGE_REACH: usize = 4;
 
 /// `other_cell` of a cell farther than [`EDGE_REACH`] from any the tones do not explain.
@@ -152,7 +152,7 @@ impl SkinTone {
         let raw: Vec<&[u8]> = textures.iter().map(|t| t.as_raw().as_slice()).collect();
         let cell_means = cell_means(&raw, covered);
         // Only a cell the head covers whole can stand for an example's skin or cap
-        // ([`field`] takes the example's mean over all of its pixels).
+        // ([`Field`] takes the example's mean over all of its pixels).
         let mut uncovered = vec![0usize; ROWS * COLUMNS];
         for p in (0..WIDTH * HEIGHT).filter(|&p| !covered[p]) {
             uncovered[cell_of(p)] += 1;
@@ -288,68 +288,149 @@ impl ToneArrays<'_> {
     }
 }
 
-/// The colour change of every pixel (row-major) for a change of tone, written into `out`
-/// (resized to the image). On the average head (`example` None): per cell, slopes ·
-/// change, interpolated bilinearly between the cells' centres (held at the image's
-/// edges). On an example (its texture, RGB row-major), the cells near an edge take their
-/// nearest pure skin's change, and each of their pixels moves by its skin's share (see
-/// the module doc).
-pub fn field(arrays: ToneArrays<'_>, change: &[f64; KINDS.len()], example: Option<&[u8]>, out: &mut Vec<[f32; 3]>) {
-    let own: Vec<[f32; 3]> = (0..ROWS * COLUMNS).map(|cell| arrays.cell_change(cell, change)).collect();
-    interpolate(&own, out);
-    let Some(texels) = example else { return };
-    // Per cell near an edge, how its pixels are split; None where they are not. Only the
-    // cells these name are averaged.
-    let mut means: Vec<Option<[f32; 3]>> = vec![None; ROWS * COLUMNS];
-    let mut mean = |cell: u32| *means[cell as usize].get_or_insert_with(|| cell_mean(texels, cell as usize));
-    let split: Vec<Option<Split>> = (0..ROWS * COLUMNS)
-        .map(|cell| {
-            let other = arrays.other_cell[cell];
-            if other == NO_EDGE {
-                return None;
-            }
-            let (skin, other) = (mean(arrays.skin_cell[cell]), mean(other));
-            let axis: [f32; 3] = std::array::from_fn(|c| skin[c] - other[c]);
-            let length = axis.iter().map(|a| a * a).sum::<f32>();
-            // Skin and the rest alike in colour (a dark cap on dark skin): the pixels
-            // cannot be split, and keep the examples' mean change there, as on the
-            // average head.
-            (length >= SPLIT_MIN_DISTANCE * SPLIT_MIN_DISTANCE).then_some(Split { other, axis, length })
-        })
-        .collect();
-    // Near an edge, the nearest pure skin's change, moved by the pixel's share of skin.
-    let skin: Vec<[f32; 3]> = arrays.skin_cell.iter().map(|&s| arrays.cell_change(s as usize, change)).collect();
-    let across: Vec<(usize, usize, f32)> = (0..WIDTH).map(|x| tap(x, COLUMNS)).collect();
-    let mut skin_row = vec![[0.0f32; 3]; COLUMNS];
-    for y in 0..HEIGHT {
-        let row_split = &split[(y / CELL) * COLUMNS..(y / CELL + 1) * COLUMNS];
-        if row_split.iter().all(Option::is_none) {
-            continue;
-        }
+/// The colour change of every pixel for one change of tone, a row or a pixel at a time.
+///
+/// On the average head (no example): per cell, slopes · change, interpolated bilinearly
+/// between the cells' centres (held at the image's edges). On an example (its texture,
+/// RGB row-major), the cells near an edge take their nearest pure skin's change, and each
+/// of their pixels moves by its skin's share (see the module doc).
+///
+/// Nothing per pixel is stored: a synthesis adds the field to the base a row at a time
+/// ([`Field::row`]) and asks for single pixels only inside the edited features
+/// ([`Field::at`]). Written out whole first (4.8 MB) and read back beside the base and the
+/// features' change, it made the texture pass of a skin-colour request wait on memory.
+pub struct Field<'a> {
+    /// Per cell, its own change: the average head's, and an example's away from edges.
+    own: Vec<[f32; 3]>,
+    /// Per pixel column, its cell columns and the weight of the second.
+    across: Vec<(usize, usize, f32)>,
+    edges: Option<Edges<'a>>,
+}
+
+/// An example's split of the pixels near an edge ([`Field`]).
+struct Edges<'a> {
+    texels: &'a [u8],
+    /// Per cell, how its pixels are split; None where they are not.
+    split: Vec<Option<Split>>,
+    /// Per cell, the change of its nearest pure skin.
+    skin: Vec<[f32; 3]>,
+    /// Per row of cells, whether any of its cells is split.
+    split_rows: Vec<bool>,
+}
+
+impl<'a> Field<'a> {
+    /// The field of a change of tone on the average head (`example` None) or on an example
+    /// (its texture).
+    pub fn new(arrays: ToneArrays<'_>, change: &[f64; KINDS.len()], example: Option<&'a [u8]>) -> Field<'a> {
+        let own = (0..ROWS * COLUMNS).map(|cell| arrays.cell_change(cell, change)).collect();
+        let across = (0..WIDTH).map(|x| tap(x, COLUMNS)).collect();
+        let edges = example.map(|texels| {
+            // Only the cells the split names are averaged.
+            let mut means: Vec<Option<[f32; 3]>> = vec![None; ROWS * COLUMNS];
+            let mut mean = |cell: u32| *means[cell as usize].get_or_insert_with(|| cell_mean(texels, cell as usize));
+            let split: Vec<Option<Split>> = (0..ROWS * COLUMNS)
+                .map(|cell| {
+                    let other = arrays.other_cell[cell];
+                    if other == NO_EDGE {
+                        return None;
+                    }
+                    let (skin, other) = (mean(arrays.skin_cell[cell]), mean(other));
+                    let axis: [f32; 3] = std::array::from_fn(|c| skin[c] - other[c]);
+                    let length = axis.iter().map(|a| a * a).sum::<f32>();
+                    // Skin and the rest alike in colour (a dark cap on dark skin): the pixels
+                    // cannot be split, and keep the examples' mean change there, as on the
+                    // average head.
+                    (length >= SPLIT_MIN_DISTANCE * SPLIT_MIN_DISTANCE).then_some(Split { other, axis, length })
+                })
+                .collect();
+            let skin = arrays.skin_cell.iter().map(|&s| arrays.cell_change(s as usize, change)).collect();
+            let split_rows = split.chunks_exact(COLUMNS).map(|row| row.iter().any(Option::is_some)).collect();
+            Edges { texels, split, skin, split_rows }
+        });
+        Field { own, across, edges }
+    }
+
+    /// The change of every pixel of row `y`, written into `out` (one entry per column).
+    pub fn row(&self, y: usize, out: &mut [[f32; 3]]) {
         let (top, bottom, t) = tap(y, ROWS);
-        for (x, value) in skin_row.iter_mut().enumerate() {
-            *value = lerp(skin[top * COLUMNS + x], skin[bottom * COLUMNS + x], t);
+        let column = |cells: &[[f32; 3]], x: usize| lerp(cells[top * COLUMNS + x], cells[bottom * COLUMNS + x], t);
+        spread(&std::array::from_fn(|x| column(&self.own, x)), out);
+        let Some(edges) = &self.edges else { return };
+        if !edges.split_rows[y / CELL] {
+            return;
         }
-        for x in 0..WIDTH {
-            let Some(Split { other, axis, length }) = row_split[x / CELL] else { continue };
-            let p = y * WIDTH + x;
-            let along = (0..3).map(|c| (texels[3 * p + c] as f32 - other[c]) * axis[c]).sum::<f32>();
-            // The ends held: the cap's own texture and the skin's vary a little about
-            // their cells' means, which must not move a cap pixel or hold back a skin one.
-            let share = ((along / length - SHARE_HELD) / (1.0 - 2.0 * SHARE_HELD)).clamp(0.0, 1.0);
-            let (left, right, s) = across[x];
-            out[p] = lerp(skin_row[left], skin_row[right], s).map(|v| v * share);
+        // Near an edge, the nearest pure skin's change, moved by the pixel's share of skin.
+        let skin: [[f32; 3]; COLUMNS] = std::array::from_fn(|x| column(&edges.skin, x));
+        let row_split = &edges.split[(y / CELL) * COLUMNS..(y / CELL + 1) * COLUMNS];
+        let texels = &edges.texels[3 * y * WIDTH..3 * (y + 1) * WIDTH];
+        let cells = out.chunks_mut(CELL).zip(texels.chunks(3 * CELL)).zip(self.across.chunks(CELL));
+        for (((pixels, texels), across), split) in cells.zip(row_split) {
+            let Some(split) = split else { continue };
+            for ((pixel, rgb), &(left, right, s)) in pixels.iter_mut().zip(texels.chunks_exact(3)).zip(across) {
+                let share = split.share(rgb);
+                *pixel = lerp(skin[left], skin[right], s).map(|v| v * share);
+            }
+        }
+    }
+
+    /// The change of pixel `p` (row-major): the same value [`Field::row`] gives it.
+    pub fn at(&self, p: usize) -> [f32; 3] {
+        let (y, x) = (p / WIDTH, p % WIDTH);
+        let (top, bottom, t) = tap(y, ROWS);
+        let (left, right, s) = self.across[x];
+        let bilinear = |cells: &[[f32; 3]]| {
+            let column = |c: usize| lerp(cells[top * COLUMNS + c], cells[bottom * COLUMNS + c], t);
+            lerp(column(left), column(right), s)
+        };
+        match &self.edges {
+            Some(edges) => match &edges.split[(y / CELL) * COLUMNS + x / CELL] {
+                Some(split) => {
+                    let share = split.share(&edges.texels[3 * p..3 * p + 3]);
+                    bilinear(&edges.skin).map(|v| v * share)
+                }
+                None => bilinear(&self.own),
+            },
+            None => bilinear(&self.own),
         }
     }
 }
 
-/// How the pixels of a cell near an edge are split ([`field`]): the example's colour
+/// A row of values at the cells' centres, interpolated linearly to every pixel of the row
+/// (held beyond the first and last centre): what [`tap`] gives each pixel, a span of
+/// pixels between two centres at a time, so that the loop needs no table.
+fn spread(cells: &[[f32; 3]; COLUMNS], out: &mut [[f32; 3]]) {
+    const { assert!(WIDTH == COLUMNS * CELL) };
+    const HALF: usize = CELL / 2;
+    // The k-th pixel after a centre lies (k + 0.5) / CELL of the way to the next.
+    let weights: [f32; CELL] = std::array::from_fn(|k| ((k as f64 + 0.5) / CELL as f64) as f32);
+    out[..HALF].fill(cells[0]);
+    out[WIDTH - HALF..].fill(cells[COLUMNS - 1]);
+    for (span, ends) in out[HALF..WIDTH - HALF].chunks_exact_mut(CELL).zip(cells.windows(2)) {
+        let (a, b) = (ends[0], ends[1]);
+        let d: [f32; 3] = std::array::from_fn(|c| b[c] - a[c]);
+        for (pixel, &w) in span.iter_mut().zip(&weights) {
+            *pixel = std::array::from_fn(|c| a[c] + d[c] * w);
+        }
+    }
+}
+
+/// How the pixels of a cell near an edge are split ([`Field`]): the example's colour
 /// beyond the edge, the way from there to its skin, and that way's squared length.
 #[derive(Clone, Copy)]
 struct Split {
     other: [f32; 3],
     axis: [f32; 3],
     length: f32,
+}
+
+impl Split {
+    /// A pixel's share of skin, from its colour (`rgb`, three bytes).
+    fn share(&self, rgb: &[u8]) -> f32 {
+        let along = (0..3).map(|c| (rgb[c] as f32 - self.other[c]) * self.axis[c]).sum::<f32>();
+        // The ends held: the cap's own texture and the skin's vary a little about their
+        // cells' means, which must not move a cap pixel or hold back a skin one.
+        ((along / self.length - SHARE_HELD) / (1.0 - 2.0 * SHARE_HELD)).clamp(0.0, 1.0)
+    }
 }
 
 /// An example's mean colour over one cell's pixels (RGB row-major texture).
@@ -368,7 +449,7 @@ fn cell_mean(texels: &[u8], cell: usize) -> [f32; 3] {
 }
 
 /// How near (as a share of the way from the rest to the skin) a pixel's colour must be to
-/// either end to count as all skin or none ([`field`]).
+/// either end to count as all skin or none ([`Field`]).
 pub const SHARE_HELD: f32 = 0.15;
 
 /// Skin and the rest nearer than this in colour (RGB distance, 0–255) are not split.
@@ -385,23 +466,6 @@ fn tap(p: usize, cells: usize) -> (usize, usize, f32) {
 
 fn lerp(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
     std::array::from_fn(|c| a[c] + (b[c] - a[c]) * t)
-}
-
-/// Bilinear interpolation of per-cell values to every pixel, between the cells' centres, a
-/// row of cells at a time.
-fn interpolate(cells: &[[f32; 3]], out: &mut Vec<[f32; 3]>) {
-    let across: Vec<(usize, usize, f32)> = (0..WIDTH).map(|x| tap(x, COLUMNS)).collect();
-    out.resize(WIDTH * HEIGHT, [0.0; 3]);
-    let mut row = vec![[0.0f32; 3]; COLUMNS];
-    for y in 0..HEIGHT {
-        let (top, bottom, t) = tap(y, ROWS);
-        for (x, value) in row.iter_mut().enumerate() {
-            *value = lerp(cells[top * COLUMNS + x], cells[bottom * COLUMNS + x], t);
-        }
-        for (pixel, &(left, right, s)) in out[y * WIDTH..(y + 1) * WIDTH].iter_mut().zip(&across) {
-            *pixel = lerp(row[left], row[right], s);
-        }
-    }
 }
 
 /// The regression cell of pixel `p` (row-major).
@@ -537,16 +601,11 @@ mod tests {
         assert_eq!(arrays.other_cell[skin_cell], NO_EDGE);
         assert_eq!(arrays.skin_cell[skin_cell], skin_cell as u32);
 
-        let mut out = Vec::new();
-        field(arrays, &[0.2, 0.0, 0.0, 0.0], None, &mut out);
-        let p = 200 * WIDTH + 100;
+        let field = Field::new(arrays, &[0.2, 0.0, 0.0, 0.0], None);
+        let skin = field.at(200 * WIDTH + 100);
         let expected = [slope(skin_cell, 0, 0) * 0.2, slope(skin_cell, 1, 0) * 0.2];
-        assert!(
-            (out[p][0] as f64 - expected[0]).abs() < 0.5 && (out[p][1] as f64 - expected[1]).abs() < 0.5,
-            "{:?}",
-            out[p]
-        );
-        assert_eq!(out[200 * WIDTH + 700], [0.0; 3]);
+        assert!((skin[0] as f64 - expected[0]).abs() < 0.5 && (skin[1] as f64 - expected[1]).abs() < 0.5, "{skin:?}");
+        assert_eq!(field.at(200 * WIDTH + 700), [0.0; 3]);
     }
 
     /// On an example, a pixel near the cap's edge moves by its skin's share: skin fully,
@@ -561,20 +620,43 @@ mod tests {
         let skin_slope = tone.arrays().slopes[(20 * COLUMNS) * 3 * KINDS.len()] as f64;
         assert!(skin_slope < -135.0, "{skin_slope}");
         let skin_change = (skin_slope * 0.2) as f32;
-        let mut average = Vec::new();
-        field(tone.arrays(), &change, None, &mut average);
+        let average = Field::new(tone.arrays(), &change, None);
         // An example whose cap begins at x = 398: at 393 skin, 398 cap, 396 mixed.
         let example = textures.swap_remove(0);
         let (skin, cap) = (*example.get_pixel(100, 200), *example.get_pixel(700, 200));
         let mut texels = RgbImage::from_fn(WIDTH as u32, HEIGHT as u32, |x, _| if x < 398 { skin } else { cap });
         texels.put_pixel(396, 200, image::Rgb(std::array::from_fn(|c| ((skin[c] as u16 + cap[c] as u16) / 2) as u8)));
-        let mut own = Vec::new();
-        field(tone.arrays(), &change, Some(texels.as_raw()), &mut own);
-        let at = |f: &[[f32; 3]], x: usize| f[200 * WIDTH + x][0];
+        let own = Field::new(tone.arrays(), &change, Some(texels.as_raw()));
+        let at = |f: &Field, x: usize| f.at(200 * WIDTH + x)[0];
         assert!((at(&own, 393) - skin_change).abs() < 1.0, "skin moved {}", at(&own, 393));
         assert!(at(&own, 398).abs() < 0.5, "cap moved {}", at(&own, 398));
         assert!((at(&own, 396) - skin_change / 2.0).abs() < 2.0, "half skin moved {}", at(&own, 396));
         assert!(at(&average, 393) > skin_change + 3.0, "the average's field at the edge {}", at(&average, 393));
+    }
+
+    /// A synthesis adds the field a row at a time and reads single pixels inside the edited
+    /// features: the two must give every pixel the same value, or a feature's edit would
+    /// be taken against another colour than the one it is added to.
+    #[test]
+    fn a_row_and_its_pixels_agree() {
+        let (mut textures, attributes) = examples_with_a_moving_cap_edge();
+        let (tone, _) = SkinTone::fit(&textures, &attributes, &vec![true; WIDTH * HEIGHT]).unwrap();
+        let change = [0.2, -0.1, 0.05, 0.0];
+        let example = textures.swap_remove(3);
+        let average = Field::new(tone.arrays(), &change, None);
+        let own = Field::new(tone.arrays(), &change, Some(example.as_raw()));
+        let mut row = vec![[0.0f32; 3]; WIDTH];
+        for field in [&average, &own] {
+            for y in 0..HEIGHT {
+                field.row(y, &mut row);
+                for (x, value) in row.iter().enumerate() {
+                    assert_eq!(*value, field.at(y * WIDTH + x), "({x}, {y})");
+                }
+            }
+        }
+        // The example's pixels near its edge were split, so both ways were compared.
+        let split = (0..WIDTH * HEIGHT).filter(|&p| own.at(p) != average.at(p)).count();
+        assert!(split > 1000, "{split} pixels split");
     }
 
     #[test]
@@ -589,9 +671,8 @@ mod tests {
         let other_cell = vec![NO_EDGE; cells];
         let arrays = ToneArrays { slopes: &slopes, skin_cell: &skin_cell, other_cell: &other_cell };
         arrays.check().unwrap();
-        let mut field_out = Vec::new();
-        field(arrays, &[1.0, 0.0, 0.0, 0.0], None, &mut field_out);
-        let at = |x: usize, y: usize| field_out[y * WIDTH + x][0];
+        let field = Field::new(arrays, &[1.0, 0.0, 0.0, 0.0], None);
+        let at = |x: usize, y: usize| field.at(y * WIDTH + x)[0];
         // Cell centres lie at pixel 8 k + 3.5: pixels 43 and 44 straddle column 5's
         // centre, and are 0.5 px from it: 10 · (1 − 0.5 / 8).
         let centre = (5 * CELL + CELL / 2, 3 * CELL + CELL / 2);

@@ -303,9 +303,6 @@ struct TextureScratch {
     delta: Vec<[f32; 3]>,
     /// One bit per pixel (row-major), set on the pixels being written.
     touched: Vec<u64>,
-    /// Per pixel, the colour change of the head's skin tone (`crate::skin_tone::field`),
-    /// when the request changes it.
-    head: Vec<[f32; 3]>,
 }
 
 thread_local! {
@@ -1794,20 +1791,15 @@ impl Model {
             // A full-image scratch buffer per worker thread, zero outside the pixels the last
             // request touched (which are zeroed again below): a fresh 4.8 MB buffer per
             // request cost more in page faults than the blending itself.
-            let TextureScratch { mut delta, mut touched, mut head } = TEXTURE_SCRATCH.take();
-            if follows {
+            let TextureScratch { mut delta, mut touched } = TEXTURE_SCRATCH.take();
+            let head = follows.then(|| {
                 let example = match base {
                     Base::Average => None,
                     Base::Example(_) => Some(self.base_texels(base)),
                 };
                 let arrays = Self::skin_tone_arrays(&self.bundle).expect("checked at load");
-                crate::skin_tone::field(arrays, &tone, example, &mut head);
-            }
-            // What an edited region's colours are taken against: the base moved by the tone
-            // where the feature gives or brings its own skin colour, the base alone where
-            // its change goes on top of the tone's.
-            let against_head = |fi: usize| follows && plans[fi].skin != SkinPlan::Follows;
-            let head_at = |p: usize, c: usize| head[p][c];
+                crate::skin_tone::Field::new(arrays, &tone, example)
+            });
             delta.resize(WIDTH * HEIGHT, [0.0; 3]);
             touched.resize((WIDTH * HEIGHT).div_ceil(64), 0);
             let mut touch = |pixels: &[u32]| {
@@ -1819,15 +1811,19 @@ impl Model {
             for &fi in &edited {
                 let f = &self.texture[fi];
                 let pixels = self.bundle.u32(&format!("texture/{}/pixels", f.region.name())).expect("checked").1;
-                let head_at = |p: usize, c: usize| if against_head(fi) { head_at(p, c) } else { 0.0 };
+                // What the region's colours are taken against: the base moved by the tone
+                // where the feature gives or brings its own skin colour, the base alone
+                // where its change goes on top of the tone's.
+                let against = head.as_ref().filter(|_| plans[fi].skin != SkinPlan::Follows);
+                let head_at = |p: usize| against.map_or([0.0; 3], |field| field.at(p));
                 match &plans[fi].texture {
                     TexturePlan::Base => unreachable!("filtered"),
                     TexturePlan::Coefficients { b, about } => {
                         let colours = self.texture_at(fi, base, pixels, b, about.as_ref());
                         for (q, &p) in pixels.iter().enumerate() {
-                            let p = p as usize;
+                            let (p, head) = (p as usize, head_at(p as usize));
                             for c in 0..3 {
-                                delta[p][c] = colours[3 * q + c] - base_colour(3 * p + c) - head_at(p, c);
+                                delta[p][c] = colours[3 * q + c] - base_colour(3 * p + c) - head[c];
                             }
                         }
                     }
@@ -1835,9 +1831,9 @@ impl Model {
                         let size = WIDTH * HEIGHT * 3;
                         let all = &self.bundle.u8("texture/examples").expect("checked").1[e * size..(e + 1) * size];
                         for &p in pixels {
-                            let p = p as usize;
+                            let (p, head) = (p as usize, head_at(p as usize));
                             for c in 0..3 {
-                                delta[p][c] = all[3 * p + c] as f32 - base_colour(3 * p + c) - head_at(p, c);
+                                delta[p][c] = all[3 * p + c] as f32 - base_colour(3 * p + c) - head[c];
                             }
                         }
                     }
@@ -1847,29 +1843,48 @@ impl Model {
                 textures_edited[fi] = true;
             }
             self.texture_blends.apply(&textures_edited, &mut delta);
-            // Round half up; the value is clamped to [0, 255].
-            let byte = |colour: f32| (colour.clamp(0.0, 255.0) + 0.5) as u8;
-            if follows {
-                // Every pixel: the base's colour (the average's unrounded mean, an example's
-                // bytes, matched once rather than per channel) + the tone's change + the
-                // features' (zero off the touched pixels).
-                let pixels = texels.chunks_exact_mut(3).zip(head.iter().zip(delta.iter()));
-                match base {
-                    Base::Average => {
-                        for ((pixel, (head, delta)), mean) in pixels.zip(self.f32_array("texture/mean").chunks_exact(3))
-                        {
-                            for c in 0..3 {
-                                pixel[c] = byte(mean[c] + head[c] + delta[c]);
+            // Round half up; the value is clamped to [0, 255] (NaN to 0).
+            let byte = |colour: f32| {
+                #[allow(clippy::manual_clamp, reason = "clamp keeps NaN, which the conversion below must never see")]
+                let rounded = colour.max(0.0).min(255.0) + 0.5;
+                // SAFETY: `rounded` lies in 0.5..=255.5 for every input (max and min map NaN
+                // to 0), where the conversion truncates as `as` would. The saturating `as`
+                // kept the loops over every pixel from being vectorized: nine instructions
+                // a channel against one.
+                (unsafe { rounded.to_int_unchecked::<i32>() }) as u8
+            };
+            if let Some(head) = &head {
+                // Every pixel, a row at a time: the base's colour (the average's unrounded
+                // mean, an example's bytes) + the tone's change + the features' (zero off
+                // the touched pixels, so only those are read).
+                let mean = match base {
+                    Base::Average => Some(self.f32_array("texture/mean")),
+                    Base::Example(_) => None,
+                };
+                let mut row = [[0.0f32; 3]; WIDTH];
+                for y in 0..HEIGHT {
+                    let start = y * WIDTH;
+                    let channels = 3 * start..3 * (start + WIDTH);
+                    head.row(y, &mut row);
+                    let values = row.as_flattened_mut();
+                    match mean {
+                        Some(mean) => values.iter_mut().zip(&mean[channels.clone()]).for_each(|(v, m)| *v += m),
+                        None => values.iter_mut().zip(&texels[channels.clone()]).for_each(|(v, &t)| *v += t as f32),
+                    }
+                    let words = start / 64..(start + WIDTH).div_ceil(64);
+                    for (w, &word) in words.clone().zip(&touched[words]) {
+                        let mut bits = word;
+                        while bits != 0 {
+                            let p = w * 64 + bits.trailing_zeros() as usize;
+                            bits &= bits - 1;
+                            if (start..start + WIDTH).contains(&p) {
+                                for c in 0..3 {
+                                    row[p - start][c] += delta[p][c];
+                                }
                             }
                         }
                     }
-                    Base::Example(_) => {
-                        for (pixel, (head, delta)) in pixels {
-                            for c in 0..3 {
-                                pixel[c] = byte(pixel[c] as f32 + head[c] + delta[c]);
-                            }
-                        }
-                    }
+                    texels[channels].iter_mut().zip(row.as_flattened()).for_each(|(t, &v)| *t = byte(v));
                 }
             }
             // The touched pixels in image order (each once, and memory in order), written
@@ -1879,7 +1894,7 @@ impl Model {
                 while bits != 0 {
                     let p = w * 64 + bits.trailing_zeros() as usize;
                     bits &= bits - 1;
-                    if !follows {
+                    if head.is_none() {
                         for c in 0..3 {
                             texels[3 * p + c] = byte(base_colour(3 * p + c) + delta[p][c]);
                         }
@@ -1887,7 +1902,7 @@ impl Model {
                     delta[p] = [0.0; 3];
                 }
             }
-            TEXTURE_SCRATCH.set(TextureScratch { delta, touched, head });
+            TEXTURE_SCRATCH.set(TextureScratch { delta, touched });
         }
         image::RgbImage::from_raw(WIDTH as u32, HEIGHT as u32, texels).expect("sized")
     }
