@@ -482,10 +482,17 @@ paths:
         The bundle id, the mesh levels, the texture size, the four features with their
         measurements, texture attributes (population statistics and accepted ranges) and
         presets, and the examples. Objects may gain members; clients ignore the ones they
-        do not know.
+        do not know. Sent gzip-coded to a client whose Accept-Encoding takes gzip (about a
+        quarter of the size), under an ETag of its own.
       parameters:
         - $ref: '#/components/parameters/IfNoneMatch'
         - $ref: '#/components/parameters/RequestId'
+        - name: Accept-Encoding
+          in: header
+          required: false
+          description: '`gzip` (or `x-gzip`, or `*`) with a q-value above 0 for the gzip-coded body.'
+          schema:
+            type: string
       responses:
         '200':
           description: The model.
@@ -494,6 +501,14 @@ paths:
               $ref: '#/components/headers/ETag'
             Cache-Control:
               $ref: '#/components/headers/CacheControlRevalidate'
+            Content-Encoding:
+              description: '`gzip` when the body is gzip-coded; absent otherwise.'
+              schema:
+                const: gzip
+            Vary:
+              description: '`accept-encoding`: the body depends on it.'
+              schema:
+                const: accept-encoding
             X-Request-Id:
               $ref: '#/components/headers/RequestId'
           content:
@@ -740,7 +755,7 @@ components:
         type: string
   headers:
     ETag:
-      description: Strong validator from the program version, the bundle id and the canonical request.
+      description: Strong validator from the program version, the bundle id and the canonical request (on `/v1/model`, and the content coding).
       schema:
         type: string
         pattern: '^"[0-9a-f]{64}"$'

@@ -579,6 +579,46 @@ fn the_server_keeps_the_contract_of_openapi_yaml() {
     validate_json(&checks);
 }
 
+/// A web page fetches `/v1/model` (64 kB of JSON on the default model) on every load; a
+/// client that takes gzip gets it in about a quarter of that, under its own ETag, and one
+/// that does not, as before.
+#[test]
+fn the_model_description_is_gzipped_for_clients_that_take_it() {
+    let server = Server::start(&[]);
+    let plain = client().get(server.url("/v1/model")).send().unwrap();
+    assert_eq!(header(&plain, "content-encoding"), None);
+    assert_eq!(header(&plain, "vary").as_deref(), Some("accept-encoding"));
+    let plain_tag = header(&plain, "etag").unwrap();
+    let plain = plain.bytes().unwrap();
+    let coded = client().get(server.url("/v1/model")).header("accept-encoding", "br, gzip;q=0.8").send().unwrap();
+    assert_eq!(coded.status(), 200);
+    assert_eq!(header(&coded, "content-encoding").as_deref(), Some("gzip"));
+    assert_eq!(header(&coded, "vary").as_deref(), Some("accept-encoding"));
+    assert_eq!(header(&coded, "content-type").as_deref(), Some("application/json"));
+    let coded_tag = header(&coded, "etag").unwrap();
+    assert_ne!(coded_tag, plain_tag, "two representations, one tag");
+    let coded = coded.bytes().unwrap();
+    assert!(coded.len() * 2 < plain.len(), "{} of {} bytes", coded.len(), plain.len());
+    let mut decoded = Vec::new();
+    flate2::read::GzDecoder::new(&coded[..]).read_to_end(&mut decoded).unwrap();
+    assert_eq!(decoded, plain);
+    // Each tag revalidates its own representation.
+    let again = client()
+        .get(server.url("/v1/model"))
+        .header("accept-encoding", "gzip")
+        .header("if-none-match", &coded_tag)
+        .send()
+        .unwrap();
+    assert_eq!(again.status(), 304);
+    assert_eq!(header(&again, "vary").as_deref(), Some("accept-encoding"));
+    let other = client().get(server.url("/v1/model")).header("if-none-match", &coded_tag).send().unwrap();
+    assert_eq!(other.status(), 200, "the gzip tag does not validate the plain body");
+    // gzip refused by its q-value: the plain body.
+    let refused = client().get(server.url("/v1/model")).header("accept-encoding", "gzip;q=0, br").send().unwrap();
+    assert_eq!(header(&refused, "content-encoding"), None);
+    assert_eq!(refused.bytes().unwrap(), plain);
+}
+
 // ---------------------------------------------------------------------------------------
 // Synthesis
 

@@ -5,13 +5,16 @@ use std::sync::Arc;
 use axum::body::{Body, Bytes};
 use axum::extract::rejection::{BytesRejection, PathRejection};
 use axum::extract::{Path, State};
-use axum::http::header::{CACHE_CONTROL, CONTENT_DISPOSITION, CONTENT_TYPE, ETAG, IF_NONE_MATCH};
+use axum::http::header::{
+    CACHE_CONTROL, CONTENT_DISPOSITION, CONTENT_ENCODING, CONTENT_TYPE, ETAG, IF_NONE_MATCH, VARY,
+};
 use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use tracing::{error, Span};
 
 use crate::http::body::read_json;
+use crate::http::gzip;
 use crate::http::problem::Problem;
 use crate::http::render::{self, Failure, Job};
 use crate::http::{metrics, AppState};
@@ -191,8 +194,19 @@ fn glb_response(etag: HeaderValue, glb: Vec<u8>) -> Response {
 
 pub async fn model_description(State(state): State<AppState>, headers: HeaderMap) -> Response {
     let Some(model) = state.model() else { return Problem::not_ready().into_response() };
-    let (body, etag) = state.model_json(&model);
-    cached_json(&headers, etag, body)
+    let described = state.model_json(&model);
+    let coded = described.gzip.as_ref().filter(|_| gzip::accepted(&headers));
+    let (body, etag) = coded.unwrap_or(&described.identity);
+    let mut response = cached_json(&headers, etag.clone(), body.clone());
+    if described.gzip.is_some() {
+        // Which body a client gets depends on its Accept-Encoding, so caches must key on it
+        // (RFC 9110 §12.5.5), on a 304 too.
+        response.headers_mut().insert(VARY, HeaderValue::from_static("accept-encoding"));
+        if coded.is_some() && response.status() == StatusCode::OK {
+            response.headers_mut().insert(CONTENT_ENCODING, HeaderValue::from_static("gzip"));
+        }
+    }
+    response
 }
 
 pub async fn example(
@@ -268,13 +282,27 @@ pub async fn method_not_allowed(method: Method, uri: Uri) -> Response {
         .into_response()
 }
 
-/// `GET /v1/model`'s body and ETag, serialized once per model.
-pub(crate) fn describe(model: &Arc<Model>) -> (Bytes, HeaderValue) {
+/// `GET /v1/model`'s body with its ETag, and its gzip variant with its own (a strong tag
+/// names one representation, RFC 9110 §8.8.3), made once per model.
+pub(crate) struct Described {
+    identity: (Bytes, HeaderValue),
+    gzip: Option<(Bytes, HeaderValue)>,
+}
+
+pub(crate) fn describe(model: &Arc<Model>) -> Described {
     let body = serde_json::to_vec(model.description()).unwrap_or_else(|e| {
         error!("serializing the model description: {e}");
         b"{}".to_vec()
     });
-    (Bytes::from(body), entity_tag(&model.cache_key(&serde_json::json!({ "route": "/v1/model" }))))
+    let tag = |coding: &str| {
+        let route = match coding {
+            "identity" => serde_json::json!({ "route": "/v1/model" }),
+            coding => serde_json::json!({ "route": "/v1/model", "content-coding": coding }),
+        };
+        entity_tag(&model.cache_key(&route))
+    };
+    let gzip = gzip::variant(&body).map(|coded| (Bytes::from(coded), tag("gzip")));
+    Described { identity: (Bytes::from(body), tag("identity")), gzip }
 }
 
 #[cfg(test)]

@@ -15,6 +15,7 @@
 pub mod auth;
 pub mod body;
 pub mod config;
+mod gzip;
 mod handlers;
 pub mod metrics;
 pub mod pool;
@@ -68,7 +69,7 @@ pub struct AppState(Arc<Inner>);
 struct Inner {
     config: Config,
     model: ModelSlot,
-    model_json: OnceLock<(Bytes, HeaderValue)>,
+    model_json: OnceLock<handlers::Described>,
     metrics: Metrics,
     pool: Pool,
     /// What [`serve`] was last told: from [`Phase::Draining`] on, `/readyz` answers 503
@@ -113,8 +114,8 @@ impl AppState {
     pub fn pool(&self) -> &Pool {
         &self.0.pool
     }
-    fn model_json(&self, model: &Arc<Model>) -> (Bytes, HeaderValue) {
-        self.0.model_json.get_or_init(|| handlers::describe(model)).clone()
+    fn model_json(&self, model: &Arc<Model>) -> &handlers::Described {
+        self.0.model_json.get_or_init(|| handlers::describe(model))
     }
 }
 

@@ -49,8 +49,8 @@ use axum::body::{Body, Bytes};
 use axum::extract::rejection::PathRejection;
 use axum::extract::{Path as UrlPath, State};
 use axum::http::header::{
-    ACCEPT_ENCODING, CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_SECURITY_POLICY, CONTENT_TYPE, ETAG,
-    VARY, X_CONTENT_TYPE_OPTIONS,
+    CACHE_CONTROL, CONTENT_ENCODING, CONTENT_LENGTH, CONTENT_SECURITY_POLICY, CONTENT_TYPE, ETAG, VARY,
+    X_CONTENT_TYPE_OPTIONS,
 };
 use axum::http::{HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
@@ -59,6 +59,7 @@ use axum::Router;
 use sha2::{Digest, Sha256};
 use tracing::{error, info, warn};
 
+use crate::http::gzip;
 use crate::http::handlers::{not_modified, IMMUTABLE};
 use crate::http::problem::Problem;
 
@@ -96,8 +97,7 @@ struct File {
 impl File {
     fn new(body: Vec<u8>, content_type: &'static str) -> File {
         let tag = blake3::hash(&body).to_hex()[..20].to_string();
-        let gzip = if compressible(content_type) && body.len() >= 1024 { gzip(&body) } else { None };
-        let gzip = gzip.filter(|g| g.len() * 10 < body.len() * 9).map(Bytes::from);
+        let gzip = compressible(content_type).then(|| gzip::variant(&body)).flatten().map(Bytes::from);
         File { body: Bytes::from(body), gzip, content_type, tag }
     }
 }
@@ -105,12 +105,6 @@ impl File {
 fn compressible(content_type: &str) -> bool {
     content_type.starts_with("text/")
         || ["application/json", "image/svg+xml", "application/wasm"].iter().any(|t| content_type.starts_with(t))
-}
-
-fn gzip(bytes: &[u8]) -> Option<Vec<u8>> {
-    let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
-    encoder.write_all(bytes).ok()?;
-    encoder.finish().ok()
 }
 
 /// The media type of a file in `assets/`, from its extension.
@@ -739,30 +733,8 @@ fn process_alive(pid: u32) -> bool {
 // ---------------------------------------------------------------------------------------
 // Responses
 
-/// Whether the client takes gzip (RFC 9110 §12.5.3: `gzip` or `x-gzip`, else `*`, with a
-/// q-value above 0).
-fn accepts_gzip(headers: &HeaderMap) -> bool {
-    let mut explicit = None;
-    let mut any = None;
-    for item in headers.get_all(ACCEPT_ENCODING).iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(',')) {
-        let mut parts = item.split(';');
-        let coding = parts.next().unwrap_or("").trim();
-        let q = parts
-            .filter_map(|p| p.trim().strip_prefix("q=").or_else(|| p.trim().strip_prefix("Q=")))
-            .map(|q| q.trim().parse::<f32>().unwrap_or(0.0))
-            .next()
-            .unwrap_or(1.0);
-        if coding.eq_ignore_ascii_case("gzip") || coding.eq_ignore_ascii_case("x-gzip") {
-            explicit = Some(explicit.map_or(q, |e: f32| e.max(q)));
-        } else if coding == "*" {
-            any = Some(q);
-        }
-    }
-    explicit.or(any).is_some_and(|q| q > 0.0)
-}
-
 fn respond(file: &File, request: &HeaderMap, cache_control: &'static str, page: bool) -> Response {
-    let gzip = file.gzip.as_ref().filter(|_| accepts_gzip(request));
+    let gzip = file.gzip.as_ref().filter(|_| gzip::accepted(request));
     let (body, tag) = match gzip {
         Some(g) => (g.clone(), format!("\"{}-gz\"", file.tag)),
         None => (file.body.clone(), format!("\"{}\"", file.tag)),
@@ -1082,19 +1054,6 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(send(&app, Method::GET, "/", &[]).await.0, 200);
         assert_eq!(send(&app, Method::GET, "/assets/main-EF56.js", &[]).await.0, 200);
-    }
-
-    #[test]
-    fn accept_encoding_is_read_with_its_q_values() {
-        let h = |v: &str| {
-            let mut m = HeaderMap::new();
-            m.insert(ACCEPT_ENCODING, HeaderValue::from_str(v).unwrap());
-            accepts_gzip(&m)
-        };
-        assert!(!accepts_gzip(&HeaderMap::new()));
-        assert!(h("gzip") && h("GZip;q=0.5") && h("deflate, x-gzip") && h("*") && h("br;q=1, gzip;q=0.001"));
-        assert!(!h("br") && !h("gzip;q=0") && !h("gzip;q=0, *") && !h("identity") && !h("*;q=0"));
-        assert!(h("br, *;q=0.1"));
     }
 
     #[test]
