@@ -27,6 +27,12 @@
 //! cells of a cell the tones do not explain) is split into skin and the rest by its
 //! colour, between the example's own skin nearby and its cap (or whatever lies beyond
 //! the edge), and only its skin's share moves, by the slopes of the nearest pure skin.
+//! The rest is the unexplained cell within reach farthest in colour from the skin on this
+//! example: not the nearest, which may be skin too where the example's skin runs on past
+//! the examples' mean edge (it left squares of pale skin on a darkened head, 0.8.0), or a
+//! cell the edge crosses, whose blended mean held back the blended pixels on the skin's
+//! side (a pale line along the hairline). With none within reach differing from the skin
+//! by [`SPLIT_MIN_DISTANCE`], the pixels are all skin, and move fully.
 
 use anyhow::{bail, Result};
 use image::RgbImage;
@@ -310,8 +316,8 @@ pub struct Field<'a> {
 /// An example's split of the pixels near an edge ([`Field`]).
 struct Edges<'a> {
     texels: &'a [u8],
-    /// Per cell, how its pixels are split; None where they are not.
-    split: Vec<Option<Split>>,
+    /// Per cell near an edge, how its pixels are split; None away from edges.
+    split: Vec<Option<Near>>,
     /// Per cell, the change of its nearest pure skin.
     skin: Vec<[f32; 3]>,
     /// Per row of cells, whether any of its cells is split.
@@ -325,22 +331,38 @@ impl<'a> Field<'a> {
         let own = (0..ROWS * COLUMNS).map(|cell| arrays.cell_change(cell, change)).collect();
         let across = (0..WIDTH).map(|x| tap(x, COLUMNS)).collect();
         let edges = example.map(|texels| {
-            // Only the cells the split names are averaged.
+            // An example's mean colour of a cell, taken when the search below first needs it.
             let mut means: Vec<Option<[f32; 3]>> = vec![None; ROWS * COLUMNS];
             let mut mean = |cell: u32| *means[cell as usize].get_or_insert_with(|| cell_mean(texels, cell as usize));
-            let split: Vec<Option<Split>> = (0..ROWS * COLUMNS)
+            let split: Vec<Option<Near>> = (0..ROWS * COLUMNS)
                 .map(|cell| {
-                    let other = arrays.other_cell[cell];
-                    if other == NO_EDGE {
+                    if arrays.other_cell[cell] == NO_EDGE {
                         return None;
                     }
-                    let (skin, other) = (mean(arrays.skin_cell[cell]), mean(other));
-                    let axis: [f32; 3] = std::array::from_fn(|c| skin[c] - other[c]);
-                    let length = axis.iter().map(|a| a * a).sum::<f32>();
-                    // Skin and the rest alike in colour (a dark cap on dark skin): the pixels
-                    // cannot be split, and keep the examples' mean change there, as on the
-                    // average head.
-                    (length >= SPLIT_MIN_DISTANCE * SPLIT_MIN_DISTANCE).then_some(Split { other, axis, length })
+                    let skin = mean(arrays.skin_cell[cell]);
+                    // Of the unexplained cells within reach (`other_cell` names itself), the
+                    // one farthest in colour from the skin here, if that is far enough: the
+                    // cap itself rather than a cell the edge crosses, whose mean is a blend
+                    // and would hold back the blended pixels on its skin's side.
+                    let (y, x) = (cell / COLUMNS, cell % COLUMNS);
+                    let mut farthest: Option<Split> = None;
+                    for ky in y.saturating_sub(EDGE_REACH)..=(y + EDGE_REACH).min(ROWS - 1) {
+                        for kx in x.saturating_sub(EDGE_REACH)..=(x + EDGE_REACH).min(COLUMNS - 1) {
+                            let k = ky * COLUMNS + kx;
+                            if arrays.other_cell[k] as usize != k {
+                                continue;
+                            }
+                            let other = mean(k as u32);
+                            let axis: [f32; 3] = std::array::from_fn(|c| skin[c] - other[c]);
+                            let length = axis.iter().map(|a| a * a).sum::<f32>();
+                            if length >= SPLIT_MIN_DISTANCE * SPLIT_MIN_DISTANCE
+                                && farthest.as_ref().is_none_or(|f| length > f.length)
+                            {
+                                farthest = Some(Split { other, axis, length });
+                            }
+                        }
+                    }
+                    Some(farthest.map_or(Near::Skin, Near::Split))
                 })
                 .collect();
             let skin = arrays.skin_cell.iter().map(|&s| arrays.cell_change(s as usize, change)).collect();
@@ -364,10 +386,10 @@ impl<'a> Field<'a> {
         let row_split = &edges.split[(y / CELL) * COLUMNS..(y / CELL + 1) * COLUMNS];
         let texels = &edges.texels[3 * y * WIDTH..3 * (y + 1) * WIDTH];
         let cells = out.chunks_mut(CELL).zip(texels.chunks(3 * CELL)).zip(self.across.chunks(CELL));
-        for (((pixels, texels), across), split) in cells.zip(row_split) {
-            let Some(split) = split else { continue };
+        for (((pixels, texels), across), near) in cells.zip(row_split) {
+            let Some(near) = near else { continue };
             for ((pixel, rgb), &(left, right, s)) in pixels.iter_mut().zip(texels.chunks_exact(3)).zip(across) {
-                let share = split.share(rgb);
+                let share = near.share(rgb);
                 *pixel = lerp(skin[left], skin[right], s).map(|v| v * share);
             }
         }
@@ -384,8 +406,8 @@ impl<'a> Field<'a> {
         };
         match &self.edges {
             Some(edges) => match &edges.split[(y / CELL) * COLUMNS + x / CELL] {
-                Some(split) => {
-                    let share = split.share(&edges.texels[3 * p..3 * p + 3]);
+                Some(near) => {
+                    let share = near.share(&edges.texels[3 * p..3 * p + 3]);
                     bilinear(&edges.skin).map(|v| v * share)
                 }
                 None => bilinear(&self.own),
@@ -410,6 +432,24 @@ fn spread(cells: &[[f32; 3]; COLUMNS], out: &mut [[f32; 3]]) {
         let d: [f32; 3] = std::array::from_fn(|c| b[c] - a[c]);
         for (pixel, &w) in span.iter_mut().zip(&weights) {
             *pixel = std::array::from_fn(|c| a[c] + d[c] * w);
+        }
+    }
+}
+
+/// What an example's pixels in a cell near an edge do ([`Field`]).
+enum Near {
+    /// Split into skin and the rest beyond the edge.
+    Split(Split),
+    /// All skin: nothing within reach differs in colour from the skin.
+    Skin,
+}
+
+impl Near {
+    /// A pixel's share of skin, from its colour (`rgb`, three bytes).
+    fn share(&self, rgb: &[u8]) -> f32 {
+        match self {
+            Near::Split(split) => split.share(rgb),
+            Near::Skin => 1.0,
         }
     }
 }
@@ -452,7 +492,8 @@ fn cell_mean(texels: &[u8], cell: usize) -> [f32; 3] {
 /// either end to count as all skin or none ([`Field`]).
 pub const SHARE_HELD: f32 = 0.15;
 
-/// Skin and the rest nearer than this in colour (RGB distance, 0–255) are not split.
+/// A cell nearer than this in colour (RGB distance, 0–255) to an example's skin nearby is
+/// skin on that example, not the rest beyond an edge ([`Field`]).
 pub const SPLIT_MIN_DISTANCE: f32 = 20.0;
 
 /// Where a pixel's centre (`p` of `pixels` along an axis) falls between the centres of
@@ -632,6 +673,31 @@ mod tests {
         assert!(at(&own, 398).abs() < 0.5, "cap moved {}", at(&own, 398));
         assert!((at(&own, 396) - skin_change / 2.0).abs() < 2.0, "half skin moved {}", at(&own, 396));
         assert!(at(&average, 393) > skin_change + 3.0, "the average's field at the edge {}", at(&average, 393));
+    }
+
+    /// An example whose skin runs on past the examples' edge: the unexplained cells nearest
+    /// its skin are skin on it too, and the cap beyond them is what its pixels are split
+    /// against. With no cap within reach, all of them move. (Split against the nearest
+    /// unexplained cell alone, as in 0.8.0, its skin there kept the examples' mean change,
+    /// about none: pale squares on a darkened head.)
+    #[test]
+    fn an_examples_skin_past_the_mean_edge_moves_too() {
+        let (textures, attributes) = examples_with_a_moving_cap_edge();
+        let (tone, _) = SkinTone::fit(&textures, &attributes, &vec![true; WIDTH * HEIGHT]).unwrap();
+        let change = [0.2, 0.0, 0.0, 0.0];
+        let skin_change = (tone.arrays().slopes[(20 * COLUMNS) * 3 * KINDS.len()] as f64 * 0.2) as f32;
+        let (skin, cap) = (*textures[0].get_pixel(100, 200), *textures[0].get_pixel(700, 200));
+        // x = 420 lies in a cell the tones do not explain (every example has its cap there).
+        let cell = 25 * COLUMNS + 420 / CELL;
+        assert_eq!(tone.arrays().other_cell[cell] as usize, cell);
+        let at = |texels: &RgbImage, x: usize| {
+            Field::new(tone.arrays(), &change, Some(texels.as_raw())).at(200 * WIDTH + x)[0]
+        };
+        let late_cap = RgbImage::from_fn(WIDTH as u32, HEIGHT as u32, |x, _| if x < 436 { skin } else { cap });
+        assert!((at(&late_cap, 420) - skin_change).abs() < 1.0, "skin moved {}", at(&late_cap, 420));
+        assert!(at(&late_cap, 444).abs() < 0.5, "cap moved {}", at(&late_cap, 444));
+        let no_cap = RgbImage::from_fn(WIDTH as u32, HEIGHT as u32, |_, _| skin);
+        assert!((at(&no_cap, 420) - skin_change).abs() < 1.0, "skin moved {}", at(&no_cap, 420));
     }
 
     /// A synthesis adds the field a row at a time and reads single pixels inside the edited
