@@ -331,28 +331,30 @@ impl<'a> Field<'a> {
         let own = (0..ROWS * COLUMNS).map(|cell| arrays.cell_change(cell, change)).collect();
         let across = (0..WIDTH).map(|x| tap(x, COLUMNS)).collect();
         let edges = example.map(|texels| {
-            // An example's mean colour of a cell, taken when the search below first needs it.
-            let mut means: Vec<Option<[f32; 3]>> = vec![None; ROWS * COLUMNS];
-            let mut mean = |cell: u32| *means[cell as usize].get_or_insert_with(|| cell_mean(texels, cell as usize));
+            // The example's mean colour of each cell its pixels near an edge are split
+            // between: the unexplained ones (`other_cell` names itself) and their skin.
+            let unexplained: Vec<Option<[f32; 3]>> = (0..ROWS * COLUMNS)
+                .map(|k| (arrays.other_cell[k] as usize == k).then(|| cell_mean(texels, k)))
+                .collect();
+            let mut skins: Vec<Option<[f32; 3]>> = vec![None; ROWS * COLUMNS];
+            let mut skin_mean =
+                |cell: u32| *skins[cell as usize].get_or_insert_with(|| cell_mean(texels, cell as usize));
             let split: Vec<Option<Near>> = (0..ROWS * COLUMNS)
                 .map(|cell| {
                     if arrays.other_cell[cell] == NO_EDGE {
                         return None;
                     }
-                    let skin = mean(arrays.skin_cell[cell]);
-                    // Of the unexplained cells within reach (`other_cell` names itself), the
-                    // one farthest in colour from the skin here, if that is far enough: the
-                    // cap itself rather than a cell the edge crosses, whose mean is a blend
-                    // and would hold back the blended pixels on its skin's side.
+                    let skin = skin_mean(arrays.skin_cell[cell]);
+                    // Of the unexplained cells within reach, the one farthest in colour from
+                    // the skin here, if that is far enough: the cap itself rather than a cell
+                    // the edge crosses, whose mean is a blend and would hold back the blended
+                    // pixels on its skin's side.
                     let (y, x) = (cell / COLUMNS, cell % COLUMNS);
                     let mut farthest: Option<Split> = None;
                     for ky in y.saturating_sub(EDGE_REACH)..=(y + EDGE_REACH).min(ROWS - 1) {
                         for kx in x.saturating_sub(EDGE_REACH)..=(x + EDGE_REACH).min(COLUMNS - 1) {
                             let k = ky * COLUMNS + kx;
-                            if arrays.other_cell[k] as usize != k {
-                                continue;
-                            }
-                            let other = mean(k as u32);
+                            let Some(other) = unexplained[k] else { continue };
                             let axis: [f32; 3] = std::array::from_fn(|c| skin[c] - other[c]);
                             let length = axis.iter().map(|a| a * a).sum::<f32>();
                             if length >= SPLIT_MIN_DISTANCE * SPLIT_MIN_DISTANCE
