@@ -331,20 +331,20 @@ impl<'a> Field<'a> {
         let own = (0..ROWS * COLUMNS).map(|cell| arrays.cell_change(cell, change)).collect();
         let across = (0..WIDTH).map(|x| tap(x, COLUMNS)).collect();
         let edges = example.map(|texels| {
-            // The example's mean colour of each cell its pixels near an edge are split
-            // between: the unexplained ones (`other_cell` names itself) and their skin.
-            let unexplained: Vec<Option<[f32; 3]>> = (0..ROWS * COLUMNS)
-                .map(|k| (arrays.other_cell[k] as usize == k).then(|| cell_mean(texels, k)))
+            // The example's mean colour of each cell, and of the unexplained ones (`other_cell`
+            // names itself), which its pixels near an edge are split against.
+            let colours = cell_colours(texels);
+            let unexplained: Vec<Option<[f32; 3]>> = colours
+                .iter()
+                .enumerate()
+                .map(|(k, &colour)| (arrays.other_cell[k] as usize == k).then_some(colour))
                 .collect();
-            let mut skins: Vec<Option<[f32; 3]>> = vec![None; ROWS * COLUMNS];
-            let mut skin_mean =
-                |cell: u32| *skins[cell as usize].get_or_insert_with(|| cell_mean(texels, cell as usize));
             let split: Vec<Option<Near>> = (0..ROWS * COLUMNS)
                 .map(|cell| {
                     if arrays.other_cell[cell] == NO_EDGE {
                         return None;
                     }
-                    let skin = skin_mean(arrays.skin_cell[cell]);
+                    let skin = colours[arrays.skin_cell[cell] as usize];
                     // Of the unexplained cells within reach, the one farthest in colour from
                     // the skin here, if that is far enough: the cap itself rather than a cell
                     // the edge crosses, whose mean is a blend and would hold back the blended
@@ -475,19 +475,27 @@ impl Split {
     }
 }
 
-/// An example's mean colour over one cell's pixels (RGB row-major texture).
-fn cell_mean(texels: &[u8], cell: usize) -> [f32; 3] {
-    let (cy, cx) = ((cell / COLUMNS) * CELL, (cell % COLUMNS) * CELL);
-    let (rows, columns) = (CELL.min(HEIGHT - cy), CELL.min(WIDTH - cx));
-    let mut sum = [0u32; 3];
-    for y in cy..cy + rows {
-        for pixel in texels[3 * (y * WIDTH + cx)..3 * (y * WIDTH + cx + columns)].chunks_exact(3) {
-            for c in 0..3 {
-                sum[c] += pixel[c] as u32;
+/// An example's mean colour over each cell's pixels (RGB row-major texture), in one pass
+/// over the image in memory order.
+fn cell_colours(texels: &[u8]) -> Vec<[f32; 3]> {
+    let mut sums = vec![[0u32; 3]; ROWS * COLUMNS];
+    for (y, row) in texels.chunks_exact(3 * WIDTH).enumerate() {
+        let sums = &mut sums[(y / CELL) * COLUMNS..(y / CELL + 1) * COLUMNS];
+        for (sum, pixels) in sums.iter_mut().zip(row.chunks_exact(3 * CELL)) {
+            for pixel in pixels.chunks_exact(3) {
+                for c in 0..3 {
+                    sum[c] += pixel[c] as u32;
+                }
             }
         }
     }
-    sum.map(|v| v as f32 / (rows * columns) as f32)
+    sums.iter()
+        .enumerate()
+        .map(|(cell, sum)| {
+            let rows = CELL.min(HEIGHT - (cell / COLUMNS) * CELL);
+            sum.map(|v| v as f32 / (rows * CELL) as f32)
+        })
+        .collect()
 }
 
 /// How near (as a share of the way from the rest to the skin) a pixel's colour must be to
