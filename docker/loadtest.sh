@@ -17,9 +17,11 @@
 #           the same mix; its 200/s is the capacity C that (b) is sized from
 #   (a)     DURATION s at RATE req/s over CONNS connections (oha -q, latency-corrected),
 #           POST /v1/synthesize with a mix of bodies, one picked at random per request
-#           from a file of distinct lines (oha -Z): 10 % average head `{}`, 30 % varied
-#           nose widths, 60 % seeded random faces with distinct seeds, so that almost no
-#           two requests are the same; p50/p90/p99, status codes, errors (a 503 here is
+#           from a file of distinct lines (oha -Z): 10 % average head `{}`, 25 % varied
+#           nose widths, 15 % skin colours (every feature's `*_skin_dark` at one value, on
+#           the average head or an example, half each: the whole head's tone moves),
+#           50 % seeded random faces with distinct seeds, so that almost no two requests
+#           are the same; p50/p90/p99, status codes, errors (a 503 here is
 #           reported as a missed target, any other status or error fails)
 #   (b)     OVERLOAD_DURATION s over OVERLOAD_CONNS connections at 4 × C req/s (issue 7:
 #           "4× capacity"; --overload-rate N fixes the rate, 0 = as fast as the answers
@@ -431,25 +433,33 @@ def cmd_gen_bodies(path, n, seed, model_json):
         m = find(model)
         if m and isinstance(m.get('p10'), (int, float)) and isinstance(m.get('p90'), (int, float)):
             lo, hi = float(m['p10']), float(m['p90'])
-    except (OSError, ValueError):
-        pass
+        examples = [e['id'] for e in model.get('examples', []) if isinstance(e, dict) and 'id' in e]
+    except (OSError, ValueError, AttributeError):
+        examples = []
     rng = random.Random(int(seed))
-    kinds = {'average': 0, 'nose_width': 0, 'random': 0}
+    kinds = {'average': 0, 'nose_width': 0, 'skin': 0, 'random': 0}
     with open(path, 'w') as f:
         for _ in range(int(n)):
             r = rng.random()
             if r < 0.10:
                 body, kind = {}, 'average'
-            elif r < 0.40:
+            elif r < 0.35:
                 body = {'features': {'nose': {'measurements': {'nose_width': round(rng.uniform(lo, hi), 2)}}}}
                 kind = 'nose_width'
+            elif r < 0.50:
+                dark = round(rng.uniform(0.05, 0.95), 2)
+                body = {'features': {f: {'texture': {f'{f}_skin_dark': dark}} for f in ('eyes', 'nose', 'mouth', 'chin')}}
+                if examples and rng.random() < 0.5:
+                    body['base'] = rng.choice(examples)
+                kind = 'skin'
             else:
                 body, kind = {'random': {'seed': rng.getrandbits(53)}}, 'random'
             kinds[kind] += 1
             f.write(json.dumps(body, separators=(',', ':')) + '\n')
     print(f"{int(n)} lines: {kinds['average']} average head `{{}}`, {kinds['nose_width']} nose_width drawn from "
-          f"[{lo:.2f}, {hi:.2f}] mm (p10-p90 of /v1/model when it lists them), {kinds['random']} random faces "
-          f"with distinct seeds (seed {seed})")
+          f"[{lo:.2f}, {hi:.2f}] mm (p10-p90 of /v1/model when it lists them), {kinds['skin']} skin colours "
+          f"(all four features' skin_dark at one value in [0.05, 0.95], half on an example of {len(examples)}), "
+          f"{kinds['random']} random faces with distinct seeds (seed {seed})")
 
 def cmd_capacity(path):
     s = oha_summary(path)
@@ -839,12 +849,16 @@ run_load() {
 
     # every kind of body must work before any load is sent
     local kind body
-    for kind in average nose random; do
+    for kind in average nose skin skin_example random; do
         case $kind in
             average) body='{}' ;;
             nose) body=$(grep -m1 nose_width "$WORK/bodies.jsonl") ;;
+            skin) body=$(grep skin_dark "$WORK/bodies.jsonl" | grep -m1 -v '"base"') ;;
+            skin_example) body=$(grep skin_dark "$WORK/bodies.jsonl" | grep -m1 '"base"') ;;
             random) body=$(grep -m1 '"random"' "$WORK/bodies.jsonl") ;;
         esac
+        # (a model without examples has no skin colours on an example in its mix)
+        [ -n "$body" ] || continue
         code=$(post "$base" "$body" "$WORK/check-$kind.glb" "$WORK/check-$kind.headers")
         if [ "$code" != 200 ] || [ "$(head -c 4 "$WORK/check-$kind.glb")" != glTF ]; then
             head -c 600 "$WORK/check-$kind.glb" >&2 || true
