@@ -15,7 +15,11 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 use facesynth::render::{contact_sheet, render_front_and_profile, RenderOptions};
-use facesynth::synth::{Model, SynthesizeRequest, TransferRequest, DEFAULT_BUNDLE};
+use facesynth::synth::{Model, DEFAULT_BUNDLE};
+
+#[path = "shared/requests.rs"]
+mod requests;
+use requests::Request;
 
 #[derive(Parser)]
 struct Args {
@@ -41,18 +45,7 @@ fn main() -> Result<()> {
     let model = Model::open(&args.bundle)?;
     let mut tiles = Vec::new();
     for (i, body) in args.requests.iter().enumerate() {
-        let value: serde_json::Value =
-            serde_json::from_str(body).with_context(|| format!("request {} is not JSON", i + 1))?;
-        let face = if value["features"].is_array() {
-            let request: TransferRequest = serde_json::from_value(value)
-                .with_context(|| format!("request {} is not a transfer request", i + 1))?;
-            model.transfer(&request)
-        } else {
-            let request: SynthesizeRequest = serde_json::from_value(value)
-                .with_context(|| format!("request {} is not a synthesize request", i + 1))?;
-            model.synthesize(&request)
-        }
-        .map_err(|e| anyhow::anyhow!("request {}: {e}", i + 1))?;
+        let face = Request::parse(body, i + 1)?.run(&model).with_context(|| format!("request {}", i + 1))?;
         let mesh = model.mesh(&face);
         for textured in [true, false] {
             let height = if args.close_up { 2 * args.size } else { args.size };

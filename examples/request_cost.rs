@@ -15,7 +15,11 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use facesynth::synth::{Model, SynthesizeRequest, TransferRequest, DEFAULT_BUNDLE};
+use facesynth::synth::{Model, DEFAULT_BUNDLE};
+
+#[path = "shared/requests.rs"]
+mod requests;
+use requests::Request;
 
 #[derive(Parser)]
 struct Args {
@@ -30,35 +34,16 @@ struct Args {
     requests: Vec<String>,
 }
 
-enum Request {
-    Synthesize(SynthesizeRequest),
-    Transfer(TransferRequest),
-}
-
 fn main() -> Result<()> {
     let args = Args::parse();
     anyhow::ensure!(args.runs > 0, "--runs must be at least 1");
     let model = Model::open(&args.bundle)?;
     for (i, body) in args.requests.iter().enumerate() {
-        let value: serde_json::Value =
-            serde_json::from_str(body).with_context(|| format!("request {} is not JSON", i + 1))?;
-        let request = if value["features"].is_array() {
-            Request::Transfer(
-                serde_json::from_value(value).with_context(|| format!("request {} is not a transfer", i + 1))?,
-            )
-        } else {
-            Request::Synthesize(
-                serde_json::from_value(value).with_context(|| format!("request {} is not a synthesis", i + 1))?,
-            )
-        };
+        let request = Request::parse(body, i + 1)?;
         let mut times = Vec::with_capacity(args.runs);
         for _ in 0..args.runs {
             let start = Instant::now();
-            let face = match &request {
-                Request::Synthesize(r) => model.synthesize(r),
-                Request::Transfer(r) => model.transfer(r),
-            }
-            .map_err(|e| anyhow::anyhow!("request {}: {e}", i + 1))?;
+            let face = request.run(&model).with_context(|| format!("request {}", i + 1))?;
             times.push(start.elapsed().as_secs_f64() * 1e3);
             std::hint::black_box(face);
         }

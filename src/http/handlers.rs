@@ -294,15 +294,10 @@ pub(crate) fn describe(model: &Arc<Model>) -> Described {
         error!("serializing the model description: {e}");
         b"{}".to_vec()
     });
-    let tag = |coding: &str| {
-        let route = match coding {
-            "identity" => serde_json::json!({ "route": "/v1/model" }),
-            coding => serde_json::json!({ "route": "/v1/model", "content-coding": coding }),
-        };
-        entity_tag(&model.cache_key(&route))
-    };
-    let gzip = gzip::variant(&body).map(|coded| (Bytes::from(coded), tag("gzip")));
-    Described { identity: (Bytes::from(body), tag("identity")), gzip }
+    let tag = |key: serde_json::Value| entity_tag(&model.cache_key(&key));
+    let gzip = gzip::variant(&body)
+        .map(|coded| (Bytes::from(coded), tag(serde_json::json!({ "route": "/v1/model", "content-coding": "gzip" }))));
+    Described { identity: (Bytes::from(body), tag(serde_json::json!({ "route": "/v1/model" }))), gzip }
 }
 
 #[cfg(test)]
