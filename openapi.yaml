@@ -20,8 +20,8 @@ info:
     into the body). Unknown routes answer `404` and known routes with the wrong method
     `405` (with `Allow`), both as problems; with API keys configured, every path under
     `/v1/` without a valid key is `401` first, so the routes do not show. On every path,
-    an HTTP/1.1 request without a `Host` header, or any request with two, is `400`
-    (`bad-host`, RFC 9112 §3.2).
+    an HTTP/1.1 request without a `Host` header, any request with two, or one whose
+    `Host` is not a host and optional port, is `400` (`bad-host`, RFC 9112 §3.2).
 
     **Determinism and caching.** The same request to the same bundle gives a
     byte-identical `.glb`. Its `ETag` is a strong validator computed from the program
@@ -40,7 +40,8 @@ info:
     than queued; a request that would be refused with a 4xx gets that 4xx, busy or not. A request that takes longer than `FACESYNTH_REQUEST_TIMEOUT_MS` is
     answered `504`, or `408` (with `Connection: close`) when the service was still
     waiting for more of its body then. Until the bundle is open, `/readyz` and `/v1/*` answer `503`
-    (`not-ready`); `/healthz` answers from the first moment.
+    (`not-ready`), but a body no model could take (malformed JSON, the wrong content type,
+    an unknown member) gets its 4xx at once; `/healthz` answers from the first moment.
 
     **Request ids.** Every response carries `X-Request-Id`: the caller's (1–128 visible
     ASCII characters) or a new one. It is in every log line about the request.

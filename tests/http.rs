@@ -1143,6 +1143,14 @@ fn api_keys_guard_v1_only() {
             let r = client().get(server.url(path)).header(name, value).send().unwrap();
             assert_eq!(r.status(), 200, "{path} {name}: {value}");
         }
+        // Behind a gateway that sends its own bearer token, the client's X-API-Key counts.
+        let r = client()
+            .get(server.url(path))
+            .header("authorization", "Bearer the-gateways-own")
+            .header("x-api-key", "key-one")
+            .send()
+            .unwrap();
+        assert_eq!(r.status(), 200, "{path} with a gateway's bearer token and a good X-API-Key");
     }
     let r = server.post("/v1/synthesize", &json!({}));
     assert_eq!(r.status(), 401);
@@ -1679,6 +1687,14 @@ fn a_request_without_one_host_header_is_refused() {
     assert!(missing.contains("problems/bad-host") && missing.contains("needs a Host header"), "{missing}");
     let twice = send("GET /healthz HTTP/1.1\r\nHost: a\r\nHost: b\r\nConnection: close\r\n\r\n");
     assert!(twice.starts_with("HTTP/1.1 400") && twice.contains("2 Host headers"), "{twice}");
+    for bad in ["a, b", "user@a", "a b:80"] {
+        let listed = send(&format!("GET /healthz HTTP/1.1\r\nHost: {bad}\r\nConnection: close\r\n\r\n"));
+        assert!(listed.starts_with("HTTP/1.1 400") && listed.contains("is not a host and optional port"), "{listed}");
+    }
+    for good in ["", "[::1]:8080", "facesynth.example:443"] {
+        let served = send(&format!("GET /healthz HTTP/1.1\r\nHost: {good}\r\nConnection: close\r\n\r\n"));
+        assert!(served.starts_with("HTTP/1.1 200"), "Host {good:?}: {served}");
+    }
     // Before the key check and the router: no route or key is looked at.
     let routed = send("POST /v1/nope HTTP/1.1\r\nConnection: close\r\nContent-Length: 0\r\n\r\n");
     assert!(routed.contains("problems/bad-host"), "{routed}");

@@ -157,6 +157,39 @@ fn a_requested_nose_width_is_met_within_five_percent_of_the_range() {
     assert!(worst < 1e-3, "normalized and real units differ by {worst} mm");
 }
 
+/// A client builds a normalized slider from /v1/model as the accepted range divided by
+/// the maximum: each end must mean what the real end means, for every measurement (five
+/// ends, multiplied back, rounded past the range and were refused as outside it). An end
+/// may still be refused as implausible on the average head, in either form alike.
+#[test]
+fn the_normalized_ends_of_every_accepted_range_mean_the_real_ends() {
+    let model = model();
+    for feature in model.description()["features"].as_array().unwrap() {
+        let name = feature["id"].as_str().unwrap();
+        for m in feature["measurements"].as_array().unwrap() {
+            let (id, maximum) = (m["id"].as_str().unwrap(), m["maximum"].as_f64().unwrap());
+            for end in ["min", "max"] {
+                let real_end = m["accepted"][end].as_f64().unwrap();
+                let real = json!({"features": {name: {"measurements": {id: real_end}}}});
+                let normalized = json!({"features": {name: {"normalized": {id: real_end / maximum}}}});
+                match (model.synthesize(&request(real.clone())), model.synthesize(&request(normalized.clone()))) {
+                    (Ok(a), Ok(b)) => {
+                        let got = b.provenance["resolved"]["features"][name]["measurements"][id].as_f64().unwrap();
+                        assert!((got - real_end).abs() <= 1e-9 * real_end.abs(), "{normalized} resolved to {got}");
+                        assert_eq!(a.positions, b.positions, "{normalized} made another head than {real}");
+                    }
+                    (Err(a), Err(b)) => assert_eq!(
+                        (a.kind, a.detail.replace("normalized", "measurements")),
+                        (b.kind, b.detail.replace("normalized", "measurements")),
+                        "{real} and {normalized} refused differently"
+                    ),
+                    (a, b) => panic!("{real}: {:?}; {normalized}: {:?}", a.err(), b.err()),
+                }
+            }
+        }
+    }
+}
+
 /// Some measurements end on a neighbouring feature's landmark: the labiomental angle
 /// (mouth) on the chin's pogonion, the nasolabial angle (nose) on the mouth's labrale
 /// superius, whose upper-lip inclination in turn starts at the nose's subnasale. Asked

@@ -85,17 +85,15 @@ impl ApiKeys {
         self.hashes.iter().fold(false, |found, k| found | (*k == h))
     }
 
-    /// The key a request presents, if any.
-    pub fn presented(headers: &HeaderMap) -> Option<&str> {
-        if let Some(v) = headers.get(AUTHORIZATION).and_then(|v| v.to_str().ok()) {
-            let v = v.trim();
-            if let Some((scheme, key)) = v.split_once(' ') {
-                if scheme.eq_ignore_ascii_case("bearer") {
-                    return Some(key.trim());
-                }
-            }
-        }
-        headers.get("x-api-key").and_then(|v| v.to_str().ok()).map(str::trim)
+    /// The keys a request presents: its bearer token and its `X-API-Key`, either of which
+    /// may be the one (a gateway in front may send `Authorization` with a token of its own).
+    pub fn presented(headers: &HeaderMap) -> impl Iterator<Item = &str> {
+        let bearer = headers.get(AUTHORIZATION).and_then(|v| v.to_str().ok()).and_then(|v| {
+            let (scheme, key) = v.trim().split_once(' ')?;
+            scheme.eq_ignore_ascii_case("bearer").then(|| key.trim())
+        });
+        let x_api_key = headers.get("x-api-key").and_then(|v| v.to_str().ok()).map(str::trim);
+        bearer.into_iter().chain(x_api_key)
     }
 }
 
@@ -109,9 +107,8 @@ pub fn guarded(path: &str) -> bool {
 /// request presents one.
 pub async fn require_key(State(state): State<AppState>, request: Request, next: Next) -> Response {
     if let (Some(keys), true) = (&state.config().api_keys, guarded(request.uri().path())) {
-        match ApiKeys::presented(request.headers()) {
-            Some(key) if keys.accepts(key) => {}
-            _ => return Problem::unauthorized().into_response(),
+        if !ApiKeys::presented(request.headers()).any(|key| keys.accepts(key)) {
+            return Problem::unauthorized().into_response();
         }
     }
     next.run(request).await
@@ -144,14 +141,18 @@ mod tests {
     }
 
     #[test]
-    fn a_key_is_taken_from_bearer_or_x_api_key() {
+    fn a_key_is_taken_from_bearer_and_x_api_key() {
+        let presented = |h: &HeaderMap| ApiKeys::presented(h).map(str::to_owned).collect::<Vec<_>>();
         let mut h = HeaderMap::new();
-        assert_eq!(ApiKeys::presented(&h), None);
+        assert!(presented(&h).is_empty());
         h.insert(AUTHORIZATION, HeaderValue::from_static("Bearer  k1 "));
-        assert_eq!(ApiKeys::presented(&h), Some("k1"));
+        assert_eq!(presented(&h), ["k1"]);
         h.insert(AUTHORIZATION, HeaderValue::from_static("Basic abc"));
-        assert_eq!(ApiKeys::presented(&h), None);
+        assert!(presented(&h).is_empty());
         h.insert("x-api-key", HeaderValue::from_static("k2"));
-        assert_eq!(ApiKeys::presented(&h), Some("k2"));
+        assert_eq!(presented(&h), ["k2"]);
+        // A gateway's own bearer token beside the client's key does not hide the key.
+        h.insert(AUTHORIZATION, HeaderValue::from_static("Bearer gateway-token"));
+        assert_eq!(presented(&h), ["gateway-token", "k2"]);
     }
 }

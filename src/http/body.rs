@@ -138,6 +138,20 @@ pub fn read_json<T: DeserializeOwned + Serialize>(
 
 /// Parses a request body into `T`; see the module documentation.
 pub fn parse<T: DeserializeOwned + Serialize>(bytes: &[u8]) -> Result<T, Problem> {
+    // serde_json would say "EOF while parsing a value" and "invalid unicode code point":
+    // true, but neither says what the caller sent.
+    if bytes.iter().all(u8::is_ascii_whitespace) {
+        return Err(Problem::malformed_json(
+            "the request body is empty: send a JSON object (openapi.yaml has the fields)",
+        ));
+    }
+    if let Err(e) = std::str::from_utf8(bytes) {
+        return Err(Problem::malformed_json(format!(
+            "the body is not UTF-8 (byte {} is 0x{:02X}); JSON must be sent as UTF-8 (RFC 8259 §8.1)",
+            e.valid_up_to(),
+            bytes[e.valid_up_to()]
+        )));
+    }
     let has_arrays = scan(bytes)?;
     let mut de = serde_json::Deserializer::from_slice(bytes);
     let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| shape_problem(bytes, &e))?;
@@ -753,6 +767,10 @@ mod tests {
         let p = synth("{\n  \"base\": x}").unwrap_err();
         assert!(p.detail.contains("line 2 column 11"), "{}", p.detail);
         assert!(synth("\u{feff}{}").unwrap_err().detail.contains("byte order mark"));
+        assert!(synth(" \n").unwrap_err().detail.starts_with("the request body is empty"));
+        let not_utf8 = parse::<SynthesizeRequest>(b"{\"base\": \"S\xff01\"}").unwrap_err();
+        assert_eq!(not_utf8.kind, "malformed-json");
+        assert!(not_utf8.detail.starts_with("the body is not UTF-8 (byte 11 is 0xFF)"), "{}", not_utf8.detail);
     }
 
     #[test]

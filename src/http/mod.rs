@@ -254,14 +254,23 @@ fn request_id(request: &Request) -> HeaderValue {
     HeaderValue::from_str(&hex[..20]).unwrap_or_else(|_| HeaderValue::from_static("0"))
 }
 
-/// RFC 9112 §3.2: a server must refuse, with a 400, an HTTP/1.1 request without a `Host`
-/// and any request with more than one (hyper passes both through).
+/// RFC 9112 §3.2: a server must refuse, with a 400, an HTTP/1.1 request without a `Host`,
+/// any request with more than one, and one whose `Host` is not a host and optional port
+/// (hyper passes all three through). An empty `Host` is allowed.
 fn host_problem(request: &Request) -> Option<Problem> {
-    let hosts = request.headers().get_all(HOST).iter().count();
-    if hosts > 1 {
-        return Some(Problem::bad_host(format!("the request has {hosts} Host headers; send one")));
+    let hosts: Vec<_> = request.headers().get_all(HOST).iter().collect();
+    if hosts.len() > 1 {
+        return Some(Problem::bad_host(format!("the request has {} Host headers; send one", hosts.len())));
     }
-    (hosts == 0 && request.version() == axum::http::Version::HTTP_11)
+    if let Some(host) = hosts.first() {
+        let valid = host.is_empty()
+            || host.to_str().is_ok_and(|h| !h.contains('@') && h.parse::<axum::http::uri::Authority>().is_ok());
+        if !valid {
+            let shown = String::from_utf8_lossy(host.as_bytes()).chars().take(64).collect::<String>();
+            return Some(Problem::bad_host(format!("the Host header {shown:?} is not a host and optional port")));
+        }
+    }
+    (hosts.is_empty() && request.version() == axum::http::Version::HTTP_11)
         .then(|| Problem::bad_host("an HTTP/1.1 request needs a Host header (RFC 9112 §3.2)"))
 }
 

@@ -1540,11 +1540,12 @@ impl Model {
                 if !value.is_finite() {
                     return Err(RequestError::out_of_range(here, format!("{id} must be a finite number")));
                 }
-                let real = if normalized { value * sf.maxima[q] } else { value };
+                // A normalized value is checked against the range divided by the maximum, the
+                // way a client computes it from /v1/model: multiplied back, the range's own
+                // ends could round past it by an ulp and be refused.
                 let c = &sf.controls[q];
-                if !(c.min..=c.max).contains(&real) {
-                    let (lo, hi) =
-                        if normalized { (c.min / sf.maxima[q], c.max / sf.maxima[q]) } else { (c.min, c.max) };
+                let (lo, hi) = if normalized { (c.min / sf.maxima[q], c.max / sf.maxima[q]) } else { (c.min, c.max) };
+                if !(lo..=hi).contains(&value) {
                     let unit = if normalized { String::new() } else { format!(" {}", c.unit) };
                     return Err(RequestError::out_of_range(
                         here,
@@ -1561,6 +1562,7 @@ impl Model {
                         format!("{id} is given both in real units and normalized"),
                     ));
                 }
+                let real = if normalized { (value * sf.maxima[q]).clamp(c.min, c.max) } else { value };
                 measurements.push((q, real));
             }
         }
