@@ -21,6 +21,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use facesynth::anthropometry::measured_landmark_triangles;
 use facesynth::blend::{cylinder_coords, regions_at_level, shape_alpha, BlendMesh, ShapeBlend, ShapeBlendOptions};
 use facesynth::fit::generic::{GenericModel, Region};
 use facesynth::mesh::{vertex_neighbours, Hierarchy, Mesh};
@@ -91,7 +92,14 @@ fn main() -> Result<()> {
     }
 
     let mut tiles = vec![Vec::new(); faces.len().min(3)];
-    let mesh = BlendMesh { regions: &regions, cylinder_coords: &coords, triangles, alpha };
+    let landmark_triangles = measured_landmark_triangles(&generic, &hierarchy, 2);
+    let mesh = BlendMesh {
+        regions: &regions,
+        cylinder_coords: &coords,
+        triangles,
+        alpha,
+        landmark_triangles: &landmark_triangles,
+    };
     let tables: Vec<Vec<ShapeBlend>> = args
         .tables
         .iter()
@@ -115,7 +123,7 @@ fn main() -> Result<()> {
                 for (&i, d) in own.iter().zip(&displacement) {
                     edited[i as usize] += d;
                 }
-                b.apply(&displacement, &mut edited);
+                b.apply(&displacement, &mut edited, &[true; 4]);
             }
             if let Some(row) = tiles.get_mut(f) {
                 let opts = RenderOptions { height: 300, textured: false, ..Default::default() };

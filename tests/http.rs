@@ -676,7 +676,7 @@ fn measurement_stats(description: &Value, id: &str) -> Value {
 }
 
 #[test]
-fn a_nose_one_sd_wider_is_measured_so_and_moves_the_eyes_measurements_little() {
+fn a_nose_one_sd_wider_is_measured_so_and_leaves_the_eyes_measurements_alone() {
     let server = Server::start(&[]);
     let model = model();
     let stats = measurement_stats(model.description(), "nose_width");
@@ -694,11 +694,10 @@ fn a_nose_one_sd_wider_is_measured_so_and_moves_the_eyes_measurements_little() {
         measured[j]
     );
     let (a, b) = (average.positions_mm(), wide.positions_mm());
-    // The nose's blend runs on over the eyes' border (their inner corners are ~4 mm from
-    // the nose), landmarks included, but no farther than its zone, so the eyes'
-    // measurements move a little with the skin between them: by less than half the SD
-    // the nose was moved by (the inner corners took a third of it; all of it, had the
-    // blend carried the nose's side onto them whole).
+    // The nose's blend may run on over the eyes' border (their inner corners are ~5 mm
+    // from the nose), but no farther than its zone, and never over the eyes' landmarks:
+    // every measurement of the eyes taken on them stays as the average head's (one on the
+    // skin outside every feature, the frontotemporale's, moves with the skin).
     let eyes = model.region_vertices(2, "eyes").unwrap();
     let zone = model.blend_zone(2, "nose").unwrap();
     assert!(!eyes.is_empty());
@@ -706,10 +705,9 @@ fn a_nose_one_sd_wider_is_measured_so_and_moves_the_eyes_measurements_little() {
     assert!(moved.iter().all(|v| zone.contains(v)), "an eye-region vertex outside the nose's blend zone moved");
     let before = model.measure_positions(&a[..n]).unwrap();
     for (k, def) in facesynth::anthropometry::MEASUREMENTS.iter().enumerate() {
-        if def.feature.name() == "eyes" {
-            let sd = measurement_stats(model.description(), def.id)["sd"].as_f64().unwrap();
-            let change = (measured[k] - before[k]).abs() / sd;
-            assert!(change < 0.5, "{} changed by {change:.2} SD with the nose's width", def.id);
+        if def.feature.name() == "eyes" && !model.landmark_places(k).unwrap().skin {
+            let change = (measured[k] - before[k]).abs();
+            assert!(change < 1e-3, "{} changed by {change} with the nose's width", def.id);
         }
     }
     let nose = model.region_vertices(2, "nose").unwrap();

@@ -101,8 +101,10 @@ fn an_example_measurements_give_back_its_feature_and_nothing_else_moves() {
     assert!(corrected < 2.0, "the corrected nose is {corrected:.2} mm from the example's on average");
     // Locality (appendix B): outside the nose and its blend zone nothing moves. The zone
     // runs on over the borders of the eyes and the mouth, which are nearer the nose than
-    // the blend's shortest fade, landmarks there included (the inner eye corners), so
-    // their measurements may change; the chin's, beyond the zone, stay.
+    // the blend's shortest fade, but not over their landmarks: the measurements of the
+    // other features taken on their own landmarks stay (one that reaches into the nose
+    // changes with it, and one on the skin outside every feature, or along the surface,
+    // with the skin).
     let zone = model.blend_zone(2, "nose").unwrap();
     for v in 0..face.positions.len() as u32 {
         if nose.contains(&v) || zone.contains(&v) {
@@ -117,13 +119,14 @@ fn an_example_measurements_give_back_its_feature_and_nothing_else_moves() {
     let mut kept = 0;
     for (k, def) in MEASUREMENTS.iter().enumerate() {
         let places = model.landmark_places(k).unwrap();
-        if places.features != [false, false, false, true] || places.skin {
+        let across_the_skin = def.kind == facesynth::anthropometry::Kind::Tangential;
+        if def.feature.name() == "nose" || places.features[1] || places.skin || across_the_skin {
             continue;
         }
         assert!((now[k] - before[k]).abs() < 1e-3, "{}: {} → {} with the nose edited", def.id, before[k], now[k]);
         kept += 1;
     }
-    assert!(kept >= 5, "only {kept} measurements of the chin checked");
+    assert!(kept >= 20, "only {kept} measurements of the other features checked");
     // The texture is the base's: only shape was asked.
     assert_eq!(face.texture, average.texture);
 }

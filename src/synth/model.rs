@@ -98,8 +98,10 @@ struct ShapeFeature {
     gaussian: Gaussian,
     map: Rbf,
     /// 52 × k: ∂ every measurement / ∂ this feature's coefficients at the average head
-    /// (a feature moves some of its neighbours' measurements too).
+    /// (a feature moves some of its neighbours' measurements too), with the other
+    /// features' landmarks held, and with the other features edited too.
     jacobian: DMatrix<f64>,
+    jacobian_beside_edited: DMatrix<f64>,
     measured_at_mean: DVector<f64>,
     mode_sd: Vec<f64>,
     modes: usize,
@@ -512,13 +514,16 @@ impl Model {
                     return Err(bad(format!("{name} control map does not match its PCA")));
                 }
                 let jacobian = matrix(&format!("{sp}/jacobian"))?;
-                if jacobian.shape() != (MEASUREMENTS.len(), modes) {
-                    return Err(bad(format!(
-                        "{sp}/jacobian is {} × {}, expected {} × {modes} (every measurement by every mode)",
-                        jacobian.nrows(),
-                        jacobian.ncols(),
-                        MEASUREMENTS.len()
-                    )));
+                let jacobian_beside_edited = matrix(&format!("{sp}/jacobian_beside_edited"))?;
+                for (what, j) in [("jacobian", &jacobian), ("jacobian_beside_edited", &jacobian_beside_edited)] {
+                    if j.shape() != (MEASUREMENTS.len(), modes) {
+                        return Err(bad(format!(
+                            "{sp}/{what} is {} × {}, expected {} × {modes} (every measurement by every mode)",
+                            j.nrows(),
+                            j.ncols(),
+                            MEASUREMENTS.len()
+                        )));
+                    }
                 }
                 let measured_at_mean = DVector::from_vec(f64s(&format!("{sp}/measured_at_mean"))?.1);
                 let mode_sd = f64s(&format!("{sp}/mode_sd"))?.1;
@@ -536,6 +541,7 @@ impl Model {
                         vertices: bundle.u32(&format!("{sp}/blend_vertices"))?.1.to_vec(),
                         feature_vertices: bundle.u32(&format!("{sp}/blend_sources"))?.1.to_vec(),
                         weights: bundle.f32(&format!("{sp}/blend_weights"))?.1.to_vec(),
+                        held_weights: bundle.f32(&format!("{sp}/blend_held_weights"))?.1.to_vec(),
                     },
                 )
                 .map_err(|e| bad(format!("{e}")))?;
@@ -564,6 +570,7 @@ impl Model {
                     gaussian,
                     map,
                     jacobian,
+                    jacobian_beside_edited,
                     measured_at_mean,
                     mode_sd,
                     modes,
@@ -1022,6 +1029,7 @@ impl Model {
         rest: &[Point3<f64>],
         fixed: &[Point3<f64>],
         unknowns: &[Unknown],
+        edited: &[bool; 4],
     ) -> (Vec<DVector<f64>>, Option<Vec<Point3<f64>>>) {
         let split = |a: &DVector<f64>| -> Vec<DVector<f64>> {
             let mut offset = 0;
@@ -1056,9 +1064,20 @@ impl Model {
         let indices: Vec<usize> = rows.iter().map(|r| r.0).collect();
         let columns: Vec<(usize, usize)> =
             unknowns.iter().flat_map(|u| (0..self.shape[u.fi].modes).map(move |c| (u.fi, c))).collect();
+        // A feature's blend moves another feature's landmarks only when that one is edited
+        // too. A measurement's derivative is the one taken with the other features edited
+        // when every other feature its landmarks lie in is edited (exact when they lie in
+        // one other feature at most, as they all do), else the one with them held; for a
+        // measurement on the feature's own landmarks (and the skin, whose blend near held
+        // landmarks also depends on them), when every other feature is edited.
         let js = DMatrix::from_fn(rows.len(), columns.len(), |r, c| {
             let (fi, mode) = columns[c];
-            self.shape[fi].jacobian[(rows[r].0, mode)] * rows[r].2
+            let lies_in = &self.landmark_places[rows[r].0].features;
+            let reaches_another = (0..4).any(|g| g != fi && lies_in[g]);
+            let beside_edited = (0..4).all(|g| g == fi || edited[g] || (reaches_another && !lies_in[g]));
+            let f = &self.shape[fi];
+            let j = if beside_edited { &f.jacobian_beside_edited } else { &f.jacobian };
+            j[(rows[r].0, mode)] * rows[r].2
         });
         let prior = DMatrix::from_diagonal(&DVector::from_iterator(
             columns.len(),
@@ -1070,7 +1089,7 @@ impl Model {
             scratch.positions.copy_from_slice(fixed);
             for (u, coefficients) in unknowns.iter().zip(split(a)) {
                 let region = self.shape_at(u.fi, &u.origin, &coefficients, 1.0);
-                self.place(u.fi, rest, &mut scratch.positions, &region);
+                self.place(u.fi, rest, &mut scratch.positions, &region, edited);
             }
             let now = self.measurer.measure(scratch, &indices).ok()?;
             Some(DVector::from_iterator(rows.len(), rows.iter().zip(now).map(|(&(_, target, w), v)| (target - v) * w)))
@@ -1100,16 +1119,24 @@ impl Model {
 
     /// Adds feature `fi`'s change from `rest` (the base before any edit) to `region` to
     /// `head`, and blends it into the skin and the nearby features' borders around it
-    /// (appendix B). Every feature's change and blend add up (eq. 11), so the features
+    /// (appendix B), holding the landmarks of the features whose shape is the base's
+    /// (`edited` false). Every feature's change and blend add up (eq. 11), so the features
     /// may be placed in any order, each once.
-    fn place(&self, fi: usize, rest: &[Point3<f64>], head: &mut [Point3<f64>], region: &[Point3<f64>]) {
+    fn place(
+        &self,
+        fi: usize,
+        rest: &[Point3<f64>],
+        head: &mut [Point3<f64>],
+        region: &[Point3<f64>],
+        edited: &[bool; 4],
+    ) {
         let f = &self.shape[fi];
         let displacement: Vec<Vector3<f64>> =
             f.vertices.iter().zip(region).map(|(&v, p)| p - rest[v as usize]).collect();
         for (&v, d) in f.vertices.iter().zip(&displacement) {
             head[v as usize] += d;
         }
-        f.blend.apply(&displacement, head);
+        f.blend.apply(&displacement, head, edited);
     }
 
     /// Checks a face request and turns it into a plan per feature.
@@ -1685,6 +1712,8 @@ impl Model {
         let rest = self.base_positions(base);
         let mut head = rest.clone();
         let n = rest.len();
+        // A blend holds the landmarks of the features whose shape is the base's.
+        let edited: [bool; 4] = std::array::from_fn(|fi| !matches!(plans[fi].shape, ShapePlan::Base));
         // Every feature whose shape is fixed is placed first; the features with specified
         // measurements are then solved for together (the correction step) and placed.
         let mut unknowns = Vec::new();
@@ -1722,7 +1751,7 @@ impl Model {
                         .collect()
                 }
             };
-            self.place(fi, &rest, &mut head, &region);
+            self.place(fi, &rest, &mut head, &region, &edited);
         }
         // A caricatured feature (η ≠ 1) meets its own measurements before η scales it, so
         // it is corrected alone and placed at c·η first; the others are then solved
@@ -1730,15 +1759,15 @@ impl Model {
         // into it). The caricatured feature's own correction sees those others at the base.
         let (alone, together): (Vec<Unknown>, Vec<Unknown>) = unknowns.into_iter().partition(|u| u.eta != 1.0);
         for u in &alone {
-            let (solved, _) = self.correct(&rest, &head, std::slice::from_ref(u));
-            self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &solved[0], u.eta));
+            let (solved, _) = self.correct(&rest, &head, std::slice::from_ref(u), &edited);
+            self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &solved[0], u.eta), &edited);
         }
         if !together.is_empty() {
-            match self.correct(&rest, &head, &together) {
+            match self.correct(&rest, &head, &together, &edited) {
                 (_, Some(placed)) => head = placed,
                 (solved, None) => {
                     for (u, c) in together.iter().zip(solved) {
-                        self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &c, 1.0));
+                        self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &c, 1.0), &edited);
                     }
                 }
             }
