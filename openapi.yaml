@@ -1,7 +1,7 @@
 openapi: 3.1.0
 info:
   title: facesynth
-  version: 0.8.1
+  version: 0.9.0
   summary: Textured 3D heads from statistical local feature models (after Zhang & Badler).
   license:
     name: MIT OR Apache-2.0

@@ -21,7 +21,6 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use facesynth::anthropometry::measured_landmark_triangles;
 use facesynth::blend::{cylinder_coords, regions_at_level, shape_alpha, BlendMesh, ShapeBlend, ShapeBlendOptions};
 use facesynth::fit::generic::{GenericModel, Region};
 use facesynth::mesh::{vertex_neighbours, Hierarchy, Mesh};
@@ -92,14 +91,7 @@ fn main() -> Result<()> {
     }
 
     let mut tiles = vec![Vec::new(); faces.len().min(3)];
-    let landmark_triangles = measured_landmark_triangles(&generic, &hierarchy, 2);
-    let mesh = BlendMesh {
-        regions: &regions,
-        cylinder_coords: &coords,
-        triangles,
-        alpha,
-        landmark_triangles: &landmark_triangles,
-    };
+    let mesh = BlendMesh { regions: &regions, cylinder_coords: &coords, triangles, alpha };
     let tables: Vec<Vec<ShapeBlend>> = args
         .tables
         .iter()
@@ -123,7 +115,7 @@ fn main() -> Result<()> {
                 for (&i, d) in own.iter().zip(&displacement) {
                     edited[i as usize] += d;
                 }
-                b.apply(&displacement, &mut edited, &[true; 4]);
+                b.apply(&displacement, &mut edited);
             }
             if let Some(row) = tiles.get_mut(f) {
                 let opts = RenderOptions { height: 300, textured: false, ..Default::default() };

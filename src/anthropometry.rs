@@ -507,9 +507,8 @@ fn triangle_of(fp: &crate::fit::generic::FeaturePoint, hierarchy: &Hierarchy, le
 }
 
 /// The level-`level` triangles that carry a landmark some measurement uses (both sides of
-/// a bilateral one), one per landmark. A feature's shape blend leaves another feature's
-/// landmarks exactly where that feature puts them (`blend::ShapeBlend`), so that an edit
-/// of one feature does not move another's measurements through its border.
+/// a bilateral one), one per landmark: where a blend that left them still would pin the
+/// skin (`blend`'s tests measure an edit's slope next to them).
 pub fn measured_landmark_triangles(generic: &GenericModel, hierarchy: &Hierarchy, level: usize) -> Vec<[u32; 3]> {
     let used: HashSet<String> = MEASUREMENTS.iter().flat_map(landmarks_of).collect();
     generic
@@ -531,8 +530,8 @@ pub struct LandmarkPlaces {
 
 /// Per measurement (in `MEASUREMENTS` order), where its landmarks lie: a landmark lies in
 /// the feature its level-`level` triangle's corners are labelled with (`regions`, per
-/// level-`level` vertex), on the skin when they are all `Rest`. The correction step needs
-/// it: a blend moves another feature's landmarks only when that feature is edited too.
+/// level-`level` vertex), on the skin when they are all `Rest`: which features an edit
+/// must reach to change the measurement ([`crate::synth::Model::landmark_places`]).
 pub fn measurement_landmark_places(
     generic: &GenericModel,
     hierarchy: &Hierarchy,

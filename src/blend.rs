@@ -27,13 +27,16 @@
 //! narrower (the nose's root is ~5 mm from the eyes, the upper lip ~7 mm from the nose,
 //! the lower lip ~6 mm from the chin), the fade runs on over the other feature's border
 //! to the span's end: stopped within 5 mm, a deepened nasal root left a crease across
-//! the glabella. But while the other feature's shape is the base's, the blend also falls
-//! to zero at that feature's landmarks (the corners of the triangles they lie on), as it
-//! does at a feature's edge: an edit of the nose moves the border of an unedited eye
-//! region, never its endocanthion, so the eyes keep every measurement that is not a
-//! path across the moved skin. When the other feature is edited too, its landmarks move
-//! with the blend like the rest of its border (the correction step, which measures the
-//! blended head, still meets whatever is specified). Blends add (eq. 11): each feature's
+//! the glabella. The other feature's landmarks on that border move with it, edited or
+//! not (the correction step, which measures the blended head, still meets whatever is
+//! specified, and keeps an unedited neighbour's measurements by solving for its shape
+//! too: `Model::kept_neighbours`). Until 0.9.0 the blend fell to zero at an unedited feature's landmarks
+//! (the corners of their triangles), so that it kept every measurement; but a landmark
+//! 4–7 mm from the edited feature (the nasion beside the eyes, the subnasale above the
+//! mouth, the lower lip's above the chin) was then a pin in skin that moved all around
+//! it: a spike at the nasion when an example's eyes were transferred, a crease across
+//! the nasal root at an intercanthal width of −1.3 SD, a notch in the lower lip from a
+//! chin edit (`docs/blend-pins-0.8.1.png`). Blends add (eq. 11): each feature's
 //! blend carries its own displacement only, so the order features are placed in does not
 //! matter. Texture stops at an *edited* neighbour instead: a colour change stopped dead
 //! at a neighbouring feature's edge would show as a line, so the rings run on into an
@@ -42,16 +45,12 @@
 //! * Shape: the weight of feature F at a vertex outside F is
 //!   `w = exp(−d_F/α) · h(d_F / c)`, where `d_F` is the cylindrical distance to the nearest
 //!   vertex of F, `d_O` the one to the nearest vertex of any *other* feature (0 on one),
-//!   `d_L` the one to the nearest corner of an unedited feature's landmark triangle,
-//!   `c = min(2.5 α, max(S, d_F + d_O), d_F + d_L)` the cutoff with S =
-//!   [`SHAPE_MIN_SPAN_MM`], and `h(t) = 1 − 3t² + 2t³` a C¹ taper (h(0) = 1, h(1) = 0,
-//!   h'(0) = h'(1) = 0). `d_F + d_O` is, by the triangle inequality, the place where
-//!   another region begins on the way from F, and `d_F + d_L` where a held landmark is,
-//!   so the weight reaches 0 with zero slope exactly at the other region when that is S
-//!   or more from F, at S (inside the other region) when it is nearer, at a held
-//!   landmark, and at 2.5 α where nothing is in the way. The table keeps the weight with
-//!   each other feature's landmarks held beside the free one ([`BlendEntry`]); with
-//!   several features unedited the smallest applies (the nearest held landmark's).
+//!   `c = min(2.5 α, max(S, d_F + d_O))` the cutoff with S = [`SHAPE_MIN_SPAN_MM`], and
+//!   `h(t) = 1 − 3t² + 2t³` a C¹ taper (h(0) = 1, h(1) = 0, h'(0) = h'(1) = 0).
+//!   `d_F + d_O` is, by the triangle inequality, the place where another region begins on
+//!   the way from F, so the weight reaches 0 with zero slope exactly at the other region
+//!   when that is S or more from F, at S (inside the other region) when it is nearer, and
+//!   at 2.5 α where nothing is in the way.
 //! * Texture: a pixel belongs to F's region when all three vertices of its level-2
 //!   triangle are labelled F (strict rule, so the pixel region is exactly the union of the
 //!   generic mesh's all-F triangles, the surface the feature's shape PCA owns). Rings
@@ -147,11 +146,11 @@ fn taper(t: f64) -> f64 {
 }
 
 /// The blend weight of a feature at a vertex outside it whose cylindrical distances to
-/// the feature, to the nearest other feature (0 on another feature) and to the nearest
-/// landmark corner held still (infinite when none is) are `d_f`, `d_other` and `d_held`,
-/// fading over at least `min_span` ([`SHAPE_MIN_SPAN_MM`]; see the module documentation).
-pub fn shape_weight(d_f: f64, d_other: f64, d_held: f64, alpha: f64, min_span: f64) -> f64 {
-    let cutoff = (SHAPE_CUTOFF_ALPHAS * alpha).min(min_span.max(d_f + d_other)).min(d_f + d_held);
+/// the feature and to the nearest other feature (0 on another feature) are `d_f` and
+/// `d_other`, fading over at least `min_span` ([`SHAPE_MIN_SPAN_MM`]; see the module
+/// documentation).
+pub fn shape_weight(d_f: f64, d_other: f64, alpha: f64, min_span: f64) -> f64 {
+    let cutoff = (SHAPE_CUTOFF_ALPHAS * alpha).min(min_span.max(d_f + d_other));
     if cutoff <= 0.0 {
         return 0.0;
     }
@@ -168,9 +167,6 @@ pub struct BlendMesh<'a> {
     pub triangles: &'a [[u32; 3]],
     /// α of eq. 11 ([`shape_alpha`]).
     pub alpha: f64,
-    /// The triangles carrying the landmarks the measurements use
-    /// (`anthropometry::measured_landmark_triangles`).
-    pub landmark_triangles: &'a [[u32; 3]],
 }
 
 /// How a shape blend table is made.
@@ -192,12 +188,7 @@ impl Default for ShapeBlendOptions {
 }
 
 /// One entry of a shape blend table: vertex `vertex`, outside the feature, follows the
-/// feature's vertex `source` with `weight`, or with `held[g]` while feature g (an index
-/// into `Region::FEATURES`) is left as the base has it: the blend then reaches zero at g's
-/// landmarks, as it does at a feature's edge, so that g keeps its measurements. With
-/// several features left as they are, the smallest of their `held` applies (the cutoff
-/// ends at the nearest held landmark). `held[g]` = `weight` where g's landmarks are
-/// farther than the blend's own cutoff, and for the feature itself.
+/// feature's vertex `source` with `weight`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BlendEntry {
     pub vertex: u32,
@@ -206,14 +197,6 @@ pub struct BlendEntry {
     /// displacement, not the head's.
     pub source: u32,
     pub weight: f32,
-    pub held: [f32; 4],
-}
-
-impl BlendEntry {
-    /// The entry's weight when `edited[g]` says which features are edited.
-    pub fn weight_beside(&self, edited: &[bool; 4]) -> f32 {
-        (0..4).filter(|&g| !edited[g]).fold(self.weight, |w, g| w.min(self.held[g]))
-    }
 }
 
 /// Precomputed shape blending of one feature: for every vertex outside the feature inside
@@ -233,8 +216,6 @@ pub struct ShapeBlendArrays {
     pub vertices: Vec<u32>,
     pub feature_vertices: Vec<u32>,
     pub weights: Vec<f32>,
-    /// Four per entry, [`BlendEntry::held`].
-    pub held_weights: Vec<f32>,
 }
 
 /// Rounds of neighbour averaging applied offline to a shape blend table
@@ -327,7 +308,7 @@ impl ShapeBlend {
     /// Offline, on the undeformed generic mesh at the level being blended
     /// ([`BlendMesh`]), with the table's `options`.
     pub fn new(feature: Region, mesh: &BlendMesh, options: &ShapeBlendOptions) -> ShapeBlend {
-        let BlendMesh { regions, cylinder_coords, triangles, alpha, landmark_triangles } = *mesh;
+        let BlendMesh { regions, cylinder_coords, triangles, alpha } = *mesh;
         assert_ne!(feature, Region::Rest, "blending is per feature");
         assert_eq!(regions.len(), cylinder_coords.len(), "one region per vertex");
         assert!(alpha > 0.0, "alpha must be positive");
@@ -338,26 +319,9 @@ impl ShapeBlend {
         if inside.is_empty() {
             return ShapeBlend { feature, entries: Vec::new() };
         }
-        // The corners of other features' landmark triangles, with the feature each belongs
-        // to: the blend leaves them still while that feature is the base's. (A triangle's
-        // corners are never in two features: regions are kept apart by `Rest` vertices.)
-        let mut held_corners: Vec<(u32, usize)> = landmark_triangles
-            .iter()
-            .filter_map(|t| {
-                let of = |v: &u32| regions[*v as usize];
-                let owner = t.iter().map(of).find(|&r| r != Region::Rest)?;
-                (!t.iter().any(|v| of(v) == feature)).then_some((t, owner))
-            })
-            .flat_map(|(t, owner)| {
-                let index = Region::FEATURES.iter().position(|&f| f == owner).expect("a feature");
-                t.iter().map(move |&v| (v, index))
-            })
-            .collect();
-        held_corners.sort_unstable();
-        held_corners.dedup();
         let reach = SHAPE_CUTOFF_ALPHAS * alpha;
-        // (vertex, nearest feature vertex, weight, factor with each feature held).
-        let nearest: Vec<(u32, u32, f64, [f64; 4])> = (0..regions.len() as u32)
+        // (vertex, nearest feature vertex, weight).
+        let nearest: Vec<(u32, u32, f64)> = (0..regions.len() as u32)
             .into_par_iter()
             .filter(|&j| regions[j as usize] != feature)
             .filter_map(|j| {
@@ -377,44 +341,33 @@ impl ShapeBlend {
                 } else {
                     0.0
                 };
-                let w = shape_weight(d_f, d_other, f64::INFINITY, alpha, options.min_span);
-                let mut d_held = [f64::INFINITY; 4];
-                for &(i, owner) in &held_corners {
-                    d_held[owner] = d_held[owner].min(cylinder_distance(x, cylinder_coords[i as usize]));
-                }
-                let factors = d_held.map(|d| (shape_weight(d_f, d_other, d, alpha, options.min_span) / w).min(1.0));
-                (w > 0.0).then_some((j, k, w, factors))
+                let w = shape_weight(d_f, d_other, alpha, options.min_span);
+                (w > 0.0).then_some((j, k, w))
             })
             .collect();
         let mut place = vec![u32::MAX; regions.len()];
         for (q, &v) in inside.iter().enumerate() {
             place[v as usize] = q as u32;
         }
-        let mut held = vec![[1.0; 4]; regions.len()];
-        for &(j, _, _, factors) in &nearest {
-            held[j as usize] = factors;
-        }
-        let nearest = nearest.into_iter().map(|(j, k, w, _)| (j, k, w)).collect();
         let entries = smooth_assignment(feature, regions, triangles, nearest, options.smoothing_rounds)
             .into_iter()
-            .map(|(j, k, w)| BlendEntry {
-                vertex: j,
-                source: place[k as usize],
-                weight: w,
-                held: held[j as usize].map(|factor| (w as f64 * factor) as f32),
-            })
+            .map(|(j, k, w)| BlendEntry { vertex: j, source: place[k as usize], weight: w })
             .collect();
         ShapeBlend { feature, entries }
     }
 
     /// Runtime: `displacement` is the feature's own change per feature vertex (in the
-    /// order of the entries' `source`), `head` the mesh, `edited[i]` whether feature
-    /// `Region::FEATURES[i]`'s shape is edited; each vertex of the blend zone gets
-    /// `w · displacement_k` added. The blends of several features sum, in any order
+    /// order of the entries' `source`), `head` the mesh; each vertex of the blend zone
+    /// gets `w · displacement_k` added. The blends of several features sum, in any order
     /// (eq. 11), because each reads its own feature's displacement and never the head.
-    pub fn apply(&self, displacement: &[Vector3<f64>], head: &mut [Point3<f64>], edited: &[bool; 4]) {
-        for e in &self.entries {
-            head[e.vertex as usize] += displacement[e.source as usize] * e.weight_beside(edited) as f64;
+    pub fn apply(&self, displacement: &[Vector3<f64>], head: &mut [Point3<f64>]) {
+        self.apply_where(displacement, head, |_| true);
+    }
+
+    /// [`ShapeBlend::apply`] to the vertices `moves` says may move only.
+    pub fn apply_where(&self, displacement: &[Vector3<f64>], head: &mut [Point3<f64>], moves: impl Fn(u32) -> bool) {
+        for e in self.entries.iter().filter(|e| moves(e.vertex)) {
+            head[e.vertex as usize] += displacement[e.source as usize] * e.weight as f64;
         }
     }
 
@@ -438,10 +391,8 @@ impl ShapeBlend {
                 feature_vertices.len()
             );
             ensure!(feature_vertices.binary_search(&j).is_err(), "blend entry moves vertex {j} of its own feature");
-            for w in std::iter::once(e.weight).chain(e.held) {
-                ensure!(w.is_finite() && (0.0..=1.0).contains(&w), "blend weight {w} outside [0, 1]");
-                ensure!(w <= e.weight, "blend entry of vertex {j} weighs more with a feature held");
-            }
+            let w = e.weight;
+            ensure!(w.is_finite() && (0.0..=1.0).contains(&w), "blend weight {w} outside [0, 1]");
         }
         Ok(())
     }
@@ -451,19 +402,17 @@ impl ShapeBlend {
             vertices: self.entries.iter().map(|e| e.vertex).collect(),
             feature_vertices: self.entries.iter().map(|e| e.source).collect(),
             weights: self.entries.iter().map(|e| e.weight).collect(),
-            held_weights: self.entries.iter().flat_map(|e| e.held).collect(),
         }
     }
 
     pub fn from_arrays(feature: Region, arrays: &ShapeBlendArrays) -> Result<Self> {
         let n = arrays.vertices.len();
-        if arrays.feature_vertices.len() != n || arrays.weights.len() != n || arrays.held_weights.len() != 4 * n {
+        if arrays.feature_vertices.len() != n || arrays.weights.len() != n {
             bail!(
-                "shape blend arrays of {}: {n} vertices, {} feature vertices, {} weights, {} held weights (four each)",
+                "shape blend arrays of {}: {n} vertices, {} feature vertices, {} weights",
                 feature.name(),
                 arrays.feature_vertices.len(),
-                arrays.weights.len(),
-                arrays.held_weights.len()
+                arrays.weights.len()
             );
         }
         let entries = (0..n)
@@ -471,7 +420,6 @@ impl ShapeBlend {
                 vertex: arrays.vertices[i],
                 source: arrays.feature_vertices[i],
                 weight: arrays.weights[i],
-                held: std::array::from_fn(|g| arrays.held_weights[4 * i + g]),
             })
             .collect();
         Ok(ShapeBlend { feature, entries })
@@ -946,7 +894,6 @@ mod tests {
                 cylinder_coords: &self.coords,
                 triangles: &self.hierarchy.triangles[2],
                 alpha: self.alpha,
-                landmark_triangles: &self.landmark_triangles,
             };
             ShapeBlend::new(f, &mesh, &options)
         }
@@ -1015,33 +962,24 @@ mod tests {
         assert!((cylinder_distance([0.0, 0.0], [3.0, 4.0]) - 5.0).abs() < 1e-12);
         let (alpha, span) = (40.0, 12.0);
         for s in [0.0, span] {
-            assert!((shape_weight(0.0, 50.0, f64::INFINITY, alpha, s) - 1.0).abs() < 1e-12);
-            assert_eq!(shape_weight(2.5 * alpha, f64::INFINITY, f64::INFINITY, alpha, s), 0.0);
+            assert!((shape_weight(0.0, 50.0, alpha, s) - 1.0).abs() < 1e-12);
+            assert_eq!(shape_weight(2.5 * alpha, f64::INFINITY, alpha, s), 0.0);
             // Continuous (and flat) at the far end of the taper.
-            assert!(shape_weight(2.5 * alpha - 1e-3, f64::INFINITY, f64::INFINITY, alpha, s) < 1e-9);
+            assert!(shape_weight(2.5 * alpha - 1e-3, f64::INFINITY, alpha, s) < 1e-9);
         }
         // Another feature farther than the span: zero exactly at it, and flat there.
-        assert_eq!(shape_weight(15.0, 0.0, f64::INFINITY, alpha, span), 0.0, "zero at a far feature");
-        assert!(shape_weight(15.0, 1e-3, f64::INFINITY, alpha, span) < 1e-6);
-        assert_eq!(shape_weight(10.0, 0.0, f64::INFINITY, alpha, 0.0), 0.0, "no span: zero at every feature");
-        let far = shape_weight(10.0, 20.0, f64::INFINITY, alpha, span);
+        assert_eq!(shape_weight(15.0, 0.0, alpha, span), 0.0, "zero at a far feature");
+        assert!(shape_weight(15.0, 1e-3, alpha, span) < 1e-6);
+        assert_eq!(shape_weight(10.0, 0.0, alpha, 0.0), 0.0, "no span: zero at every feature");
+        let far = shape_weight(10.0, 20.0, alpha, span);
         assert!((far - (-10.0f64 / alpha).exp() * taper(10.0 / 30.0)).abs() < 1e-12);
         // A nearer feature: the fade runs on over its border and ends at the span, flat.
-        let border = shape_weight(5.0, 0.0, f64::INFINITY, alpha, span);
+        let border = shape_weight(5.0, 0.0, alpha, span);
         assert!(border > 0.3, "{border}");
-        assert!(
-            (shape_weight(5.0, 1e-9, f64::INFINITY, alpha, span) - border).abs() < 1e-9,
-            "continuous at the border"
-        );
-        assert_eq!(shape_weight(span, 0.0, f64::INFINITY, alpha, span), 0.0);
-        assert!(shape_weight(span - 1e-3, 0.0, f64::INFINITY, alpha, span) < 1e-6);
-        assert!(shape_weight(8.0, 0.0, f64::INFINITY, alpha, span) < border);
-        // A landmark held still: zero at it, flat there, and no effect beyond the cutoff.
-        assert_eq!(shape_weight(5.0, 0.0, 0.0, alpha, span), 0.0);
-        assert!(shape_weight(5.0, 0.0, 1e-3, alpha, span) < 1e-6);
-        let free = shape_weight(3.0, 40.0, f64::INFINITY, alpha, span);
-        assert_eq!(shape_weight(3.0, 40.0, 50.0, alpha, span), free);
-        assert!(shape_weight(3.0, 40.0, 4.0, alpha, span) < free);
+        assert!((shape_weight(5.0, 1e-9, alpha, span) - border).abs() < 1e-9, "continuous at the border");
+        assert_eq!(shape_weight(span, 0.0, alpha, span), 0.0);
+        assert!(shape_weight(span - 1e-3, 0.0, alpha, span) < 1e-6);
+        assert!(shape_weight(8.0, 0.0, alpha, span) < border);
     }
 
     /// Appendix B's nearest-vertex assignment switches abruptly between feature vertices
@@ -1156,26 +1094,21 @@ mod tests {
         }
         let nose = members(Region::Nose);
         let shift = nalgebra::Vector3::new(0.0, 0.0, 2.0);
-        // The nose moved back by 2 mm, blended with a table, the others features edited
-        // too (`others_edited`) or left as they are.
-        let edit_with = |blends: &[ShapeBlend], others_edited: bool| -> Vec<f64> {
+        // The nose moved back by 2 mm, blended with a table.
+        let edit = |blends: &[ShapeBlend]| -> Vec<f64> {
             let mut head = l.positions.clone();
             for &v in &nose {
                 head[v as usize] += shift;
             }
-            let edited = [others_edited, true, others_edited, others_edited];
-            blends[1].apply(&vec![shift; nose.len()], &mut head, &edited);
+            blends[1].apply(&vec![shift; nose.len()], &mut head);
             assert!(head.iter().zip(&l.positions).all(|(a, b)| (a - b).xy().norm() < 1e-12), "along the edit only");
             head.iter().zip(&l.positions).map(|(a, b)| (a - b).norm()).collect()
         };
-        let edit = |blends: &[ShapeBlend]| edit_with(blends, false);
         assert_eq!(blends[1].feature, Region::Nose);
         let disp = edit(&blends);
-        let beside_edited = edit_with(&blends, true);
-        // Another feature moves only on its border near the nose; the eyes' border beside
-        // the nasal root moves. Its landmarks stay exactly still while it is left as it is,
-        // and may move when it is edited too.
-        let held: Vec<u32> = l
+        // Another feature moves only on its border near the nose, its landmarks there
+        // with the rest of it: the eyes' border beside the nasal root, the inner corners.
+        let landmarks: Vec<u32> = l
             .landmark_triangles
             .iter()
             .filter(|t| !t.iter().any(|&v| l.regions[v as usize] == Region::Nose))
@@ -1183,39 +1116,20 @@ mod tests {
             .flatten()
             .copied()
             .collect();
-        assert!(held.iter().all(|&v| disp[v as usize] == 0.0), "a landmark of another feature moved");
-        let en_moved = held.iter().map(|&v| beside_edited[v as usize]).fold(0.0, f64::max);
-        eprintln!("other features' landmark corners: still; beside edited features they move up to {en_moved:.3} mm");
+        let en_moved = landmarks.iter().map(|&v| disp[v as usize]).fold(0.0, f64::max);
+        eprintln!("other features' landmark corners move up to {en_moved:.3} mm");
         assert!(en_moved > 0.2, "{en_moved}");
-        // The eyes edited beside the nose, the mouth not: the mouth's landmarks stay still.
-        let mut head = l.positions.clone();
-        for &v in &nose {
-            head[v as usize] += shift;
-        }
-        blends[1].apply(&vec![shift; nose.len()], &mut head, &[true, true, false, true]);
-        let (mut mouth_still, mut eyes_moved) = (true, 0.0f64);
-        for &v in &held {
-            let moved = (head[v as usize] - l.positions[v as usize]).norm();
-            match l.regions[v as usize] {
-                Region::Mouth => mouth_still &= moved == 0.0,
-                Region::Eyes => eyes_moved = eyes_moved.max(moved),
-                _ => {}
-            }
-        }
-        assert!(mouth_still && eyes_moved > 0.2, "mouth still: {mouth_still}, eyes moved {eyes_moved}");
         for f in [Region::Eyes, Region::Mouth, Region::Chin] {
-            for (d, how) in [(&disp, "left as it is"), (&beside_edited, "edited")] {
-                let moved: Vec<u32> = members(f).into_iter().filter(|&v| d[v as usize] > 0.0).collect();
-                let deepest = moved.iter().map(|&v| distance_to(Region::Nose, v as usize)).fold(0.0, f64::max);
-                let most = moved.iter().map(|&v| d[v as usize]).fold(0.0, f64::max);
-                eprintln!(
-                    "{f:?} {how}: {} vertices moved, up to {most:.3} mm, as far as {deepest:.1} mm from the nose",
-                    moved.len()
-                );
-                assert!(deepest < SHAPE_MIN_SPAN_MM);
-                if f == Region::Eyes {
-                    assert!(most > 0.5, "the eyes' border beside the nasal root stayed: {most}");
-                }
+            let moved: Vec<u32> = members(f).into_iter().filter(|&v| disp[v as usize] > 0.0).collect();
+            let deepest = moved.iter().map(|&v| distance_to(Region::Nose, v as usize)).fold(0.0, f64::max);
+            let most = moved.iter().map(|&v| disp[v as usize]).fold(0.0, f64::max);
+            eprintln!(
+                "{f:?}: {} vertices moved, up to {most:.3} mm, as far as {deepest:.1} mm from the nose",
+                moved.len()
+            );
+            assert!(deepest < SHAPE_MIN_SPAN_MM);
+            if f == Region::Eyes {
+                assert!(most > 0.5, "the eyes' border beside the nasal root stayed: {most}");
             }
         }
         let all_edges = edges(triangles);
@@ -1265,14 +1179,14 @@ mod tests {
         };
         let stopped = edit(&tables(0.0));
         let (slope, stopped_slope) = (steepest(&disp), steepest(&stopped));
-        // Away from the held landmarks (the glabella, above the nasal root) and next to them
-        // (the inner corners of the eyes).
-        let near_held =
-            |v: u32| held.iter().any(|&h| cylinder_distance(l.coords[v as usize], l.coords[h as usize]) < 6.0);
+        // Away from other features' landmarks (the glabella, above the nasal root) and next
+        // to them (the inner corners of the eyes).
+        let near_landmark =
+            |v: u32| landmarks.iter().any(|&h| cylinder_distance(l.coords[v as usize], l.coords[h as usize]) < 6.0);
         let steepest_where = |d: &[f64], near: bool| {
             all_edges
                 .iter()
-                .filter(|&&[a, b]| (near_held(a) || near_held(b)) == near)
+                .filter(|&&[a, b]| (near_landmark(a) || near_landmark(b)) == near)
                 .map(|&[a, b]| {
                     (d[a as usize] - d[b as usize]).abs()
                         / cylinder_distance(l.coords[a as usize], l.coords[b as usize]).max(1e-6)
@@ -1280,7 +1194,7 @@ mod tests {
                 .fold(0.0, f64::max)
         };
         eprintln!(
-            "steepest slope away from held landmarks {:.3} (stopped: {:.3}), near them {:.3} (stopped: {:.3})",
+            "steepest slope away from other features' landmarks {:.3} (stopped: {:.3}), near them {:.3} (stopped: {:.3})",
             steepest_where(&disp, false),
             steepest_where(&stopped, false),
             steepest_where(&disp, true),
@@ -1293,10 +1207,12 @@ mod tests {
             jump(&disp)
         );
         assert!(jump(&disp) < 1.0, "{}", jump(&disp));
-        // Away from the held landmarks the change fades at half the slope; next to them,
-        // where it must reach zero at the landmark, no steeper than stopping at the feature.
+        // The change fades at about half the slope of stopping at the feature, and no
+        // steeper next to another feature's landmarks than away from them: a landmark held
+        // still there was a pin in moving skin (0.47 against 0.24 until 0.9.0).
         assert!(steepest_where(&disp, false) < 0.6 * steepest_where(&stopped, false));
-        assert!(slope <= stopped_slope, "{slope} against {stopped_slope}");
+        assert!(steepest_where(&disp, true) <= 1.1 * steepest_where(&disp, false));
+        assert!(slope <= 0.6 * stopped_slope, "{slope} against {stopped_slope}");
     }
 
     /// Blends add (eq. 11): each reads its own feature's displacement, so two features
@@ -1316,7 +1232,7 @@ mod tests {
             for (&v, d) in members(b.feature).iter().zip(d) {
                 head[v as usize] += d;
             }
-            b.apply(d, head, &[true; 4]);
+            b.apply(d, head);
         };
         let (dn, de) = (
             own(Region::Nose, nalgebra::Vector3::new(0.0, 0.0, -3.0)),

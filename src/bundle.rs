@@ -80,13 +80,14 @@ compile_error!(
 );
 
 /// Version of the on-disk format written by [`BundleWriter`] and accepted by [`Bundle::open`]
-/// (5: the skin-tone slopes `texture/skin_tone/slopes`, without which a bundle cannot
+/// (6: no held blend weights or second Jacobian, since a blend no longer holds an unedited
+/// feature's landmarks; a format-5 bundle's tables would still hold them; 5: the skin-tone slopes `texture/skin_tone/slopes`, without which a bundle cannot
 /// follow a request's skin colour over the head; 4: a shape blend table names the feature vertex it follows by its place in the
 /// feature's region, and moves other features' border vertices too; 3: each feature's
 /// shape Jacobian covers all 52 measurements and a blend table gives a skin vertex several
 /// entries; an older program would misread either without noticing; 2: CRC-32 checksums
 /// of the header and of every array; 1 had none).
-pub const FORMAT_VERSION: u32 = 5;
+pub const FORMAT_VERSION: u32 = 6;
 /// Value of the manifest's `magic` field.
 pub const MAGIC: &str = "facesynth-bundle";
 /// Key of the manifest in the safetensors `__metadata__` map.
@@ -1098,7 +1099,7 @@ mod tests {
     #[test]
     fn other_versions_are_refused() {
         let (_d, path) = scratch("v.bundle");
-        for version in [0, 1, 2, 3, 4, 6, 12345] {
+        for version in [0, 1, 2, 3, 4, 5, 7, 12345] {
             let mut w = sample();
             w.format_version = version;
             w.write(&path).unwrap();

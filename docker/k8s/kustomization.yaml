@@ -15,4 +15,4 @@ resources:
 images:
   - name: facesynth
     newName: facesynth
-    newTag: "0.8.1"
+    newTag: "0.9.0"

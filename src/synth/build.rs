@@ -37,12 +37,8 @@ pub struct FeatureShape {
     pub blend: crate::blend::ShapeBlend,
     /// 52 × k: ∂(every measurement)/∂(this feature's coefficients) at the average head,
     /// for the correction step, which solves for all the features asked at once: a
-    /// feature moves some of its neighbours' measurements too. Taken with the other
-    /// features' landmarks held (as when they are the base's, see `blend`).
+    /// feature moves some of its neighbours' measurements too.
     pub jacobian: DMatrix<f64>,
-    /// The same with every other feature edited too: the blend then moves their
-    /// landmarks near this feature's border, and with them their measurements.
-    pub jacobian_beside_edited: DMatrix<f64>,
     /// The examples' standard deviation along each mode (the PCA prior).
     pub mode_sd: Vec<f64>,
 }
@@ -95,13 +91,11 @@ pub fn build_shape_model(
     let flat = hierarchy.midpoints(&generic.mesh.positions, hierarchy.levels());
     let cylinder = crate::blend::cylinder_coords(&flat);
     let alpha = crate::blend::shape_alpha(&flat);
-    let landmark_triangles = anthropometry::measured_landmark_triangles(generic, hierarchy, hierarchy.levels());
     let blend_mesh = crate::blend::BlendMesh {
         regions: &regions,
         cylinder_coords: &cylinder,
         triangles: &hierarchy.triangles[hierarchy.levels()],
         alpha,
-        landmark_triangles: &landmark_triangles,
     };
     let blend_options = crate::blend::ShapeBlendOptions::default();
     let measurer = anthropometry::Measurer::new(generic, hierarchy, hierarchy.levels());
@@ -131,12 +125,10 @@ pub fn build_shape_model(
                 control: control.choice,
                 controls,
                 jacobian: DMatrix::zeros(0, 0),
-                jacobian_beside_edited: DMatrix::zeros(0, 0),
                 mode_sd,
                 blend: crate::blend::ShapeBlend::new(region, &blend_mesh, &blend_options),
             };
-            feature.jacobian = feature.jacobian_at(&measurer, hierarchy, &mean, false)?;
-            feature.jacobian_beside_edited = feature.jacobian_at(&measurer, hierarchy, &mean, true)?;
+            feature.jacobian = feature.jacobian_at(&measurer, hierarchy, &mean)?;
             Ok(feature)
         })
         .collect::<Result<Vec<_>>>()?;
@@ -164,13 +156,11 @@ impl FeatureShape {
         measurer: &anthropometry::Measurer,
         hierarchy: &Hierarchy,
         base: &[Point3<f64>],
-        others_edited: bool,
     ) -> Result<DMatrix<f64>> {
         let all: Vec<usize> = (0..MEASUREMENTS.len()).collect();
         let triangles = hierarchy.triangles[hierarchy.levels()].clone();
-        let edited: [bool; 4] = std::array::from_fn(|i| others_edited || Region::FEATURES[i] == self.region);
         let measure_at = |a: &DVector<f64>| -> Result<DVector<f64>> {
-            let head = Mesh::new(self.place(base, a, &edited), triangles.clone());
+            let head = Mesh::new(self.place(base, a), triangles.clone());
             Ok(DVector::from_vec(measurer.measure(&head, &all)?))
         };
         let k = self.pca.modes();
@@ -188,16 +178,15 @@ impl FeatureShape {
     }
 
     /// `head` with this feature set to `coefficients` and the change blended into the
-    /// surrounding skin and the nearby features' borders (appendix B), holding the
-    /// landmarks of the features `edited` says are the base's.
-    pub fn place(&self, head: &[Point3<f64>], coefficients: &DVector<f64>, edited: &[bool; 4]) -> Vec<Point3<f64>> {
+    /// surrounding skin and the nearby features' borders (appendix B).
+    pub fn place(&self, head: &[Point3<f64>], coefficients: &DVector<f64>) -> Vec<Point3<f64>> {
         let mut out = head.to_vec();
         let displacement: Vec<Vector3<f64>> =
             self.vertices.iter().zip(self.shape(coefficients)).map(|(&v, p)| p - head[v as usize]).collect();
         for (&v, d) in self.vertices.iter().zip(&displacement) {
             out[v as usize] += d;
         }
-        self.blend.apply(&displacement, &mut out, edited);
+        self.blend.apply(&displacement, &mut out);
         out
     }
 

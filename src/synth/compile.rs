@@ -250,11 +250,6 @@ fn shape_arrays(
     w.add_f64(&format!("{p}/mode_sd"), &[k], &feature.mode_sd);
     w.add_f64(&format!("{p}/maxima"), &[feature.maxima.len()], &feature.maxima);
     w.add_f64(&format!("{p}/jacobian"), &[feature.jacobian.nrows(), k], &row_major(&feature.jacobian));
-    w.add_f64(
-        &format!("{p}/jacobian_beside_edited"),
-        &[feature.jacobian_beside_edited.nrows(), k],
-        &row_major(&feature.jacobian_beside_edited),
-    );
     w.add_f64(&format!("{p}/measured_at_mean"), &[mean_measured.len()], mean_measured);
     w.add_f64(&format!("{p}/coefficients"), &[samples_coefficients.nrows(), k], &row_major(samples_coefficients));
     add_rbf(w, &p, &feature.map);
@@ -262,7 +257,6 @@ fn shape_arrays(
     w.add_u32(&format!("{p}/blend_vertices"), &[blend.vertices.len()], &blend.vertices);
     w.add_u32(&format!("{p}/blend_sources"), &[blend.feature_vertices.len()], &blend.feature_vertices);
     w.add_f32(&format!("{p}/blend_weights"), &[blend.weights.len()], &blend.weights);
-    w.add_f32(&format!("{p}/blend_held_weights"), &[blend.weights.len(), 4], &blend.held_weights);
 }
 
 fn texture_arrays(w: &mut BundleWriter, feature: &FeatureTexture, samples_coefficients: &DMatrix<f64>) {

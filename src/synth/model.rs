@@ -98,10 +98,8 @@ struct ShapeFeature {
     gaussian: Gaussian,
     map: Rbf,
     /// 52 × k: ∂ every measurement / ∂ this feature's coefficients at the average head
-    /// (a feature moves some of its neighbours' measurements too), with the other
-    /// features' landmarks held, and with the other features edited too.
+    /// (a feature moves some of its neighbours' measurements too).
     jacobian: DMatrix<f64>,
-    jacobian_beside_edited: DMatrix<f64>,
     measured_at_mean: DVector<f64>,
     mode_sd: Vec<f64>,
     modes: usize,
@@ -187,6 +185,27 @@ struct Unknown<'p> {
     anchor: &'p DVector<f64>,
     specified: &'p [(usize, f64)],
     eta: f64,
+    origin: Vec<f32>,
+    /// How much its targets count: 1 for what the request specifies,
+    /// [`KEPT_TARGET_WEIGHT`] for a neighbour keeping its own ([`Model::kept_neighbours`]).
+    weight: f64,
+    /// The features whose vertices its blend leaves alone: a kept neighbour's blend moves
+    /// only the skin and the features solved with it (see `Model::execute_shape`).
+    spares: [bool; 4],
+}
+
+/// The weight of a kept neighbour's measurements in the correction step, against 1 for
+/// the specified ones: where the two pull against each other (the nasal root's slope runs
+/// from the eyes' inner corner), what was asked wins.
+const KEPT_TARGET_WEIGHT: f64 = 0.3;
+
+/// An unedited feature that keeps its measurements beside an edit
+/// ([`Model::kept_neighbours`]): its targets (local index, the base's value), its
+/// anchor (zero: the base's own shape) and origin (the base's positions).
+struct KeptNeighbour {
+    fi: usize,
+    targets: Vec<(usize, f64)>,
+    anchor: DVector<f64>,
     origin: Vec<f32>,
 }
 
@@ -288,9 +307,13 @@ pub struct Model {
     correction: bool,
     /// Re-measures level-2 heads (the correction step, `measure_positions`).
     measurer: crate::anthropometry::Measurer,
-    /// Per measurement, where its landmarks lie (for the correction step's choice of
-    /// Jacobian).
+    /// Per measurement, where its landmarks lie.
     landmark_places: Vec<crate::anthropometry::LandmarkPlaces>,
+    /// `reaches[f][g]`: feature f's shape blend moves some of feature g's vertices (its
+    /// border), so that an edit of f left alone would change g's measurements there.
+    reaches: [[bool; 4]; 4],
+    /// Per level-2 vertex, the feature it belongs to (`Region::FEATURES` index), if any.
+    feature_of_vertex: Vec<Option<u8>>,
     /// The mean texture rounded to bytes (1.2 MB), the average head's texture as served.
     mean_texels: Vec<u8>,
 }
@@ -514,16 +537,13 @@ impl Model {
                     return Err(bad(format!("{name} control map does not match its PCA")));
                 }
                 let jacobian = matrix(&format!("{sp}/jacobian"))?;
-                let jacobian_beside_edited = matrix(&format!("{sp}/jacobian_beside_edited"))?;
-                for (what, j) in [("jacobian", &jacobian), ("jacobian_beside_edited", &jacobian_beside_edited)] {
-                    if j.shape() != (MEASUREMENTS.len(), modes) {
-                        return Err(bad(format!(
-                            "{sp}/{what} is {} × {}, expected {} × {modes} (every measurement by every mode)",
-                            j.nrows(),
-                            j.ncols(),
-                            MEASUREMENTS.len()
-                        )));
-                    }
+                if jacobian.shape() != (MEASUREMENTS.len(), modes) {
+                    return Err(bad(format!(
+                        "{sp}/jacobian is {} × {}, expected {} × {modes} (every measurement by every mode)",
+                        jacobian.nrows(),
+                        jacobian.ncols(),
+                        MEASUREMENTS.len()
+                    )));
                 }
                 let measured_at_mean = DVector::from_vec(f64s(&format!("{sp}/measured_at_mean"))?.1);
                 let mode_sd = f64s(&format!("{sp}/mode_sd"))?.1;
@@ -541,7 +561,6 @@ impl Model {
                         vertices: bundle.u32(&format!("{sp}/blend_vertices"))?.1.to_vec(),
                         feature_vertices: bundle.u32(&format!("{sp}/blend_sources"))?.1.to_vec(),
                         weights: bundle.f32(&format!("{sp}/blend_weights"))?.1.to_vec(),
-                        held_weights: bundle.f32(&format!("{sp}/blend_held_weights"))?.1.to_vec(),
                     },
                 )
                 .map_err(|e| bad(format!("{e}")))?;
@@ -570,7 +589,6 @@ impl Model {
                     gaussian,
                     map,
                     jacobian,
-                    jacobian_beside_edited,
                     measured_at_mean,
                     mode_sd,
                     modes,
@@ -753,6 +771,17 @@ impl Model {
             description,
         } = statistics?;
         let mean_texels = mean_texels?;
+        let mut feature_of_vertex = vec![None; levels[crate::synth::compile::LEVELS].vertex_count];
+        for (fi, f) in shape.iter().enumerate() {
+            for &v in &f.vertices {
+                feature_of_vertex[v as usize] = Some(fi as u8);
+            }
+        }
+        let reaches = std::array::from_fn(|f| {
+            std::array::from_fn(|g| {
+                f != g && shape[f].blend_zone.iter().any(|v| shape[g].vertices.binary_search(v).is_ok())
+            })
+        });
         Ok(Model {
             bundle,
             description,
@@ -772,6 +801,8 @@ impl Model {
             correction: true,
             measurer,
             landmark_places,
+            reaches,
+            feature_of_vertex,
             mean_texels,
         })
     }
@@ -1029,7 +1060,6 @@ impl Model {
         rest: &[Point3<f64>],
         fixed: &[Point3<f64>],
         unknowns: &[Unknown],
-        edited: &[bool; 4],
     ) -> (Vec<DVector<f64>>, Option<Vec<Point3<f64>>>) {
         let split = |a: &DVector<f64>| -> Vec<DVector<f64>> {
             let mut offset = 0;
@@ -1058,26 +1088,15 @@ impl Model {
                 let f = &self.shape[u.fi];
                 u.specified
                     .iter()
-                    .map(move |&(q, target)| (f.measurements[q], target, 1.0 / f.gaussian.sd(q).max(1e-9)))
+                    .map(move |&(q, target)| (f.measurements[q], target, u.weight / f.gaussian.sd(q).max(1e-9)))
             })
             .collect();
         let indices: Vec<usize> = rows.iter().map(|r| r.0).collect();
         let columns: Vec<(usize, usize)> =
             unknowns.iter().flat_map(|u| (0..self.shape[u.fi].modes).map(move |c| (u.fi, c))).collect();
-        // A feature's blend moves another feature's landmarks only when that one is edited
-        // too. A measurement's derivative is the one taken with the other features edited
-        // when every other feature its landmarks lie in is edited (exact when they lie in
-        // one other feature at most, as they all do), else the one with them held; for a
-        // measurement on the feature's own landmarks (and the skin, whose blend near held
-        // landmarks also depends on them), when every other feature is edited.
         let js = DMatrix::from_fn(rows.len(), columns.len(), |r, c| {
             let (fi, mode) = columns[c];
-            let lies_in = &self.landmark_places[rows[r].0].features;
-            let reaches_another = (0..4).any(|g| g != fi && lies_in[g]);
-            let beside_edited = (0..4).all(|g| g == fi || edited[g] || (reaches_another && !lies_in[g]));
-            let f = &self.shape[fi];
-            let j = if beside_edited { &f.jacobian_beside_edited } else { &f.jacobian };
-            j[(rows[r].0, mode)] * rows[r].2
+            self.shape[fi].jacobian[(rows[r].0, mode)] * rows[r].2
         });
         let prior = DMatrix::from_diagonal(&DVector::from_iterator(
             columns.len(),
@@ -1089,7 +1108,7 @@ impl Model {
             scratch.positions.copy_from_slice(fixed);
             for (u, coefficients) in unknowns.iter().zip(split(a)) {
                 let region = self.shape_at(u.fi, &u.origin, &coefficients, 1.0);
-                self.place(u.fi, rest, &mut scratch.positions, &region, edited);
+                self.place(u.fi, rest, &mut scratch.positions, &region, &u.spares);
             }
             let now = self.measurer.measure(scratch, &indices).ok()?;
             Some(DVector::from_iterator(rows.len(), rows.iter().zip(now).map(|(&(_, target, w), v)| (target - v) * w)))
@@ -1119,16 +1138,16 @@ impl Model {
 
     /// Adds feature `fi`'s change from `rest` (the base before any edit) to `region` to
     /// `head`, and blends it into the skin and the nearby features' borders around it
-    /// (appendix B), holding the landmarks of the features whose shape is the base's
-    /// (`edited` false). Every feature's change and blend add up (eq. 11), so the features
+    /// (appendix B). Every feature's change and blend add up (eq. 11), so the features
     /// may be placed in any order, each once.
+    /// The blend leaves the vertices of the features `spares` names alone.
     fn place(
         &self,
         fi: usize,
         rest: &[Point3<f64>],
         head: &mut [Point3<f64>],
         region: &[Point3<f64>],
-        edited: &[bool; 4],
+        spares: &[bool; 4],
     ) {
         let f = &self.shape[fi];
         let displacement: Vec<Vector3<f64>> =
@@ -1136,7 +1155,13 @@ impl Model {
         for (&v, d) in f.vertices.iter().zip(&displacement) {
             head[v as usize] += d;
         }
-        f.blend.apply(&displacement, head, edited);
+        if spares.iter().any(|&s| s) {
+            f.blend.apply_where(&displacement, head, |v| {
+                self.feature_of_vertex[v as usize].is_none_or(|g| !spares[g as usize])
+            });
+        } else {
+            f.blend.apply(&displacement, head);
+        }
     }
 
     /// Checks a face request and turns it into a plan per feature.
@@ -1712,18 +1737,45 @@ impl Model {
         let rest = self.base_positions(base);
         let mut head = rest.clone();
         let n = rest.len();
-        // A blend holds the landmarks of the features whose shape is the base's.
-        let edited: [bool; 4] = std::array::from_fn(|fi| !matches!(plans[fi].shape, ShapePlan::Base));
+        let kept = self.kept_neighbours(&rest, plans);
+        // The features the correction step solves for: those with specified measurements
+        // and the kept neighbours. A kept neighbour's blend may move them (the step sees
+        // it), but not a feature placed as it was asked (an exact transfer stays exact) or
+        // one left out of the step (the change does not ripple on).
+        let solved: [bool; 4] = std::array::from_fn(|fi| {
+            kept.iter().any(|k| k.fi == fi)
+                || matches!(&plans[fi].shape, ShapePlan::Coefficients { specified, .. } if !specified.is_empty())
+        });
         // Every feature whose shape is fixed is placed first; the features with specified
-        // measurements are then solved for together (the correction step) and placed.
-        let mut unknowns = Vec::new();
+        // measurements are then solved for together (the correction step) and placed,
+        // with the unedited neighbours an edit reaches, which keep their measurements.
+        let mut unknowns: Vec<Unknown> = kept
+            .iter()
+            .map(|k| Unknown {
+                fi: k.fi,
+                anchor: &k.anchor,
+                specified: &k.targets,
+                eta: 1.0,
+                origin: k.origin.clone(),
+                weight: KEPT_TARGET_WEIGHT,
+                spares: solved.map(|s| !s),
+            })
+            .collect();
         for (fi, plan) in plans.iter().enumerate() {
             let f = &self.shape[fi];
             let region: Vec<Point3<f64>> = match &plan.shape {
                 ShapePlan::Base => continue,
                 ShapePlan::Coefficients { a, specified, eta, about } if !specified.is_empty() => {
                     let origin = self.shape_origin(fi, &rest, about.as_ref());
-                    unknowns.push(Unknown { fi, anchor: a, specified, eta: *eta, origin });
+                    unknowns.push(Unknown {
+                        fi,
+                        anchor: a,
+                        specified,
+                        eta: *eta,
+                        origin,
+                        weight: 1.0,
+                        spares: [false; 4],
+                    });
                     continue;
                 }
                 ShapePlan::Coefficients { a, eta, about, .. } => {
@@ -1751,7 +1803,7 @@ impl Model {
                         .collect()
                 }
             };
-            self.place(fi, &rest, &mut head, &region, &edited);
+            self.place(fi, &rest, &mut head, &region, &[false; 4]);
         }
         // A caricatured feature (η ≠ 1) meets its own measurements before η scales it, so
         // it is corrected alone and placed at c·η first; the others are then solved
@@ -1759,20 +1811,62 @@ impl Model {
         // into it). The caricatured feature's own correction sees those others at the base.
         let (alone, together): (Vec<Unknown>, Vec<Unknown>) = unknowns.into_iter().partition(|u| u.eta != 1.0);
         for u in &alone {
-            let (solved, _) = self.correct(&rest, &head, std::slice::from_ref(u), &edited);
-            self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &solved[0], u.eta), &edited);
+            let (solved, _) = self.correct(&rest, &head, std::slice::from_ref(u));
+            self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &solved[0], u.eta), &u.spares);
         }
         if !together.is_empty() {
-            match self.correct(&rest, &head, &together, &edited) {
+            match self.correct(&rest, &head, &together) {
                 (_, Some(placed)) => head = placed,
                 (solved, None) => {
                     for (u, c) in together.iter().zip(solved) {
-                        self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &c, 1.0), &edited);
+                        self.place(u.fi, &rest, &mut head, &self.shape_at(u.fi, &u.origin, &c, 1.0), &u.spares);
                     }
                 }
             }
         }
         head
+    }
+
+    /// The features whose shape the request leaves as the base's but an edited feature's
+    /// blend reaches (appendix B runs on over a near neighbour's border: the nose's root
+    /// is ~5 mm from the eyes' inner corners). Each keeps its measurements: the correction
+    /// step solves for its coefficients too, about the base's own shape (coefficients 0,
+    /// origin the base's positions), with every measurement of it a target at the base's
+    /// value. So the neighbour's shape gives way smoothly where the edit meets it. Until
+    /// 0.9.0 the blend instead fell to zero at the neighbour's landmarks, a pin in moving
+    /// skin: a spike at the nasion when an example's eyes were transferred, a crease across
+    /// the nasal root at a small intercanthal width (`docs/blend-pins-0.8.1.png`). Left
+    /// to move with the blend, the eyes' fissure inclination followed a nasal root's slope
+    /// asked at P90 by half its range.
+    fn kept_neighbours(&self, rest: &[Point3<f64>], plans: &[FeaturePlan]) -> Vec<KeptNeighbour> {
+        let edited: [bool; 4] = std::array::from_fn(|fi| !matches!(plans[fi].shape, ShapePlan::Base));
+        let kept: Vec<usize> =
+            (0..4).filter(|&g| !edited[g] && (0..4).any(|f| edited[f] && self.reaches[f][g])).collect();
+        if kept.is_empty() || !self.correction {
+            return Vec::new();
+        }
+        // A measurement that ends on an edited feature (the nasolabial angle on the upper
+        // lip) changes with the edit by its nature: it is not kept.
+        let keeps = |j: usize| (0..4).all(|f| !(edited[f] && self.landmark_places[j].features[f]));
+        let indices: Vec<usize> =
+            kept.iter().flat_map(|&g| self.shape[g].measurements.iter().copied().filter(|&j| keeps(j))).collect();
+        let head = Mesh::new(rest.to_vec(), self.levels[crate::synth::compile::LEVELS].triangles.clone());
+        let Ok(measured) = self.measurer.measure(&head, &indices) else { return Vec::new() };
+        let mut measured = measured.into_iter();
+        kept.into_iter()
+            .map(|g| {
+                let f = &self.shape[g];
+                KeptNeighbour {
+                    fi: g,
+                    targets: (0..f.measurements.len())
+                        .filter(|&q| keeps(f.measurements[q]))
+                        .zip(measured.by_ref())
+                        .collect(),
+                    anchor: DVector::zeros(f.modes),
+                    origin: f.vertices.iter().flat_map(|&v| (0..3).map(move |c| rest[v as usize][c] as f32)).collect(),
+                }
+            })
+            .collect()
     }
 
     /// The 800 × 505 texture: eq. 3 per edited feature's region, appendix C's rings

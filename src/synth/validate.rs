@@ -380,11 +380,10 @@ pub fn validate(opts: &ValidateOptions, progress: &mut dyn FnMut(&str)) -> Resul
          completed by their conditional mean; the synthesized head re-measured. Error = |measured − asked| as a \
          percentage of the population range (max − min). Within {:.0} % at both ends: **{} of {}** with the control maps alone, \
          **{} of {}** with the correction step.\n\nThe edited feature's change fades over at least {} mm, over a \
-         nearby feature's border where that is nearer (the nose's root is ~5 mm from the eyes), but it leaves \
-         an unedited feature's landmarks where they are. The last column gives the other features' measurement \
-         that changed most from the average head's (corrected head), as a percentage of its range: one that \
-         reaches into the edited feature (the labiomental angle ends on the chin's pogonion), is taken on the \
-         skin outside every feature or runs along the surface. The largest: {} (`{}` asked at its {}).\n",
+         nearby feature's border and its landmarks there where that is nearer (the nose's root is ~5 mm from \
+         the eyes), so an edit may change a measurement of a feature left as it was. The last column gives the \
+         other features' measurement that changed most from the average head's (corrected head), as a \
+         percentage of its range. The largest: {} (`{}` asked at its {}).\n",
         TOLERANCE * 100.0,
         within(0),
         accuracy.len(),
