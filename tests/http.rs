@@ -718,7 +718,7 @@ fn a_nose_one_sd_wider_is_measured_so_and_the_eyes_keep_their_measurements() {
 }
 
 #[test]
-fn an_exact_nose_transfer_copies_the_nose_and_nothing_else() {
+fn an_exact_nose_transfer_copies_the_nose_and_moves_only_what_it_reaches() {
     let server = Server::start(&[]);
     let model = model();
     let source = Glb::parse(&server.synthesize(&json!({"base": "S012"}))).positions_mm();
@@ -739,12 +739,17 @@ fn an_exact_nose_transfer_copies_the_nose_and_nothing_else() {
     for &v in nose.iter().chain(zone) {
         touched[v as usize] = true;
     }
-    for other in ["eyes", "mouth", "chin"] {
-        let region = model.region_vertices(2, other).unwrap();
-        if region.iter().any(|v| zone.binary_search(v).is_ok()) {
-            for &v in region.iter().chain(model.blend_zone(2, other).unwrap()) {
-                touched[v as usize] = true;
-            }
+    // On and on: a neighbour giving way reaches the next (the mouth the chin).
+    let mut moving = vec!["nose"];
+    while let Some(next) = ["eyes", "mouth", "chin"].into_iter().find(|&g| {
+        !moving.contains(&g) && {
+            let region = model.region_vertices(2, g).unwrap();
+            moving.iter().any(|&f| region.iter().any(|v| model.blend_zone(2, f).unwrap().binary_search(v).is_ok()))
+        }
+    }) {
+        moving.push(next);
+        for &v in model.region_vertices(2, next).unwrap().iter().chain(model.blend_zone(2, next).unwrap()) {
+            touched[v as usize] = true;
         }
     }
     let moved = (0..touched.len()).filter(|&v| !touched[v] && distance(result[v], source[v]) > 1e-3).count();
@@ -1700,7 +1705,7 @@ fn a_request_without_one_host_header_is_refused() {
     assert!(missing.contains("problems/bad-host") && missing.contains("needs a Host header"), "{missing}");
     let twice = send("GET /healthz HTTP/1.1\r\nHost: a\r\nHost: b\r\nConnection: close\r\n\r\n");
     assert!(twice.starts_with("HTTP/1.1 400") && twice.contains("2 Host headers"), "{twice}");
-    for bad in ["a, b", "user@a", "a b:80"] {
+    for bad in ["a, b", "user@a", "a b:80", "a:", "a:b", "a:99999"] {
         let listed = send(&format!("GET /healthz HTTP/1.1\r\nHost: {bad}\r\nConnection: close\r\n\r\n"));
         assert!(listed.starts_with("HTTP/1.1 400") && listed.contains("is not a host and optional port"), "{listed}");
     }

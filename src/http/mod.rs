@@ -264,7 +264,11 @@ fn host_problem(request: &Request) -> Option<Problem> {
     }
     if let Some(host) = hosts.first() {
         let valid = host.is_empty()
-            || host.to_str().is_ok_and(|h| !h.contains('@') && h.parse::<axum::http::uri::Authority>().is_ok());
+            || host.to_str().is_ok_and(|h| {
+                // `Authority` does not check the port: `a:`, `a:b` and `a:99999` parse.
+                h.parse::<axum::http::uri::Authority>()
+                    .is_ok_and(|a| !h.contains('@') && (a.as_str() == a.host() || a.port_u16().is_some()))
+            });
         if !valid {
             let shown = String::from_utf8_lossy(host.as_bytes()).chars().take(64).collect::<String>();
             return Some(Problem::bad_host(format!("the Host header {shown:?} is not a host and optional port")));

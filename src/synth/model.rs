@@ -177,9 +177,11 @@ enum TexturePlan {
     Exact(usize),
 }
 
-/// A feature the correction step solves for (`Model::correct`): its control map's answer
-/// a₀, the (local index, value) measurements asked of it, its caricature factor and the
-/// origin its coefficients are added to ([`Model::shape_origin`]).
+/// A feature the correction step solves for (`Model::correct`): its anchor a₀ (its
+/// control map's answer, or zero for a kept neighbour: the base's own shape), its (local
+/// index, value) targets (the measurements asked of it, or a kept neighbour's own), its
+/// caricature factor and the origin its coefficients are added to
+/// ([`Model::shape_origin`], or a kept neighbour's base positions).
 struct Unknown<'p> {
     fi: usize,
     anchor: &'p DVector<f64>,
@@ -189,14 +191,16 @@ struct Unknown<'p> {
     /// How much its targets count: 1 for what the request specifies,
     /// [`KEPT_TARGET_WEIGHT`] for a neighbour keeping its own ([`Model::kept_neighbours`]).
     weight: f64,
-    /// The features whose vertices its blend leaves alone: a kept neighbour's blend moves
-    /// only the skin and the features solved with it (see `Model::execute_shape`).
+    /// The features whose vertices its blend leaves alone: for a kept neighbour, the
+    /// exactly transferred ones (see `Model::execute_shape`).
     spares: [bool; 4],
 }
 
-/// The weight of a kept neighbour's measurements in the correction step, against 1 for
-/// the specified ones: where the two pull against each other (the nasal root's slope runs
-/// from the eyes' inner corner), what was asked wins.
+/// The weight of a kept neighbour's residuals in the correction step (0.09 of the
+/// objective's), against 1 for the specified ones: where the two pull against each other
+/// (the nasal root's slope runs from the eyes' inner corner), what was asked wins. Its
+/// targets include measurements on the skin and along the surface: they too would
+/// otherwise move with the edit.
 const KEPT_TARGET_WEIGHT: f64 = 0.3;
 
 /// An unedited feature that keeps its measurements beside an edit
@@ -334,8 +338,9 @@ thread_local! {
 
 /// Gauss–Newton rounds of the correction step. Three left the nasal root's slope (a
 /// path along the surface) 5.4 % of its range off at its 90th percentile; a fourth
-/// brings it to 4.3 %, and more change nothing that `facesynth validate` shows (six: the
-/// same 4.3 %). Like [`PRIOR_WEIGHT`], it is not in the bundle: changing it changes
+/// brought it to 4.3 % (8.9 % since 0.9.0, where the unedited eyes keep their own
+/// measurements beside it), and more change nothing that `facesynth validate` shows
+/// (six: the same). Like [`PRIOR_WEIGHT`], it is not in the bundle: changing it changes
 /// responses for the same bundle, so the crate version (in the cache key) changes with it.
 pub const CORRECTION_ROUNDS: usize = 4;
 
@@ -1049,7 +1054,9 @@ impl Model {
     /// w Σ ((a − a₀)_k / sd_k)² anchors every feature at its map's answer a₀, so many
     /// specified measurements that the features cannot all meet exactly do not drag them
     /// away; a step that does not lower the objective is halved, so a measurement that is
-    /// not smooth in the coefficients cannot throw the shape away.
+    /// not smooth in the coefficients cannot throw the shape away. The unedited
+    /// neighbours an edit reaches are unknowns too ([`Model::kept_neighbours`]), anchored
+    /// at the base's own shape, their own measurements their targets.
     ///
     /// `fixed` is the head with every other feature placed (blends are additive:
     /// appendix B, eq. 11), `rest` the base before any edit. Returns each unknown's
@@ -1738,14 +1745,10 @@ impl Model {
         let mut head = rest.clone();
         let n = rest.len();
         let kept = self.kept_neighbours(&rest, plans);
-        // The features the correction step solves for: those with specified measurements
-        // and the kept neighbours. A kept neighbour's blend may move them (the step sees
-        // it), but not a feature placed as it was asked (an exact transfer stays exact) or
-        // one left out of the step (the change does not ripple on).
-        let solved: [bool; 4] = std::array::from_fn(|fi| {
-            kept.iter().any(|k| k.fi == fi)
-                || matches!(&plans[fi].shape, ShapePlan::Coefficients { specified, .. } if !specified.is_empty())
-        });
+        // A kept neighbour's blend moves the skin and the features around it like any
+        // blend, but for an exactly transferred feature, which stays exact. (Cut off at every
+        // feature outside the correction step, its blend left a step at their edges.)
+        let exact: [bool; 4] = std::array::from_fn(|fi| matches!(plans[fi].shape, ShapePlan::Exact(_)));
         // Every feature whose shape is fixed is placed first; the features with specified
         // measurements are then solved for together (the correction step) and placed,
         // with the unedited neighbours an edit reaches, which keep their measurements.
@@ -1758,7 +1761,7 @@ impl Model {
                 eta: 1.0,
                 origin: k.origin.clone(),
                 weight: KEPT_TARGET_WEIGHT,
-                spares: solved.map(|s| !s),
+                spares: exact,
             })
             .collect();
         for (fi, plan) in plans.iter().enumerate() {
@@ -1840,8 +1843,15 @@ impl Model {
     /// asked at P90 by half its range.
     fn kept_neighbours(&self, rest: &[Point3<f64>], plans: &[FeaturePlan]) -> Vec<KeptNeighbour> {
         let edited: [bool; 4] = std::array::from_fn(|fi| !matches!(plans[fi].shape, ShapePlan::Base));
-        let kept: Vec<usize> =
-            (0..4).filter(|&g| !edited[g] && (0..4).any(|f| edited[f] && self.reaches[f][g])).collect();
+        // A kept neighbour's own blend reaches on (the mouth's, giving way beside a nose
+        // edit, reaches the chin), so the neighbours it reaches are kept too.
+        let mut spreads = edited;
+        let mut kept_here = [false; 4];
+        while let Some(g) = (0..4).find(|&g| !spreads[g] && (0..4).any(|f| spreads[f] && self.reaches[f][g])) {
+            kept_here[g] = true;
+            spreads[g] = true;
+        }
+        let kept: Vec<usize> = (0..4).filter(|&g| kept_here[g]).collect();
         if kept.is_empty() || !self.correction {
             return Vec::new();
         }
